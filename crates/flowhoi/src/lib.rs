@@ -1,0 +1,14 @@
+#![doc = include_str!("../README.md")]
+
+#[doc(inline)]
+pub use flowhoi_flow as flow;
+#[doc(inline)]
+pub use flowhoi_hoi_repr as hoi_repr;
+#[doc(inline)]
+pub use flowhoi_mano as mano;
+#[doc(inline)]
+pub use flowhoi_metrics as metrics;
+#[doc(inline)]
+pub use flowhoi_retarget as retarget;
+#[doc(inline)]
+pub use flowhoi_scene_tokens as scene_tokens;

@@ -1,0 +1,274 @@
+//! `ObjectMesh`: a triangle mesh in its local (canonical) frame, checked once at construction
+//! and indexed by a parry3d BVH for closest-point queries.
+
+use std::collections::HashMap;
+
+use nalgebra::Point3;
+use parry3d::query::PointQueryWithLocation;
+use parry3d::shape::{TriMesh, TriMeshFlags};
+
+use crate::error::{Error, Result};
+use crate::math::Real;
+
+/// The closest surface point to a query point, in the mesh's local frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SurfacePoint {
+    /// The closest point on the surface.
+    pub point: Point3<Real>,
+    /// Whether the query point is inside the (watertight) mesh, by the pseudo-normal test.
+    /// Meaningless for a mesh that is not watertight.
+    pub inside: bool,
+}
+
+/// A triangle mesh in its local frame (metres), ready for distance queries.
+///
+/// Construction validates indices and values, checks whether the mesh is watertight (every edge
+/// shared by exactly two triangles with opposite directions), and, for a watertight mesh, flips
+/// the winding if it encloses a negative volume, so that "inside" always means inside.
+///
+/// # Example
+/// ```
+/// use flowhoi_hoi_repr::mesh::ObjectMesh;
+/// use nalgebra::Point3;
+/// let (v, f) = flowhoi_hoi_repr::mesh::unit_cube();
+/// let cube = ObjectMesh::new(v, f)?;
+/// assert!(cube.is_watertight());
+/// let q = cube.closest_point(&Point3::new(0.0, 0.0, 2.0));
+/// assert_eq!(q.point, Point3::new(0.0, 0.0, 0.5));
+/// assert!(!q.inside);
+/// # Ok::<(), flowhoi_hoi_repr::Error>(())
+/// ```
+#[derive(Clone)]
+pub struct ObjectMesh {
+    trimesh: TriMesh,
+    watertight: bool,
+}
+
+impl std::fmt::Debug for ObjectMesh {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("ObjectMesh")
+            .field("vertices", &self.trimesh.vertices().len())
+            .field("faces", &self.trimesh.indices().len())
+            .field("watertight", &self.watertight)
+            .finish()
+    }
+}
+
+/// Counts of the edges that keep a mesh from being watertight.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct EdgeDefects {
+    /// Edges used by exactly one triangle.
+    pub boundary: usize,
+    /// Edges used by more than two triangles, or twice in the same direction.
+    pub non_manifold: usize,
+}
+
+impl EdgeDefects {
+    /// Whether there are none.
+    pub fn is_empty(&self) -> bool {
+        self.boundary == 0 && self.non_manifold == 0
+    }
+}
+
+/// Checks that every edge is shared by exactly two triangles with opposite directions.
+///
+/// # Example
+/// ```
+/// let (v, mut f) = flowhoi_hoi_repr::mesh::unit_cube();
+/// assert!(flowhoi_hoi_repr::mesh::edge_defects(&f).is_empty());
+/// f.pop();
+/// assert_eq!(flowhoi_hoi_repr::mesh::edge_defects(&f).boundary, 3);
+/// ```
+pub fn edge_defects(faces: &[[u32; 3]]) -> EdgeDefects {
+    // Per undirected edge: (uses in direction lo→hi, uses in direction hi→lo).
+    let mut edges: HashMap<(u32, u32), (u32, u32)> = HashMap::with_capacity(faces.len() * 2);
+    for f in faces {
+        for k in 0..3 {
+            let (a, b) = (f[k], f[(k + 1) % 3]);
+            let e = edges.entry((a.min(b), a.max(b))).or_default();
+            if a < b {
+                e.0 += 1;
+            } else {
+                e.1 += 1;
+            }
+        }
+    }
+    let mut d = EdgeDefects::default();
+    for &(fwd, bwd) in edges.values() {
+        match (fwd, bwd) {
+            (1, 1) => {}
+            (1, 0) | (0, 1) => d.boundary += 1,
+            _ => d.non_manifold += 1,
+        }
+    }
+    d
+}
+
+fn signed_volume(vertices: &[Point3<Real>], faces: &[[u32; 3]]) -> f64 {
+    faces
+        .iter()
+        .map(|f| {
+            let [a, b, c] = f.map(|i| vertices[i as usize].coords.cast::<f64>());
+            a.dot(&b.cross(&c))
+        })
+        .sum::<f64>()
+        / 6.0
+}
+
+impl ObjectMesh {
+    /// Builds a mesh from vertices (local frame, metres) and triangles.
+    ///
+    /// # Errors
+    /// [`Error::InvalidMesh`] if there are no triangles, an index is out of range, or a vertex is
+    /// not finite.
+    pub fn new(vertices: Vec<Point3<Real>>, mut faces: Vec<[u32; 3]>) -> Result<Self> {
+        if faces.is_empty() {
+            return Err(Error::InvalidMesh {
+                reason: "no triangles".into(),
+            });
+        }
+        if let Some((i, f)) = faces
+            .iter()
+            .enumerate()
+            .find(|(_, f)| f.iter().any(|&k| k as usize >= vertices.len()))
+        {
+            return Err(Error::InvalidMesh {
+                reason: format!("face {i} {f:?} indexes past {} vertices", vertices.len()),
+            });
+        }
+        if let Some(i) = vertices
+            .iter()
+            .position(|p| !p.iter().all(|v| v.is_finite()))
+        {
+            return Err(Error::InvalidMesh {
+                reason: format!("vertex {i} is not finite"),
+            });
+        }
+        let watertight = edge_defects(&faces).is_empty();
+        if watertight && signed_volume(&vertices, &faces) < 0.0 {
+            for f in &mut faces {
+                f.swap(1, 2);
+            }
+        }
+        let trimesh =
+            TriMesh::with_flags(vertices, faces, TriMeshFlags::ORIENTED).map_err(|e| {
+                Error::InvalidMesh {
+                    reason: e.to_string(),
+                }
+            })?;
+        Ok(ObjectMesh {
+            trimesh,
+            watertight,
+        })
+    }
+
+    /// Whether the mesh is closed and consistently oriented (signed queries need this).
+    pub fn is_watertight(&self) -> bool {
+        self.watertight
+    }
+
+    /// Where the surface defects are, for error messages.
+    pub fn edge_defects(&self) -> EdgeDefects {
+        edge_defects(self.trimesh.indices())
+    }
+
+    /// The vertices, local frame.
+    pub fn vertices(&self) -> &[Point3<Real>] {
+        self.trimesh.vertices()
+    }
+
+    /// The triangles (outward-wound when watertight).
+    pub fn faces(&self) -> &[[u32; 3]] {
+        self.trimesh.indices()
+    }
+
+    /// The closest surface point to `p_local` (in the mesh frame) and whether `p_local` is inside.
+    pub fn closest_point(&self, p_local: &Point3<Real>) -> SurfacePoint {
+        let (proj, _) = self
+            .trimesh
+            .project_local_point_and_get_location(p_local, false);
+        SurfacePoint {
+            point: proj.point,
+            inside: proj.is_inside,
+        }
+    }
+
+    /// The parry3d mesh, for other queries.
+    pub fn trimesh(&self) -> &TriMesh {
+        &self.trimesh
+    }
+}
+
+/// An axis-aligned cube of side 1 centred at the origin, 8 vertices and 12 outward triangles
+/// (for examples and tests).
+pub fn unit_cube() -> (Vec<Point3<Real>>, Vec<[u32; 3]>) {
+    let v = (0..8)
+        .map(|i| {
+            let c = |bit: u32| if i & (1 << bit) != 0 { 0.5 } else { -0.5 };
+            Point3::new(c(0), c(1), c(2))
+        })
+        .collect();
+    let f = vec![
+        [0, 2, 1],
+        [1, 2, 3], // z = -0.5
+        [4, 5, 6],
+        [5, 7, 6], // z = +0.5
+        [0, 1, 4],
+        [1, 5, 4], // y = -0.5
+        [2, 6, 3],
+        [3, 6, 7], // y = +0.5
+        [0, 4, 2],
+        [2, 4, 6], // x = -0.5
+        [1, 3, 5],
+        [3, 7, 5], // x = +0.5
+    ];
+    (v, f)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn cube_is_watertight_and_outward() {
+        let (v, f) = unit_cube();
+        assert!(edge_defects(&f).is_empty());
+        assert!((signed_volume(&v, &f) - 1.0).abs() < 1e-6);
+    }
+
+    #[test]
+    fn inward_winding_is_fixed() {
+        let (v, mut f) = unit_cube();
+        for t in &mut f {
+            t.swap(0, 1);
+        }
+        let m = ObjectMesh::new(v, f).unwrap();
+        assert!(m.closest_point(&Point3::new(0.1, 0.0, 0.0)).inside);
+        assert!(!m.closest_point(&Point3::new(0.9, 0.0, 0.0)).inside);
+    }
+
+    #[test]
+    fn bad_meshes_are_typed_errors() {
+        let (v, _) = unit_cube();
+        assert!(matches!(
+            ObjectMesh::new(v.clone(), vec![]),
+            Err(Error::InvalidMesh { .. })
+        ));
+        let e = ObjectMesh::new(v.clone(), vec![[0, 1, 8]])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("face 0"), "{e}");
+        let mut bad = v;
+        bad[3].x = Real::NAN;
+        assert!(ObjectMesh::new(bad, vec![[0, 1, 2]]).is_err());
+    }
+
+    #[test]
+    fn open_mesh_is_not_watertight() {
+        let (v, mut f) = unit_cube();
+        f.truncate(10);
+        let m = ObjectMesh::new(v, f).unwrap();
+        assert!(!m.is_watertight());
+        assert_eq!(m.edge_defects().boundary, 4);
+    }
+}

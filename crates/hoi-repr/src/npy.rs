@@ -1,0 +1,427 @@
+//! numpy-compatible `.npy` / `.npz` I/O for float arrays (C order, f32 or f64, either
+//! endianness), loadable by `numpy.load` and readable from files numpy wrote.
+//!
+//! Writes are atomic: data goes to a temporary file in the target directory, which is renamed
+//! over the target only once it is complete, so a crash never leaves a half-written file.
+
+use std::fs::File;
+use std::io::{BufReader, BufWriter, Read, Write};
+use std::path::Path;
+
+use npyz::{DType, NpyFile, Order, TypeChar, WriterBuilder};
+
+use crate::error::{Error, Result};
+use crate::layout::FrameLayout;
+use crate::math::Real;
+use crate::sequence::HoiSequence;
+
+/// A dense, C-order array read from or written to numpy files.
+///
+/// # Example
+/// ```
+/// use flowhoi_hoi_repr::npy::NpyArray;
+/// let a = NpyArray::new(vec![2, 3], vec![0.0f32; 6])?;
+/// assert_eq!(a.shape(), &[2, 3]);
+/// assert!(NpyArray::new(vec![2, 3], vec![0.0f32; 5]).is_err());
+/// # Ok::<(), flowhoi_hoi_repr::Error>(())
+/// ```
+#[derive(Debug, Clone, PartialEq)]
+pub struct NpyArray<T> {
+    shape: Vec<usize>,
+    data: Vec<T>,
+}
+
+impl<T> NpyArray<T> {
+    /// Wraps `data` with `shape`.
+    ///
+    /// # Errors
+    /// [`Error::ShapeMismatch`] if the product of `shape` is not `data.len()`.
+    pub fn new(shape: Vec<usize>, data: Vec<T>) -> Result<Self> {
+        let n: usize = shape.iter().product();
+        if n != data.len() {
+            return Err(Error::shape(
+                "NpyArray",
+                format!("{shape:?} ({n} values)"),
+                data.len(),
+            ));
+        }
+        Ok(NpyArray { shape, data })
+    }
+
+    /// The shape.
+    pub fn shape(&self) -> &[usize] {
+        &self.shape
+    }
+
+    /// The values, C order.
+    pub fn data(&self) -> &[T] {
+        &self.data
+    }
+
+    /// The values, C order.
+    pub fn into_data(self) -> Vec<T> {
+        self.data
+    }
+}
+
+/// Element types this module reads and writes.
+pub trait NpyElement: Copy + npyz::Deserialize + npyz::AutoSerialize + private::Sealed {
+    /// Converts from `f64` (for reading f8 files as f32, and the reverse).
+    fn from_f64(v: f64) -> Self;
+    /// Converts from `f32`.
+    fn from_f32(v: f32) -> Self;
+}
+
+mod private {
+    pub trait Sealed {}
+    impl Sealed for f32 {}
+    impl Sealed for f64 {}
+}
+
+impl NpyElement for f32 {
+    fn from_f64(v: f64) -> Self {
+        v as f32
+    }
+    fn from_f32(v: f32) -> Self {
+        v
+    }
+}
+
+impl NpyElement for f64 {
+    fn from_f64(v: f64) -> Self {
+        v
+    }
+    fn from_f32(v: f32) -> Self {
+        v.into()
+    }
+}
+
+fn decode<T: NpyElement, R: Read>(npy: NpyFile<R>, path: &Path) -> Result<NpyArray<T>> {
+    if npy.order() != Order::C {
+        return Err(Error::npy(
+            path,
+            "Fortran-order arrays are not supported; save with C order",
+        ));
+    }
+    let shape: Vec<usize> = npy.shape().iter().map(|&d| d as usize).collect();
+    let size = match npy.dtype() {
+        DType::Plain(ts) if ts.type_char() == TypeChar::Float => ts.size_field(),
+        other => {
+            return Err(Error::npy(
+                path,
+                format!(
+                    "unsupported dtype {}; expected float32 or float64",
+                    other.descr()
+                ),
+            ));
+        }
+    };
+    let io_err = |e: std::io::Error| Error::npy(path, format!("corrupt or truncated data: {e}"));
+    let data: Vec<T> = match size {
+        4 => npy
+            .into_vec::<f32>()
+            .map_err(io_err)?
+            .into_iter()
+            .map(T::from_f32)
+            .collect(),
+        8 => npy
+            .into_vec::<f64>()
+            .map_err(io_err)?
+            .into_iter()
+            .map(T::from_f64)
+            .collect(),
+        other => {
+            return Err(Error::npy(
+                path,
+                format!("unsupported float width {other} bytes"),
+            ));
+        }
+    };
+    NpyArray::new(shape, data).map_err(|_| Error::npy(path, "data length does not match shape"))
+}
+
+fn open_npy<R: Read>(reader: R, path: &Path) -> Result<NpyFile<R>> {
+    NpyFile::new(reader).map_err(|e| Error::npy(path, format!("not a valid .npy header: {e}")))
+}
+
+/// Reads a float `.npy` file (f32 or f64 on disk) as `T`.
+///
+/// # Errors
+/// [`Error::Io`] if the file cannot be opened; [`Error::Npy`] if it is not a C-order float
+/// array or is truncated.
+///
+/// # Example
+/// ```
+/// use flowhoi_hoi_repr::npy::{NpyArray, read_npy, write_npy};
+/// let dir = tempfile::tempdir()?;
+/// let path = dir.path().join("a.npy");
+/// write_npy(&path, &NpyArray::new(vec![3], vec![1.0f64, 2.0, 3.0])?)?;
+/// let back: NpyArray<f32> = read_npy(&path)?;
+/// assert_eq!(back.data(), &[1.0, 2.0, 3.0]);
+/// # Ok::<(), Box<dyn std::error::Error>>(())
+/// ```
+pub fn read_npy<T: NpyElement>(path: impl AsRef<Path>) -> Result<NpyArray<T>> {
+    let path = path.as_ref();
+    let file = File::open(path).map_err(|e| Error::io(path, e))?;
+    decode(open_npy(BufReader::new(file), path)?, path)
+}
+
+/// Writes a `.npy` file atomically (temporary file, then rename).
+///
+/// # Errors
+/// [`Error::Io`] if the directory is not writable.
+pub fn write_npy<T: NpyElement>(path: impl AsRef<Path>, array: &NpyArray<T>) -> Result<()> {
+    let path = path.as_ref();
+    atomic_write(path, |file| {
+        let shape: Vec<u64> = array.shape.iter().map(|&d| d as u64).collect();
+        let mut w = BufWriter::new(file);
+        let mut npy = npyz::WriteOptions::new()
+            .default_dtype()
+            .shape(&shape)
+            .writer(&mut w)
+            .begin_nd()?;
+        npy.extend(array.data.iter().copied())?;
+        npy.finish()?;
+        w.flush()
+    })
+}
+
+/// Reads every float array of an `.npz` archive, sorted by name.
+///
+/// # Errors
+/// [`Error::Io`] / [`Error::Npy`] as [`read_npy`], naming the archive and the entry.
+///
+/// # Example
+/// ```
+/// use flowhoi_hoi_repr::npy::{NpyArray, read_npz, write_npz};
+/// let dir = tempfile::tempdir()?;
+/// let path = dir.path().join("a.npz");
+/// let a = NpyArray::new(vec![2], vec![1.0f32, 2.0])?;
+/// write_npz(&path, &[("mean", &a)])?;
+/// let back = read_npz::<f32>(&path)?;
+/// assert_eq!(back[0].0, "mean");
+/// assert_eq!(back[0].1, a);
+/// # Ok::<(), Box<dyn std::error::Error>>(())
+/// ```
+pub fn read_npz<T: NpyElement>(path: impl AsRef<Path>) -> Result<Vec<(String, NpyArray<T>)>> {
+    let path = path.as_ref();
+    let mut archive = open_npz(path)?;
+    names_sorted(&archive)
+        .into_iter()
+        .map(|name| {
+            let array = read_npz_entry(&mut archive, path, &name)?;
+            Ok((name, array))
+        })
+        .collect()
+}
+
+/// Reads one named float array of an `.npz` archive.
+///
+/// # Errors
+/// [`Error::MissingArray`] (listing what the archive has) if there is no such array, otherwise
+/// as [`read_npz`].
+pub fn read_npz_array<T: NpyElement>(path: impl AsRef<Path>, name: &str) -> Result<NpyArray<T>> {
+    let path = path.as_ref();
+    let mut archive = open_npz(path)?;
+    read_npz_entry(&mut archive, path, name)
+}
+
+type Archive = npyz::npz::NpzArchive<BufReader<File>>;
+
+fn names_sorted(archive: &Archive) -> Vec<String> {
+    let mut names: Vec<String> = archive.array_names().map(str::to_string).collect();
+    names.sort();
+    names
+}
+
+fn open_npz(path: &Path) -> Result<Archive> {
+    let file = File::open(path).map_err(|e| Error::io(path, e))?;
+    npyz::npz::NpzArchive::new(BufReader::new(file))
+        .map_err(|e| Error::npy(path, format!("not a valid .npz (zip) archive: {e}")))
+}
+
+fn read_npz_entry<T: NpyElement>(
+    archive: &mut Archive,
+    path: &Path,
+    name: &str,
+) -> Result<NpyArray<T>> {
+    let available = names_sorted(archive).join(", ");
+    let entry_path = path.join(name);
+    let npy = archive
+        .by_name(name)
+        .map_err(|e| Error::npy(&entry_path, format!("cannot read entry: {e}")))?
+        .ok_or_else(|| Error::MissingArray {
+            path: path.to_path_buf(),
+            name: name.to_string(),
+            available,
+        })?;
+    decode(npy, &entry_path)
+}
+
+/// Writes named arrays to an `.npz` archive that `numpy.load` reads, atomically.
+///
+/// # Errors
+/// [`Error::Io`] if the directory is not writable.
+pub fn write_npz<T: NpyElement>(
+    path: impl AsRef<Path>,
+    arrays: &[(&str, &NpyArray<T>)],
+) -> Result<()> {
+    let path = path.as_ref();
+    atomic_write(path, |file| {
+        let mut npz = npyz::npz::NpzWriter::new(BufWriter::new(file));
+        for (name, array) in arrays {
+            let shape: Vec<u64> = array.shape.iter().map(|&d| d as u64).collect();
+            let mut w = npz
+                .array::<T>(name, Default::default())?
+                .default_dtype()
+                .shape(&shape)
+                .begin_nd()?;
+            w.extend(array.data.iter().copied())?;
+            w.finish()?;
+        }
+        let mut inner = npz.zip_writer().finish().map_err(std::io::Error::other)?;
+        inner.flush()
+    })
+}
+
+/// Runs `write` on a temporary file next to `path`, then renames it over `path`.
+pub(crate) fn atomic_write(
+    path: &Path,
+    write: impl FnOnce(&mut File) -> std::io::Result<()>,
+) -> Result<()> {
+    let dir = match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d,
+        _ => Path::new("."),
+    };
+    let mut tmp = tempfile::NamedTempFile::new_in(dir).map_err(|e| Error::io(path, e))?;
+    write(tmp.as_file_mut()).map_err(|e| Error::io(path, e))?;
+    tmp.as_file().sync_all().map_err(|e| Error::io(path, e))?;
+    tmp.persist(path).map_err(|e| Error::io(path, e.error))?;
+    Ok(())
+}
+
+impl HoiSequence {
+    /// Reads a `[T, F]` float `.npy` (the released motion files, spec §1.6) in `layout`.
+    ///
+    /// # Errors
+    /// [`Error::Npy`] for a bad file, [`Error::ShapeMismatch`] if it is not `[T, layout.dim()]`
+    /// (the message names the file), [`Error::NonFinite`] for NaN or infinite values.
+    ///
+    /// # Example
+    /// ```
+    /// use flowhoi_hoi_repr::{HoiSequence, layout::FrameLayout};
+    /// let dir = tempfile::tempdir()?;
+    /// let path = dir.path().join("seq.npy");
+    /// let seq = HoiSequence::zeros(&FrameLayout::GRAB_117, 3);
+    /// seq.write_npy(&path)?;
+    /// assert_eq!(HoiSequence::read_npy(&path, &FrameLayout::GRAB_117)?, seq);
+    /// assert!(HoiSequence::read_npy(&path, &FrameLayout::GRASP_108).is_err());
+    /// # Ok::<(), Box<dyn std::error::Error>>(())
+    /// ```
+    pub fn read_npy(path: impl AsRef<Path>, layout: &'static FrameLayout) -> Result<HoiSequence> {
+        let path = path.as_ref();
+        let array: NpyArray<Real> = read_npy(path)?;
+        match array.shape() {
+            [_, f] if *f == layout.dim() => {}
+            other => {
+                return Err(Error::shape(
+                    path.display().to_string(),
+                    format!("[T, {}] for layout {}", layout.dim(), layout.name()),
+                    format!("{other:?}"),
+                ));
+            }
+        }
+        HoiSequence::new(layout, array.into_data()).map_err(|e| match e {
+            Error::NonFinite { index, value, .. } => Error::NonFinite {
+                what: path.display().to_string(),
+                index,
+                value,
+            },
+            other => other,
+        })
+    }
+
+    /// Writes the sequence as a `[T, F]` float32 `.npy`, atomically.
+    ///
+    /// # Errors
+    /// [`Error::Io`] if the directory is not writable.
+    pub fn write_npy(&self, path: impl AsRef<Path>) -> Result<()> {
+        let array = NpyArray {
+            shape: vec![self.frames(), self.dim()],
+            data: self.as_slice().to_vec(),
+        };
+        write_npy(path, &array)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn truncated_and_garbage_files_are_typed_errors() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("x.npy");
+        write_npy(&path, &NpyArray::new(vec![4, 5], vec![1.5f32; 20]).unwrap()).unwrap();
+        let bytes = std::fs::read(&path).unwrap();
+        std::fs::write(&path, &bytes[..bytes.len() - 7]).unwrap();
+        let e = read_npy::<f32>(&path).unwrap_err();
+        assert!(matches!(e, Error::Npy { .. }), "{e}");
+        assert!(e.to_string().contains("x.npy"), "{e}");
+        std::fs::write(&path, b"definitely not numpy").unwrap();
+        assert!(matches!(read_npy::<f32>(&path), Err(Error::Npy { .. })));
+        assert!(matches!(
+            read_npy::<f32>(dir.path().join("missing.npy")),
+            Err(Error::Io { .. })
+        ));
+    }
+
+    #[test]
+    fn non_float_dtype_is_rejected() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("i.npy");
+        npyz::to_file_1d(&path, vec![1i32, 2, 3]).unwrap();
+        let e = read_npy::<f64>(&path).unwrap_err().to_string();
+        assert!(e.contains("unsupported dtype"), "{e}");
+    }
+
+    #[test]
+    fn npz_missing_array_lists_available() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("a.npz");
+        let a = NpyArray::new(vec![1], vec![1.0f64]).unwrap();
+        write_npz(&path, &[("mean", &a), ("std", &a)]).unwrap();
+        let e = read_npz_array::<f64>(&path, "var").unwrap_err().to_string();
+        assert!(e.contains("var") && e.contains("mean, std"), "{e}");
+        assert_eq!(read_npz_array::<f64>(&path, "std").unwrap(), a);
+    }
+
+    #[test]
+    fn sequence_with_nan_names_the_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("nan.npy");
+        let mut data = vec![0.0f32; 2 * 117];
+        data[130] = f32::NAN;
+        write_npy(&path, &NpyArray::new(vec![2, 117], data).unwrap()).unwrap();
+        match HoiSequence::read_npy(&path, &FrameLayout::GRAB_117) {
+            Err(Error::NonFinite {
+                what, index: 130, ..
+            }) => assert!(what.contains("nan.npy")),
+            other => panic!("{other:?}"),
+        }
+    }
+
+    #[test]
+    fn failed_write_leaves_no_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("out.npy");
+        let r = atomic_write(&path, |_| Err(std::io::Error::other("boom")));
+        assert!(r.is_err());
+        assert!(!path.exists());
+        assert_eq!(
+            std::fs::read_dir(dir.path()).unwrap().count(),
+            0,
+            "temp file cleaned up"
+        );
+    }
+}

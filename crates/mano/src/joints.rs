@@ -1,0 +1,60 @@
+//! Fixed MANO index tables (manopth / smplx conventions, spec §8).
+
+use flowhoi_hoi_repr::Hand;
+
+/// Skeleton joints of MANO (wrist plus 15 finger joints).
+pub const SKELETON_JOINTS: usize = 16;
+/// Joints with the five fingertips appended.
+pub const JOINTS_WITH_TIPS: usize = 21;
+
+/// Fingertip vertices (thumb, index, middle, ring, pinky) of the right hand.
+pub const RIGHT_TIP_VERTICES: [usize; 5] = [745, 317, 444, 556, 673];
+/// Fingertip vertices of the left hand: the middle tip is vertex 445.
+pub const LEFT_TIP_VERTICES: [usize; 5] = [745, 317, 445, 556, 673];
+
+/// The fingertip vertices of `hand`.
+pub fn tip_vertices(hand: Hand) -> [usize; 5] {
+    match hand {
+        Hand::Left => LEFT_TIP_VERTICES,
+        Hand::Right => RIGHT_TIP_VERTICES,
+    }
+}
+
+/// `openpose[i] = mano_with_tips[OPENPOSE_FROM_MANO[i]]`: reorders the 16 MANO joints plus the 5
+/// tips (indices 16..21) into the OpenPose / manopth order (wrist, then each finger from root to
+/// tip: thumb, index, middle, ring, pinky).
+pub const OPENPOSE_FROM_MANO: [usize; JOINTS_WITH_TIPS] = [
+    0, 13, 14, 15, 16, 1, 2, 3, 17, 4, 5, 6, 18, 10, 11, 12, 19, 7, 8, 9, 20,
+];
+
+/// The 16 boundary vertices of MANO's wrist opening, in ring order. A barycentre vertex over
+/// them plus 16 triangles closes the mesh (for volume-based metrics).
+pub const WRIST_RING: [usize; 16] = [
+    78, 121, 214, 215, 279, 239, 234, 92, 38, 122, 118, 117, 119, 120, 108, 79,
+];
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn openpose_order_is_a_permutation_ending_fingers_at_tips() {
+        let mut seen = [false; JOINTS_WITH_TIPS];
+        for &j in &OPENPOSE_FROM_MANO {
+            assert!(!seen[j]);
+            seen[j] = true;
+        }
+        // Each finger's fourth entry (OpenPose 4, 8, 12, 16, 20) is a tip (MANO index ≥ 16).
+        for finger in 0..5 {
+            assert_eq!(OPENPOSE_FROM_MANO[4 * finger + 4], 16 + finger);
+        }
+    }
+
+    #[test]
+    fn wrist_ring_has_distinct_vertices() {
+        let mut v = WRIST_RING.to_vec();
+        v.sort_unstable();
+        v.dedup();
+        assert_eq!(v.len(), 16);
+    }
+}
