@@ -35,7 +35,7 @@ fn main() -> anyhow::Result<()> {
 
     let (v, f) = unit_cube();
     let cube = ObjectMesh::new(v.iter().map(|p| p * CUBE_SIDE).collect(), f)?;
-    let mut seq = HoiSequence::zeros(&FrameLayout::GRAB_117, FRAMES);
+    let mut seq = HoiSequence::zeros(&FrameLayout::GRAB_117, FRAMES)?;
     for t in 0..FRAMES {
         let s = t as f32 / (FRAMES - 1) as f32;
         // The object rests until the transition frame, then lifts and turns.

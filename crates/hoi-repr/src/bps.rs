@@ -41,6 +41,17 @@ pub struct BpsBasis {
 }
 
 /// BPS features of one object.
+///
+/// # Example
+/// ```
+/// use flowhoi_hoi_repr::bps::BpsBasis;
+/// use nalgebra::Point3;
+/// let basis = BpsBasis::from_points(vec![Point3::origin(), Point3::new(1.0, 0.0, 0.0)])?;
+/// let f = basis.encode_points(&[Point3::new(0.0, 0.5, 0.0)])?;
+/// assert_eq!(f.distances, vec![0.5, 1.25f32.sqrt()]);
+/// assert_eq!(f.deltas_flat(), vec![0.0, 0.5, 0.0, -1.0, 0.5, 0.0]);
+/// # Ok::<(), flowhoi_hoi_repr::Error>(())
+/// ```
 #[derive(Debug, Clone, PartialEq)]
 pub struct BpsFeatures {
     /// Nearest object point minus basis point, one per basis point.
@@ -66,6 +77,15 @@ impl BpsBasis {
     /// `bps.generate_random_basis(n_points, n_dims=3, radius, random_seed)`, bit-exact in f64
     /// before the final cast: Gaussian directions, normalised, times `radius · u^(1/3)` with
     /// `u` uniform.
+    ///
+    /// # Example
+    /// ```
+    /// use flowhoi_hoi_repr::bps::BpsBasis;
+    /// let b = BpsBasis::random_ball(16, 1.0, 7);
+    /// assert_eq!(b.len(), 16);
+    /// assert_eq!(b, BpsBasis::random_ball(16, 1.0, 7));
+    /// assert_ne!(b, BpsBasis::random_ball(16, 1.0, 8));
+    /// ```
     pub fn random_ball(n_points: usize, radius: f64, seed: u32) -> Self {
         let mut rng = LegacyRandomState::new(seed);
         let dirs: Vec<[f64; 3]> = (0..n_points)
@@ -93,6 +113,13 @@ impl BpsBasis {
     ///
     /// # Errors
     /// [`Error::ShapeMismatch`] if empty; [`Error::NonFinite`] for NaN or infinite points.
+    ///
+    /// # Example
+    /// ```
+    /// use flowhoi_hoi_repr::bps::BpsBasis;
+    /// assert!(BpsBasis::from_points(vec![nalgebra::Point3::origin()]).is_ok());
+    /// assert!(BpsBasis::from_points(vec![]).is_err());
+    /// ```
     pub fn from_points(points: Vec<Point3<Real>>) -> Result<Self> {
         if points.is_empty() {
             return Err(Error::shape("BPS basis", "at least one point", 0));
@@ -106,6 +133,16 @@ impl BpsBasis {
     ///
     /// # Errors
     /// [`Error::Npy`] / [`Error::Io`] for a bad file, [`Error::ShapeMismatch`] for another shape.
+    ///
+    /// # Example
+    /// ```
+    /// use flowhoi_hoi_repr::{bps::BpsBasis, npy::{NpyArray, write_npy}};
+    /// let dir = tempfile::tempdir()?;
+    /// let path = dir.path().join("basis.npy");
+    /// write_npy(&path, &NpyArray::new(vec![2, 3], vec![0.0f32, 0.0, 0.0, 0.1, 0.0, 0.0])?)?;
+    /// assert_eq!(BpsBasis::from_npy(&path)?.len(), 2);
+    /// # Ok::<(), Box<dyn std::error::Error>>(())
+    /// ```
     pub fn from_npy(path: impl AsRef<Path>) -> Result<Self> {
         let path = path.as_ref();
         let a: NpyArray<Real> = read_npy(path)?;

@@ -15,6 +15,11 @@ use crate::sequence::HoiSequence;
 /// Frames in the grasp stage, `N_g` (paper Sec. V-B).
 pub const GRASP_FRAMES: usize = 50;
 /// The transition frame `t_g = N_g − 1`.
+///
+/// # Example
+/// ```
+/// assert_eq!(flowhoi_hoi_repr::canonical::TRANSITION_FRAME, 49);
+/// ```
 pub const TRANSITION_FRAME: usize = GRASP_FRAMES - 1;
 
 /// A canonicalised sequence and the anchor that undoes it.
@@ -37,7 +42,7 @@ pub struct Canonicalized {
 /// ```
 /// use flowhoi_hoi_repr::{HoiSequence, canonical::{canonicalize, uncanonicalize}};
 /// use flowhoi_hoi_repr::{layout::{FrameLayout, Hand}, object_pose::ObjectPose};
-/// let mut seq = HoiSequence::zeros(&FrameLayout::GRAB_117, 3);
+/// let mut seq = HoiSequence::zeros(&FrameLayout::GRAB_117, 3)?;
 /// let pose = ObjectPose::from_column_rotation(&nalgebra::Matrix3::identity(), [1.0, 2.0, 3.0].into());
 /// seq.frame_mut(1)?.set_object_pose(&pose)?;
 /// let c = canonicalize(&seq, 1)?;
@@ -62,7 +67,7 @@ pub fn canonicalize(seq: &HoiSequence, transition_frame: usize) -> Result<Canoni
 /// # Example
 /// ```
 /// use flowhoi_hoi_repr::{HoiSequence, canonical::canonicalize_with_anchor, layout::{FrameLayout, Hand}};
-/// let seq = HoiSequence::zeros(&FrameLayout::GRASP_108, 2);
+/// let seq = HoiSequence::zeros(&FrameLayout::GRASP_108, 2)?;
 /// let c = canonicalize_with_anchor(&seq, nalgebra::Vector3::new(0.0, 0.0, 1.0))?;
 /// assert_eq!(c.sequence.frame(1)?.wrist_position(Hand::Right).z, -1.0);
 /// # Ok::<(), flowhoi_hoi_repr::Error>(())
@@ -86,7 +91,7 @@ pub fn canonicalize_with_anchor(seq: &HoiSequence, anchor: Vector3<Real>) -> Res
 /// # Example
 /// ```
 /// use flowhoi_hoi_repr::{HoiSequence, canonical::uncanonicalize, layout::{FrameLayout, Hand}};
-/// let seq = HoiSequence::zeros(&FrameLayout::GRAB_117, 1);
+/// let seq = HoiSequence::zeros(&FrameLayout::GRAB_117, 1)?;
 /// let w = uncanonicalize(&seq, &nalgebra::Vector3::new(1.0, 0.0, 0.0));
 /// assert_eq!(w.frame(0)?.wrist_position(Hand::Left).x, 1.0);
 /// # Ok::<(), flowhoi_hoi_repr::Error>(())

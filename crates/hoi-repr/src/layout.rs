@@ -23,6 +23,12 @@ pub const INTERACTION_DIM: usize = 117;
 pub const GRASP_DIM: usize = 108;
 
 /// Which hand.
+///
+/// # Example
+/// ```
+/// use flowhoi_hoi_repr::Hand;
+/// assert_eq!(Hand::BOTH.map(Hand::name), ["left", "right"]);
+/// ```
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum Hand {
     /// The left hand.
@@ -45,6 +51,14 @@ impl Hand {
 }
 
 /// A named group of slots in a frame.
+///
+/// # Example
+/// ```
+/// use flowhoi_hoi_repr::{Field, FrameLayout, Hand};
+/// let f = Field::Orientation(Hand::Left);
+/// assert_eq!(f.name(), "global_orient_l");
+/// assert_eq!(FrameLayout::GRAB_117.range(f), Some(30..36));
+/// ```
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum Field {
     /// Wrist (MANO root joint) position in metres, 3 floats. The paper's `p̃ʰ`.
@@ -80,6 +94,13 @@ impl Field {
 }
 
 /// Where a field lives in a frame: `start..start + len`.
+///
+/// # Example
+/// ```
+/// use flowhoi_hoi_repr::{Field, FrameLayout};
+/// let s = FrameLayout::GRAB_117.span(Field::ObjectRotation).unwrap();
+/// assert_eq!(s.range(), 111..117);
+/// ```
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct FieldSpan {
     /// The field.
@@ -128,6 +149,12 @@ const HOT3D_SPANS: [FieldSpan; 10] = [
 ];
 
 /// How MANO interprets the PCA coefficients of a layout (spec §8).
+///
+/// # Example
+/// ```
+/// use flowhoi_hoi_repr::{FrameLayout, layout::ManoConvention};
+/// assert_eq!(FrameLayout::HOT3D_117.mano_convention(), ManoConvention::Hot3d);
+/// ```
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum ManoConvention {
     /// GRAB: `flat_hand_mean = true`, 24 PCA components.
@@ -245,6 +272,13 @@ impl FrameLayout {
     }
 
     /// All field spans, in slot order.
+    ///
+    /// # Example
+    /// ```
+    /// use flowhoi_hoi_repr::FrameLayout;
+    /// let total: usize = FrameLayout::GRAB_117.spans().iter().map(|s| s.len).sum();
+    /// assert_eq!(total, 117);
+    /// ```
     pub fn spans(&self) -> &'static [FieldSpan] {
         self.spans
     }
@@ -274,6 +308,13 @@ impl FrameLayout {
     }
 
     /// The grasp layout that is this layout's hand part (`0..108`), or `self` if it has no object.
+    ///
+    /// # Example
+    /// ```
+    /// use flowhoi_hoi_repr::FrameLayout;
+    /// assert_eq!(FrameLayout::GRAB_117.grasp_part(), &FrameLayout::GRASP_108);
+    /// assert_eq!(FrameLayout::GRAB_117.grasp_part().dim(), 108);
+    /// ```
     pub fn grasp_part(&self) -> &'static FrameLayout {
         match self.mano {
             ManoConvention::Grab => &FrameLayout::GRASP_108,

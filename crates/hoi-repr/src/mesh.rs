@@ -11,6 +11,16 @@ use crate::error::{Error, Result};
 use crate::math::Real;
 
 /// The closest surface point to a query point, in the mesh's local frame.
+///
+/// # Example
+/// ```
+/// use flowhoi_hoi_repr::mesh::{ObjectMesh, unit_cube};
+/// let (v, f) = unit_cube();
+/// let q = ObjectMesh::new(v, f)?.closest_point(&nalgebra::Point3::new(0.1, 0.0, 0.0));
+/// assert!(q.inside);
+/// assert_eq!(q.point, nalgebra::Point3::new(0.5, 0.0, 0.0));
+/// # Ok::<(), flowhoi_hoi_repr::Error>(())
+/// ```
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SurfacePoint {
     /// The closest point on the surface.
@@ -55,6 +65,14 @@ impl std::fmt::Debug for ObjectMesh {
 }
 
 /// Counts of the edges that keep a mesh from being watertight.
+///
+/// # Example
+/// ```
+/// use flowhoi_hoi_repr::mesh::{edge_defects, unit_cube};
+/// let (_, f) = unit_cube();
+/// assert!(edge_defects(&f).is_empty());
+/// assert_eq!(edge_defects(&f[..11]).boundary, 3);
+/// ```
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct EdgeDefects {
     /// Edges used by exactly one triangle.
@@ -121,6 +139,18 @@ impl ObjectMesh {
     /// # Errors
     /// [`Error::InvalidMesh`] if there are no triangles, an index is out of range, or a vertex is
     /// not finite.
+    ///
+    /// # Example
+    /// ```
+    /// use flowhoi_hoi_repr::mesh::{ObjectMesh, unit_cube};
+    /// let (v, f) = unit_cube();
+    /// let m = ObjectMesh::new(v.clone(), f.clone())?;
+    /// assert_eq!((m.vertices().len(), m.faces().len()), (8, 12));
+    /// assert!(ObjectMesh::new(v, vec![[0, 1, 99]]).is_err());
+    /// let open = ObjectMesh::new(unit_cube().0, f[..10].to_vec())?;
+    /// assert!(!open.is_watertight());
+    /// # Ok::<(), flowhoi_hoi_repr::Error>(())
+    /// ```
     pub fn new(vertices: Vec<Point3<Real>>, mut faces: Vec<[u32; 3]>) -> Result<Self> {
         if faces.is_empty() {
             return Err(Error::InvalidMesh {
@@ -201,6 +231,12 @@ impl ObjectMesh {
 
 /// An axis-aligned cube of side 1 centred at the origin, 8 vertices and 12 outward triangles
 /// (for examples and tests).
+///
+/// # Example
+/// ```
+/// let (v, f) = flowhoi_hoi_repr::mesh::unit_cube();
+/// assert_eq!((v.len(), f.len()), (8, 12));
+/// ```
 pub fn unit_cube() -> (Vec<Point3<Real>>, Vec<[u32; 3]>) {
     let v = (0..8)
         .map(|i| {

@@ -23,6 +23,12 @@ use crate::sequence::HoiSequence;
 
 /// Whether a call applies the dataset's projection (spec §1.5 lists which released calls turn
 /// it off: every grasp-stage transform and the guidance gradients).
+///
+/// # Example
+/// ```
+/// use flowhoi_hoi_repr::normalize::ProjectionUse;
+/// assert_eq!(ProjectionUse::default(), ProjectionUse::Default);
+/// ```
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum ProjectionUse {
     /// Project if the normaliser has a projection.
@@ -87,6 +93,19 @@ impl Projection {
     /// # Errors
     /// [`Error::Io`] if either file is missing (a missing inverse is an error, never recomputed),
     /// [`Error::Npy`] for a bad file, [`Error::ShapeMismatch`] if not square or not the same size.
+    ///
+    /// # Example
+    /// ```
+    /// use flowhoi_hoi_repr::{normalize::Projection, npy::{NpyArray, write_npy}};
+    /// let dir = tempfile::tempdir()?;
+    /// let eye = NpyArray::new(vec![2, 2], vec![1.0f32, 0.0, 0.0, 1.0])?;
+    /// write_npy(dir.path().join("P.npy"), &eye)?;
+    /// write_npy(dir.path().join("inv_P.npy"), &eye)?;
+    /// let p = Projection::from_npy(dir.path().join("P.npy"), dir.path().join("inv_P.npy"))?;
+    /// assert_eq!(p.dim(), 2);
+    /// assert_eq!(Projection::from_dataset_dir(dir.path(), "P.npy")?, p);
+    /// # Ok::<(), Box<dyn std::error::Error>>(())
+    /// ```
     pub fn from_npy(p_path: impl AsRef<Path>, inv_path: impl AsRef<Path>) -> Result<Self> {
         let load = |path: &Path| -> Result<(usize, Vec<Real>)> {
             let a: NpyArray<Real> = read_npy(path)?;
@@ -129,6 +148,17 @@ impl Projection {
     ///
     /// # Errors
     /// [`Error::ShapeMismatch`] if the range runs past `dim`.
+    ///
+    /// # Example
+    /// ```
+    /// use flowhoi_hoi_repr::normalize::Projection;
+    /// let p = Projection::new(3, (0..9).map(|v| v as f32).collect(), vec![0.0; 9])?;
+    /// let sub = p.subset(1..3)?;
+    /// let mut row = [1.0, 0.0];
+    /// sub.project_rows(&mut row)?;
+    /// assert_eq!(row, [4.0, 5.0]); // row 1 of P, columns 1..3
+    /// # Ok::<(), flowhoi_hoi_repr::Error>(())
+    /// ```
     pub fn subset(&self, idx: Range<usize>) -> Result<Projection> {
         if idx.end > self.dim || idx.is_empty() {
             return Err(Error::shape(
@@ -181,6 +211,17 @@ impl Projection {
     ///
     /// # Errors
     /// [`Error::ShapeMismatch`] if `rows` is not a whole number of rows.
+    ///
+    /// # Example
+    /// ```
+    /// use flowhoi_hoi_repr::normalize::Projection;
+    /// let p = Projection::new(1, vec![2.0], vec![0.5])?;
+    /// let mut z = [3.0];
+    /// p.project_rows(&mut z)?;
+    /// p.unproject_rows(&mut z)?;
+    /// assert_eq!(z, [3.0]);
+    /// # Ok::<(), flowhoi_hoi_repr::Error>(())
+    /// ```
     pub fn unproject_rows(&self, rows: &mut [Real]) -> Result<()> {
         self.apply(&self.p_inv, rows)
     }
@@ -210,6 +251,16 @@ impl Normalizer {
     /// # Errors
     /// [`Error::ShapeMismatch`] if the lengths differ or are zero; [`Error::NonFinite`] for NaN;
     /// [`Error::InvalidStatistic`] if some `σ' ≤ 0`.
+    ///
+    /// # Example
+    /// ```
+    /// use flowhoi_hoi_repr::normalize::{Normalizer, ProjectionUse};
+    /// // std_scale_shift (2, 1): σ' = 2·σ + 1.
+    /// let n = Normalizer::new(&[0.0], &[1.0], (2.0, 1.0))?;
+    /// assert_eq!(n.transform(&[3.0], ProjectionUse::Off)?, vec![1.0]);
+    /// assert!(Normalizer::new(&[0.0], &[0.0], (1.0, 0.0)).is_err());
+    /// # Ok::<(), flowhoi_hoi_repr::Error>(())
+    /// ```
     pub fn new(mean: &[f64], std: &[f64], scale_shift: (f64, f64)) -> Result<Self> {
         if mean.is_empty() || mean.len() != std.len() {
             return Err(Error::shape("Std", mean.len(), std.len()));
@@ -244,6 +295,17 @@ impl Normalizer {
     /// # Errors
     /// [`Error::Io`] / [`Error::Npy`] for bad files, [`Error::ShapeMismatch`] if a file is not a
     /// vector (the message names it), and as [`Normalizer::new`].
+    ///
+    /// # Example
+    /// ```
+    /// use flowhoi_hoi_repr::{normalize::Normalizer, npy::{NpyArray, write_npy}};
+    /// let dir = tempfile::tempdir()?;
+    /// write_npy(dir.path().join("Mean.npy"), &NpyArray::new(vec![2], vec![0.0f64, 1.0])?)?;
+    /// write_npy(dir.path().join("Std.npy"), &NpyArray::new(vec![2], vec![1.0f64, 2.0])?)?;
+    /// let n = Normalizer::from_npy(dir.path().join("Mean.npy"), dir.path().join("Std.npy"), (1.0, 0.0))?;
+    /// assert_eq!(n.dim(), 2);
+    /// # Ok::<(), Box<dyn std::error::Error>>(())
+    /// ```
     pub fn from_npy(
         mean_path: impl AsRef<Path>,
         std_path: impl AsRef<Path>,
@@ -272,6 +334,16 @@ impl Normalizer {
     ///
     /// # Errors
     /// [`Error::ShapeMismatch`] if its width differs from the statistics'.
+    ///
+    /// # Example
+    /// ```
+    /// use flowhoi_hoi_repr::normalize::{Normalizer, Projection, ProjectionUse};
+    /// let swap = Projection::new(2, vec![0.0, 1.0, 1.0, 0.0], vec![0.0, 1.0, 1.0, 0.0])?;
+    /// let n = Normalizer::new(&[0.0, 0.0], &[1.0, 1.0], (1.0, 0.0))?.with_projection(swap)?;
+    /// assert_eq!(n.transform(&[1.0, 2.0], ProjectionUse::Default)?, vec![2.0, 1.0]);
+    /// assert_eq!(n.transform(&[1.0, 2.0], ProjectionUse::Off)?, vec![1.0, 2.0]);
+    /// # Ok::<(), flowhoi_hoi_repr::Error>(())
+    /// ```
     pub fn with_projection(mut self, projection: Projection) -> Result<Self> {
         if projection.dim() != self.dim() {
             return Err(Error::shape("projection", self.dim(), projection.dim()));
@@ -285,6 +357,15 @@ impl Normalizer {
     ///
     /// # Errors
     /// [`Error::ShapeMismatch`] if the range runs past the width.
+    ///
+    /// # Example
+    /// ```
+    /// use flowhoi_hoi_repr::normalize::Normalizer;
+    /// let n = Normalizer::new(&[0.0; 117], &[1.0; 117], (1.0, 0.0))?;
+    /// assert_eq!(n.subset(0..108)?.dim(), 108); // the grasp model's features
+    /// assert!(n.subset(0..118).is_err());
+    /// # Ok::<(), flowhoi_hoi_repr::Error>(())
+    /// ```
     pub fn subset(&self, idx: Range<usize>) -> Result<Self> {
         if idx.end > self.dim() || idx.is_empty() {
             return Err(Error::shape(
@@ -329,6 +410,16 @@ impl Normalizer {
     ///
     /// # Errors
     /// [`Error::ShapeMismatch`] if `rows` is not a whole number of rows.
+    ///
+    /// # Example
+    /// ```
+    /// use flowhoi_hoi_repr::normalize::{Normalizer, ProjectionUse};
+    /// let n = Normalizer::new(&[1.0, 1.0], &[0.5, 2.0], (1.0, 0.0))?;
+    /// // Two rows of two features.
+    /// assert_eq!(n.transform(&[2.0, 3.0, 1.0, 1.0], ProjectionUse::Default)?, vec![2.0, 1.0, 0.0, 0.0]);
+    /// assert!(n.transform(&[1.0; 3], ProjectionUse::Default).is_err());
+    /// # Ok::<(), flowhoi_hoi_repr::Error>(())
+    /// ```
     pub fn transform(&self, rows: &[Real], projection: ProjectionUse) -> Result<Vec<Real>> {
         self.check_rows(rows)?;
         let mut out: Vec<Real> = rows
@@ -350,6 +441,14 @@ impl Normalizer {
     ///
     /// # Errors
     /// [`Error::ShapeMismatch`] if `rows` is not a whole number of rows.
+    ///
+    /// # Example
+    /// ```
+    /// use flowhoi_hoi_repr::normalize::{Normalizer, ProjectionUse};
+    /// let n = Normalizer::new(&[1.0], &[0.5], (1.0, 0.0))?;
+    /// assert_eq!(n.inverse(&[2.0, -2.0], ProjectionUse::Default)?, vec![2.0, 0.0]);
+    /// # Ok::<(), flowhoi_hoi_repr::Error>(())
+    /// ```
     pub fn inverse(&self, rows: &[Real], projection: ProjectionUse) -> Result<Vec<Real>> {
         self.check_rows(rows)?;
         let mut z = rows.to_vec();
@@ -368,6 +467,19 @@ impl Normalizer {
     ///
     /// # Errors
     /// [`Error::ShapeMismatch`] if the sequence's width is not the normaliser's.
+    ///
+    /// # Example
+    /// ```
+    /// use flowhoi_hoi_repr::normalize::{Normalizer, ProjectionUse};
+    /// use flowhoi_hoi_repr::{FrameLayout, HoiSequence};
+    /// let seq = HoiSequence::zeros(&FrameLayout::GRAB_117, 4)?;
+    /// let n = Normalizer::new(&[0.0; 117], &[1.0; 117], (1.0, 0.0))?;
+    /// let z = n.transform_sequence(&seq, ProjectionUse::Default)?;
+    /// let back = n.inverse_to_sequence(&z, &FrameLayout::GRAB_117, ProjectionUse::Default)?;
+    /// assert_eq!(back, seq);
+    /// assert!(n.transform_sequence(&seq.to_grasp(), ProjectionUse::Default).is_err());
+    /// # Ok::<(), flowhoi_hoi_repr::Error>(())
+    /// ```
     pub fn transform_sequence(
         &self,
         seq: &HoiSequence,
@@ -388,6 +500,17 @@ impl Normalizer {
     /// # Errors
     /// [`Error::ShapeMismatch`] if `layout` is not the normaliser's width;
     /// [`Error::NonFinite`] if the model produced NaN.
+    ///
+    /// # Example
+    /// ```
+    /// use flowhoi_hoi_repr::normalize::{Normalizer, ProjectionUse};
+    /// use flowhoi_hoi_repr::FrameLayout;
+    /// let n = Normalizer::new(&[0.0; 108], &[1.0; 108], (1.0, 0.0))?;
+    /// let seq = n.inverse_to_sequence(&[0.5; 216], &FrameLayout::GRASP_108, ProjectionUse::Off)?;
+    /// assert_eq!(seq.frames(), 2);
+    /// assert!(n.inverse_to_sequence(&[f32::NAN; 108], &FrameLayout::GRASP_108, ProjectionUse::Off).is_err());
+    /// # Ok::<(), flowhoi_hoi_repr::Error>(())
+    /// ```
     pub fn inverse_to_sequence(
         &self,
         rows: &[Real],

@@ -65,6 +65,12 @@ impl<T> NpyArray<T> {
 }
 
 /// Element types this module reads and writes.
+///
+/// # Example
+/// ```
+/// use flowhoi_hoi_repr::npy::NpyElement;
+/// assert_eq!(<f32 as NpyElement>::from_f64(0.5), 0.5f32);
+/// ```
 pub trait NpyElement: Copy + npyz::Deserialize + npyz::AutoSerialize + private::Sealed {
     /// Converts from `f64` (for reading f8 files as f32, and the reverse).
     fn from_f64(v: f64) -> Self;
@@ -170,6 +176,16 @@ pub fn read_npy<T: NpyElement>(path: impl AsRef<Path>) -> Result<NpyArray<T>> {
 ///
 /// # Errors
 /// [`Error::Io`] if the directory is not writable.
+///
+/// # Example
+/// ```
+/// use flowhoi_hoi_repr::npy::{NpyArray, read_npy, write_npy};
+/// let dir = tempfile::tempdir()?;
+/// let path = dir.path().join("x.npy");
+/// write_npy(&path, &NpyArray::new(vec![2, 2], vec![1.0f32, 2.0, 3.0, 4.0])?)?;
+/// assert_eq!(read_npy::<f32>(&path)?.shape(), &[2, 2]);
+/// # Ok::<(), Box<dyn std::error::Error>>(())
+/// ```
 pub fn write_npy<T: NpyElement>(path: impl AsRef<Path>, array: &NpyArray<T>) -> Result<()> {
     let path = path.as_ref();
     atomic_write(path, |file| {
@@ -220,6 +236,18 @@ pub fn read_npz<T: NpyElement>(path: impl AsRef<Path>) -> Result<Vec<(String, Np
 /// # Errors
 /// [`Error::MissingArray`] (listing what the archive has) if there is no such array, otherwise
 /// as [`read_npz`].
+///
+/// # Example
+/// ```
+/// use flowhoi_hoi_repr::npy::{NpyArray, read_npz_array, write_npz};
+/// let dir = tempfile::tempdir()?;
+/// let path = dir.path().join("stats.npz");
+/// let mean = NpyArray::new(vec![3], vec![0.0f64, 1.0, 2.0])?;
+/// write_npz(&path, &[("mean", &mean)])?;
+/// assert_eq!(read_npz_array::<f64>(&path, "mean")?, mean);
+/// assert!(read_npz_array::<f64>(&path, "std").is_err());
+/// # Ok::<(), Box<dyn std::error::Error>>(())
+/// ```
 pub fn read_npz_array<T: NpyElement>(path: impl AsRef<Path>, name: &str) -> Result<NpyArray<T>> {
     let path = path.as_ref();
     let mut archive = open_npz(path)?;
@@ -262,6 +290,19 @@ fn read_npz_entry<T: NpyElement>(
 ///
 /// # Errors
 /// [`Error::Io`] if the directory is not writable.
+///
+/// # Example
+/// ```
+/// use flowhoi_hoi_repr::npy::{NpyArray, read_npz, write_npz};
+/// let dir = tempfile::tempdir()?;
+/// let path = dir.path().join("two.npz");
+/// let a = NpyArray::new(vec![1], vec![1.0f32])?;
+/// let b = NpyArray::new(vec![2], vec![2.0f32, 3.0])?;
+/// write_npz(&path, &[("b", &b), ("a", &a)])?;
+/// let names: Vec<String> = read_npz::<f32>(&path)?.into_iter().map(|(n, _)| n).collect();
+/// assert_eq!(names, ["a", "b"]);
+/// # Ok::<(), Box<dyn std::error::Error>>(())
+/// ```
 pub fn write_npz<T: NpyElement>(
     path: impl AsRef<Path>,
     arrays: &[(&str, &NpyArray<T>)],
@@ -312,7 +353,7 @@ impl HoiSequence {
     /// use flowhoi_hoi_repr::{HoiSequence, layout::FrameLayout};
     /// let dir = tempfile::tempdir()?;
     /// let path = dir.path().join("seq.npy");
-    /// let seq = HoiSequence::zeros(&FrameLayout::GRAB_117, 3);
+    /// let seq = HoiSequence::zeros(&FrameLayout::GRAB_117, 3)?;
     /// seq.write_npy(&path)?;
     /// assert_eq!(HoiSequence::read_npy(&path, &FrameLayout::GRAB_117)?, seq);
     /// assert!(HoiSequence::read_npy(&path, &FrameLayout::GRASP_108).is_err());
@@ -345,6 +386,14 @@ impl HoiSequence {
     ///
     /// # Errors
     /// [`Error::Io`] if the directory is not writable.
+    ///
+    /// # Example
+    /// ```
+    /// use flowhoi_hoi_repr::{FrameLayout, HoiSequence};
+    /// let dir = tempfile::tempdir()?;
+    /// HoiSequence::zeros(&FrameLayout::GRASP_108, 50)?.write_npy(dir.path().join("grasp.npy"))?;
+    /// # Ok::<(), Box<dyn std::error::Error>>(())
+    /// ```
     pub fn write_npy(&self, path: impl AsRef<Path>) -> Result<()> {
         let array = NpyArray {
             shape: vec![self.frames(), self.dim()],

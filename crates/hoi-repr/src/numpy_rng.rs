@@ -59,6 +59,13 @@ impl LegacyRandomState {
     }
 
     /// The next raw 32-bit output.
+    ///
+    /// # Example
+    /// ```
+    /// use flowhoi_hoi_repr::numpy_rng::LegacyRandomState;
+    /// // MT19937's first output for the reference seed 5489.
+    /// assert_eq!(LegacyRandomState::new(5489).next_u32(), 3_499_211_612);
+    /// ```
     pub fn next_u32(&mut self) -> u32 {
         if self.index >= N {
             self.twist();
@@ -72,6 +79,13 @@ impl LegacyRandomState {
     }
 
     /// A double in `[0, 1)` with 53 random bits (`random_sample()`).
+    ///
+    /// # Example
+    /// ```
+    /// use flowhoi_hoi_repr::numpy_rng::LegacyRandomState;
+    /// let u = LegacyRandomState::new(0).next_double();
+    /// assert!((0.0..1.0).contains(&u));
+    /// ```
     pub fn next_double(&mut self) -> f64 {
         let a = f64::from(self.next_u32() >> 5);
         let b = f64::from(self.next_u32() >> 6);
@@ -96,6 +110,13 @@ impl LegacyRandomState {
     }
 
     /// One draw of `uniform(low, high)`.
+    ///
+    /// # Example
+    /// ```
+    /// use flowhoi_hoi_repr::numpy_rng::LegacyRandomState;
+    /// let x = LegacyRandomState::new(1).uniform(-2.0, 2.0);
+    /// assert!((-2.0..2.0).contains(&x));
+    /// ```
     pub fn uniform(&mut self, low: f64, high: f64) -> f64 {
         low + (high - low) * self.next_double()
     }

@@ -36,6 +36,13 @@ pub struct ObjectPose {
 
 impl ObjectPose {
     /// The identity pose.
+    ///
+    /// # Example
+    /// ```
+    /// use flowhoi_hoi_repr::object_pose::ObjectPose;
+    /// let p = nalgebra::Point3::new(1.0, 2.0, 3.0);
+    /// assert_eq!(ObjectPose::identity().transform_point(&p), p);
+    /// ```
     pub fn identity() -> Self {
         ObjectPose {
             world_r_obj: Matrix3::identity(),
@@ -69,6 +76,14 @@ impl ObjectPose {
     ///
     /// The 6D is decoded by Gram–Schmidt ([`rotmat_from_rot6d`]), so any network output gives a
     /// proper rotation.
+    ///
+    /// # Example
+    /// ```
+    /// use flowhoi_hoi_repr::{object_pose::ObjectPose, rotation::Rot6d};
+    /// let pose = ObjectPose::from_rot6d(&Rot6d::IDENTITY, nalgebra::Vector3::new(0.0, 0.0, 0.5));
+    /// assert_eq!(pose.rot6d(), Rot6d::IDENTITY);
+    /// assert_eq!(pose.world_t_obj().z, 0.5);
+    /// ```
     pub fn from_rot6d(rot: &Rot6d, world_t_obj: Vector3<Real>) -> Self {
         ObjectPose {
             world_r_obj: rotmat_from_rot6d(rot),
@@ -77,6 +92,15 @@ impl ObjectPose {
     }
 
     /// From a nalgebra isometry (`world_t_obj ∘ world_r_obj`).
+    ///
+    /// # Example
+    /// ```
+    /// use flowhoi_hoi_repr::object_pose::ObjectPose;
+    /// use nalgebra::{Isometry3, Vector3};
+    /// let iso = Isometry3::new(Vector3::new(1.0, 0.0, 0.0), Vector3::new(0.0, 0.0, 0.3));
+    /// let pose = ObjectPose::from_isometry(&iso);
+    /// approx::assert_relative_eq!(pose.to_isometry(), iso, epsilon = 1e-6);
+    /// ```
     pub fn from_isometry(world_from_obj: &Isometry3<Real>) -> Self {
         ObjectPose {
             world_r_obj: world_from_obj.rotation.to_rotation_matrix().into_inner(),
@@ -90,6 +114,16 @@ impl ObjectPose {
     }
 
     /// The rotation GRAB would store: `R_grab = world_r_objᵀ`.
+    ///
+    /// # Example
+    /// ```
+    /// use flowhoi_hoi_repr::object_pose::ObjectPose;
+    /// use nalgebra::{Matrix3, Vector3};
+    /// let r = Matrix3::new(0.0, -1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0);
+    /// let pose = ObjectPose::from_grab_row_rotation(&r, Vector3::zeros());
+    /// assert_eq!(pose.grab_row_rotation(), r);
+    /// assert_eq!(*pose.world_r_obj(), r.transpose());
+    /// ```
     pub fn grab_row_rotation(&self) -> Matrix3<Real> {
         self.world_r_obj.transpose()
     }
@@ -118,6 +152,16 @@ impl ObjectPose {
     }
 
     /// Maps a point from the world to the object frame (uses `Rᵀ`, so `R` must be a rotation).
+    ///
+    /// # Example
+    /// ```
+    /// use flowhoi_hoi_repr::object_pose::ObjectPose;
+    /// use nalgebra::{Matrix3, Point3, Vector3};
+    /// let pose = ObjectPose::from_column_rotation(&Matrix3::identity(), Vector3::new(0.0, 0.0, 1.0));
+    /// let p = Point3::new(0.1, 0.2, 0.3);
+    /// approx::assert_relative_eq!(pose.inverse_transform_point(&pose.transform_point(&p)), p, epsilon = 1e-6);
+    /// assert_eq!(pose.transform_points(&[p])[0], Point3::new(0.1, 0.2, 1.3));
+    /// ```
     pub fn inverse_transform_point(&self, p_world: &Point3<Real>) -> Point3<Real> {
         Point3::from(self.world_r_obj.transpose() * (p_world.coords - self.world_t_obj))
     }

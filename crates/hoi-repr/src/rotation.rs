@@ -31,6 +31,8 @@ pub const ROT6D_DIM: usize = 6;
 pub const ROTMAT_DIM: usize = 9;
 /// Floats in one axis-angle vector.
 pub const AXIS_ANGLE_DIM: usize = 3;
+/// Floats in one quaternion in the flat slice form, `[w, x, y, z]`.
+pub const QUAT_DIM: usize = 4;
 
 /// A rotation in the 6D representation: the first two rows of the rotation matrix.
 ///
@@ -406,6 +408,49 @@ pub fn axis_angle_from_rotmat_slice(src: &[Real], dst: &mut [Real]) -> Result<()
     })
 }
 
+/// Converts row-major matrices (`n × 9`) to unit quaternions (`n × 4`), stored `[w, x, y, z]`
+/// (PyTorch3D's order) with `w ≥ 0`.
+///
+/// # Errors
+/// [`Error::ShapeMismatch`] if `src` is not a multiple of 9 or `dst` is not `4 · n` long.
+///
+/// # Example
+/// ```
+/// use flowhoi_hoi_repr::rotation::quat_from_rotmat_slice;
+/// let mut q = [0.0; 4];
+/// quat_from_rotmat_slice(&[1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0], &mut q)?;
+/// assert_eq!(q, [1.0, 0.0, 0.0, 0.0]);
+/// # Ok::<(), flowhoi_hoi_repr::Error>(())
+/// ```
+pub fn quat_from_rotmat_slice(src: &[Real], dst: &mut [Real]) -> Result<()> {
+    map_records::<ROTMAT_DIM, QUAT_DIM>("rotation matrices", src, dst, |s, d| {
+        let q = quat_from_rotmat(&mat_from_row_major(s));
+        let sign = if q.w < 0.0 { -1.0 } else { 1.0 };
+        d.copy_from_slice(&[q.w * sign, q.i * sign, q.j * sign, q.k * sign]);
+    })
+}
+
+/// Converts quaternions stored `[w, x, y, z]` (`n × 4`, normalised here) to row-major matrices
+/// (`n × 9`).
+///
+/// # Errors
+/// [`Error::ShapeMismatch`] if `src` is not a multiple of 4 or `dst` is not `9 · n` long.
+///
+/// # Example
+/// ```
+/// use flowhoi_hoi_repr::rotation::rotmat_from_quat_slice;
+/// let mut m = [0.0; 9];
+/// rotmat_from_quat_slice(&[2.0, 0.0, 0.0, 0.0], &mut m)?; // normalised to the identity
+/// assert_eq!(m, [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]);
+/// # Ok::<(), flowhoi_hoi_repr::Error>(())
+/// ```
+pub fn rotmat_from_quat_slice(src: &[Real], dst: &mut [Real]) -> Result<()> {
+    map_records::<QUAT_DIM, ROTMAT_DIM>("quaternions", src, dst, |s, d| {
+        let q = UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(s[0], s[1], s[2], s[3]));
+        write_row_major(&rotmat_from_quat(&q), d);
+    })
+}
+
 /// Decodes a batch of 6D rotations.
 ///
 /// # Example
@@ -495,6 +540,27 @@ mod tests {
             let q = quat_from_axis_angle(&w);
             prop_assert!((axis_angle_from_quat(&q) - w).abs().max() < 5e-5);
             prop_assert!((rotmat_from_quat(&q) - r).abs().max() < 2e-6);
+        }
+
+        #[test]
+        fn rot6d_axis_angle_round_trip(w in axis_angle_strategy()) {
+            let d6 = rot6d_from_rotmat(&rotmat_from_axis_angle(&w));
+            let back = axis_angle_from_rotmat(&rotmat_from_rot6d(&d6));
+            prop_assert!((back - w).abs().max() < 5e-5, "{w:?} -> {back:?}");
+        }
+
+        #[test]
+        fn quaternion_slice_round_trip(w in axis_angle_strategy()) {
+            let mut m = [0.0; 9];
+            rotmat_from_axis_angle_slice(w.as_slice(), &mut m).unwrap();
+            let mut q = [0.0; 4];
+            quat_from_rotmat_slice(&m, &mut q).unwrap();
+            prop_assert!(q[0] >= 0.0);
+            let mut back = [0.0; 9];
+            rotmat_from_quat_slice(&q, &mut back).unwrap();
+            for (a, b) in back.iter().zip(&m) {
+                prop_assert!((a - b).abs() < 2e-6);
+            }
         }
 
         #[test]

@@ -13,6 +13,12 @@ use crate::mesh::ObjectMesh;
 use crate::object_pose::ObjectPose;
 
 /// Whether distances carry an inside/outside sign.
+///
+/// # Example
+/// ```
+/// use flowhoi_hoi_repr::sdf::SignMode;
+/// assert_eq!(SignMode::default(), SignMode::Signed);
+/// ```
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum SignMode {
     /// Negative inside; needs a watertight mesh.
@@ -56,6 +62,22 @@ pub fn joint_distances(
 ///
 /// # Errors
 /// As [`joint_distances`], plus [`Error::ShapeMismatch`] if `out.len() != joints.len()`.
+///
+/// # Example
+/// ```
+/// use flowhoi_hoi_repr::{FrameLayout, Hand, HoiSequence};
+/// use flowhoi_hoi_repr::{mesh::{ObjectMesh, unit_cube}, object_pose::ObjectPose};
+/// use flowhoi_hoi_repr::sdf::{SignMode, joint_distances_into};
+/// let (v, f) = unit_cube();
+/// let cube = ObjectMesh::new(v, f)?;
+/// let joints = [nalgebra::Point3::new(0.0, 0.0, 1.0); 21];
+/// let mut d = [0.0; 21];
+/// joint_distances_into(&cube, &ObjectPose::identity(), &joints, SignMode::Signed, &mut d)?;
+/// let mut seq = HoiSequence::zeros(&FrameLayout::GRAB_117, 1)?;
+/// seq.frame_mut(0)?.set_joint_distances(Hand::Left, &d)?;
+/// assert_eq!(seq.frame(0)?.joint_distances(Hand::Left)[0], 0.5);
+/// # Ok::<(), flowhoi_hoi_repr::Error>(())
+/// ```
 pub fn joint_distances_into(
     mesh: &ObjectMesh,
     pose: &ObjectPose,

@@ -19,7 +19,7 @@ use crate::rotation::{Rot6d, rotmat_from_rot6d};
 /// # Example
 /// ```
 /// use flowhoi_hoi_repr::{HoiSequence, layout::{FrameLayout, Hand}};
-/// let mut seq = HoiSequence::zeros(&FrameLayout::GRAB_117, 4);
+/// let mut seq = HoiSequence::zeros(&FrameLayout::GRAB_117, 4)?;
 /// seq.frame_mut(2)?.set_wrist_position(Hand::Right, [0.1, 0.2, 0.3].into());
 /// assert_eq!(seq.frame(2)?.wrist_position(Hand::Right).y, 0.2);
 /// assert!(HoiSequence::new(&FrameLayout::GRAB_117, vec![0.0; 116]).is_err());
@@ -38,6 +38,15 @@ impl HoiSequence {
     /// # Errors
     /// [`Error::ShapeMismatch`] if `data` is empty or not a whole number of frames;
     /// [`Error::NonFinite`] if any value is NaN or infinite (the error gives its flat index).
+    ///
+    /// # Example
+    /// ```
+    /// use flowhoi_hoi_repr::{FrameLayout, HoiSequence};
+    /// let seq = HoiSequence::new(&FrameLayout::GRAB_117, vec![0.0; 3 * 117])?;
+    /// assert_eq!((seq.frames(), seq.dim()), (3, 117));
+    /// assert!(HoiSequence::new(&FrameLayout::GRAB_117, vec![f32::NAN; 117]).is_err());
+    /// # Ok::<(), flowhoi_hoi_repr::Error>(())
+    /// ```
     pub fn new(layout: &'static FrameLayout, data: Vec<Real>) -> Result<Self> {
         let dim = layout.dim();
         if data.is_empty() || !data.len().is_multiple_of(dim) {
@@ -57,8 +66,23 @@ impl HoiSequence {
 
     /// A sequence of `frames` zero frames whose rotations are the identity (a zero 6D is not a
     /// rotation).
-    pub fn zeros(layout: &'static FrameLayout, frames: usize) -> Self {
-        let mut data = vec![0.0; frames.max(1) * layout.dim()];
+    ///
+    /// # Errors
+    /// [`Error::ShapeMismatch`] for `frames == 0`: a sequence is never empty.
+    ///
+    /// # Example
+    /// ```
+    /// use flowhoi_hoi_repr::{FrameLayout, Hand, HoiSequence, rotation::Rot6d};
+    /// let seq = HoiSequence::zeros(&FrameLayout::GRAB_117, 200)?;
+    /// assert_eq!(seq.frame(0)?.orientation_6d(Hand::Left), Rot6d::IDENTITY);
+    /// assert!(HoiSequence::zeros(&FrameLayout::GRAB_117, 0).is_err());
+    /// # Ok::<(), flowhoi_hoi_repr::Error>(())
+    /// ```
+    pub fn zeros(layout: &'static FrameLayout, frames: usize) -> Result<Self> {
+        if frames == 0 {
+            return Err(Error::shape("HoiSequence::zeros", "at least one frame", 0));
+        }
+        let mut data = vec![0.0; frames * layout.dim()];
         let rot_fields = [
             Field::Orientation(Hand::Left),
             Field::Orientation(Hand::Right),
@@ -69,11 +93,11 @@ impl HoiSequence {
                 frame[r].copy_from_slice(&Rot6d::IDENTITY.0);
             }
         }
-        HoiSequence {
+        Ok(HoiSequence {
             layout,
-            frames: frames.max(1),
+            frames,
             data,
-        }
+        })
     }
 
     /// The layout.
@@ -121,6 +145,15 @@ impl HoiSequence {
     ///
     /// # Errors
     /// [`Error::FrameOutOfRange`] if `t >= frames()`.
+    ///
+    /// # Example
+    /// ```
+    /// use flowhoi_hoi_repr::{FrameLayout, HoiSequence};
+    /// let seq = HoiSequence::zeros(&FrameLayout::GRAB_117, 2)?;
+    /// assert_eq!(seq.frame(1)?.as_slice().len(), 117);
+    /// assert!(seq.frame(2).is_err());
+    /// # Ok::<(), flowhoi_hoi_repr::Error>(())
+    /// ```
     pub fn frame(&self, t: usize) -> Result<FrameView<'_>> {
         let r = self.frame_range(t)?;
         Ok(FrameView {
@@ -133,6 +166,15 @@ impl HoiSequence {
     ///
     /// # Errors
     /// [`Error::FrameOutOfRange`] if `t >= frames()`.
+    ///
+    /// # Example
+    /// ```
+    /// use flowhoi_hoi_repr::{FrameLayout, Hand, HoiSequence};
+    /// let mut seq = HoiSequence::zeros(&FrameLayout::HOT3D_117, 2)?;
+    /// seq.frame_mut(0)?.set_pose_pca(Hand::Right, &[0.1; 15])?;
+    /// assert_eq!(seq.frame(0)?.pose_pca(Hand::Right), &[0.1; 15]);
+    /// # Ok::<(), flowhoi_hoi_repr::Error>(())
+    /// ```
     pub fn frame_mut(&mut self, t: usize) -> Result<FrameViewMut<'_>> {
         let r = self.frame_range(t)?;
         Ok(FrameViewMut {
@@ -142,6 +184,15 @@ impl HoiSequence {
     }
 
     /// Iterates over the frames.
+    ///
+    /// # Example
+    /// ```
+    /// use flowhoi_hoi_repr::{FrameLayout, Hand, HoiSequence};
+    /// let seq = HoiSequence::zeros(&FrameLayout::GRAB_117, 5)?;
+    /// let heights: Vec<f32> = seq.iter_frames().map(|f| f.wrist_position(Hand::Left).z).collect();
+    /// assert_eq!(heights.len(), 5);
+    /// # Ok::<(), flowhoi_hoi_repr::Error>(())
+    /// ```
     pub fn iter_frames(&self) -> impl ExactSizeIterator<Item = FrameView<'_>> + '_ {
         self.data
             .chunks_exact(self.layout.dim())
@@ -155,6 +206,15 @@ impl HoiSequence {
     ///
     /// # Errors
     /// [`Error::FrameOutOfRange`] if the range is empty or runs past the end.
+    ///
+    /// # Example
+    /// ```
+    /// use flowhoi_hoi_repr::{FrameLayout, HoiSequence};
+    /// let seq = HoiSequence::zeros(&FrameLayout::GRAB_117, 200)?;
+    /// assert_eq!(seq.slice_frames(0..50)?.frames(), 50);
+    /// assert!(seq.slice_frames(150..201).is_err());
+    /// # Ok::<(), flowhoi_hoi_repr::Error>(())
+    /// ```
     pub fn slice_frames(&self, range: Range<usize>) -> Result<HoiSequence> {
         if range.start >= range.end || range.end > self.frames {
             return Err(Error::FrameOutOfRange {
@@ -173,6 +233,14 @@ impl HoiSequence {
     /// The hand part (`0..108`) of every frame, in the matching grasp layout (spec §1.3).
     ///
     /// A sequence that is already in a grasp layout is returned as a copy.
+    ///
+    /// # Example
+    /// ```
+    /// use flowhoi_hoi_repr::{FrameLayout, HoiSequence};
+    /// let grasp = HoiSequence::zeros(&FrameLayout::GRAB_117, 50)?.to_grasp();
+    /// assert_eq!(grasp.layout(), &FrameLayout::GRASP_108);
+    /// # Ok::<(), flowhoi_hoi_repr::Error>(())
+    /// ```
     pub fn to_grasp(&self) -> HoiSequence {
         let target = self.layout.grasp_part();
         let width = target.dim();
@@ -191,6 +259,16 @@ impl HoiSequence {
     /// Re-orthonormalises both hand orientations of every frame by a 6D → matrix → 6D round
     /// trip, leaving every other slot (the object 6D included) as it is. This is the released
     /// sampler's output post-processing (spec §5.7).
+    ///
+    /// # Example
+    /// ```
+    /// use flowhoi_hoi_repr::{FrameLayout, Hand, HoiSequence, rotation::Rot6d};
+    /// let mut seq = HoiSequence::zeros(&FrameLayout::GRAB_117, 1)?;
+    /// seq.frame_mut(0)?.set_orientation_6d(Hand::Left, &Rot6d([2.0, 0.0, 0.0, 0.0, 0.5, 0.0]));
+    /// seq.reorthonormalize_hand_orientations();
+    /// assert_eq!(seq.frame(0)?.orientation_6d(Hand::Left), Rot6d::IDENTITY);
+    /// # Ok::<(), flowhoi_hoi_repr::Error>(())
+    /// ```
     pub fn reorthonormalize_hand_orientations(&mut self) {
         let dim = self.layout.dim();
         let ranges: Vec<Range<usize>> = Hand::BOTH
@@ -215,6 +293,15 @@ impl HoiSequence {
 }
 
 /// The paper's per-hand grouping `Hʰ = (p̃ʰ, rʰ, θʰ, sʰ)` (Sec. IV-A, Eq. 3).
+///
+/// # Example
+/// ```
+/// use flowhoi_hoi_repr::{FrameLayout, Hand, HoiSequence};
+/// let seq = HoiSequence::zeros(&FrameLayout::GRAB_117, 1)?;
+/// let h = seq.frame(0)?.hand(Hand::Right);
+/// assert_eq!((h.theta.len(), h.s.len()), (24, 21));
+/// # Ok::<(), flowhoi_hoi_repr::Error>(())
+/// ```
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct HandView<'a> {
     /// `p̃ʰ`: root (wrist) translation, metres.
@@ -343,6 +430,16 @@ impl<'a> FrameView<'a> {
     ///
     /// # Errors
     /// [`Error::MissingField`] for a grasp layout, which has no object.
+    ///
+    /// # Example
+    /// ```
+    /// use flowhoi_hoi_repr::{FrameLayout, HoiSequence};
+    /// let seq = HoiSequence::zeros(&FrameLayout::GRAB_117, 1)?;
+    /// let pose = seq.frame(0)?.object_pose()?;
+    /// assert_eq!(*pose.world_r_obj(), nalgebra::Matrix3::identity());
+    /// assert!(seq.to_grasp().frame(0)?.object_pose().is_err());
+    /// # Ok::<(), flowhoi_hoi_repr::Error>(())
+    /// ```
     pub fn object_pose(&self) -> Result<ObjectPose> {
         Ok(ObjectPose::from_rot6d(
             &self.object_rotation_6d()?,
@@ -424,6 +521,16 @@ impl FrameViewMut<'_> {
     ///
     /// # Errors
     /// [`Error::MissingField`] for a grasp layout.
+    ///
+    /// # Example
+    /// ```
+    /// use flowhoi_hoi_repr::{FrameLayout, HoiSequence, object_pose::ObjectPose};
+    /// let mut seq = HoiSequence::zeros(&FrameLayout::GRAB_117, 1)?;
+    /// let pose = ObjectPose::from_column_rotation(&nalgebra::Matrix3::identity(), [0.0, 0.0, 1.0].into());
+    /// seq.frame_mut(0)?.set_object_pose(&pose)?;
+    /// assert_eq!(seq.frame(0)?.object_translation()?.z, 1.0);
+    /// # Ok::<(), flowhoi_hoi_repr::Error>(())
+    /// ```
     pub fn set_object_pose(&mut self, pose: &ObjectPose) -> Result<()> {
         self.field_mut(Field::ObjectTranslation, "set_object_pose")?
             .copy_from_slice(pose.world_t_obj().as_slice());
@@ -493,7 +600,9 @@ mod tests {
 
     #[test]
     fn grasp_layout_has_no_object() {
-        let s = HoiSequence::zeros(&FrameLayout::GRAB_117, 3).to_grasp();
+        let s = HoiSequence::zeros(&FrameLayout::GRAB_117, 3)
+            .unwrap()
+            .to_grasp();
         assert_eq!(s.dim(), 108);
         let f = s.frame(1).unwrap();
         assert!(matches!(f.object_pose(), Err(Error::MissingField { .. })));
@@ -502,7 +611,7 @@ mod tests {
 
     #[test]
     fn setters_round_trip() {
-        let mut s = HoiSequence::zeros(&FrameLayout::HOT3D_117, 2);
+        let mut s = HoiSequence::zeros(&FrameLayout::HOT3D_117, 2).unwrap();
         let mut f = s.frame_mut(1).unwrap();
         f.set_pose_pca(Hand::Left, &[1.0; 15]).unwrap();
         assert!(f.set_pose_pca(Hand::Left, &[1.0; 24]).is_err());
@@ -520,7 +629,7 @@ mod tests {
 
     #[test]
     fn slicing_checks_bounds() {
-        let s = HoiSequence::zeros(&FrameLayout::GRAB_117, 5);
+        let s = HoiSequence::zeros(&FrameLayout::GRAB_117, 5).unwrap();
         assert_eq!(s.slice_frames(1..4).unwrap().frames(), 3);
         assert!(s.slice_frames(3..6).is_err());
         assert!(s.slice_frames(2..2).is_err());

@@ -13,6 +13,14 @@ pub const RIGHT_TIP_VERTICES: [usize; 5] = [745, 317, 444, 556, 673];
 pub const LEFT_TIP_VERTICES: [usize; 5] = [745, 317, 445, 556, 673];
 
 /// The fingertip vertices of `hand`.
+///
+/// # Example
+/// ```
+/// use flowhoi_hoi_repr::Hand;
+/// use flowhoi_mano::joints::tip_vertices;
+/// assert_eq!(tip_vertices(Hand::Right)[2], 444);
+/// assert_eq!(tip_vertices(Hand::Left)[2], 445);
+/// ```
 pub fn tip_vertices(hand: Hand) -> [usize; 5] {
     match hand {
         Hand::Left => LEFT_TIP_VERTICES,
