@@ -1,5 +1,6 @@
-//! numpy-compatible `.npy` / `.npz` I/O for float arrays (C order, f32 or f64, either
-//! endianness), loadable by `numpy.load` and readable from files numpy wrote.
+//! numpy-compatible `.npy` / `.npz` I/O (C or Fortran order, either endianness), loadable by `numpy.load`
+//! and readable from files numpy wrote. Arrays are read as `f32` or `f64`: float files directly,
+//! integer and bool files converted (faces and kinematic trees in model files).
 //!
 //! Writes are atomic: data goes to a temporary file in the target directory, which is renamed
 //! over the target only once it is complete, so a crash never leaves a half-written file.
@@ -103,47 +104,107 @@ impl NpyElement for f64 {
 }
 
 fn decode<T: NpyElement, R: Read>(npy: NpyFile<R>, path: &Path) -> Result<NpyArray<T>> {
-    if npy.order() != Order::C {
-        return Err(Error::npy(
-            path,
-            "Fortran-order arrays are not supported; save with C order",
-        ));
-    }
+    let fortran = npy.order() == Order::Fortran;
     let shape: Vec<usize> = npy.shape().iter().map(|&d| d as usize).collect();
-    let size = match npy.dtype() {
-        DType::Plain(ts) if ts.type_char() == TypeChar::Float => ts.size_field(),
+    let (kind, size) = match npy.dtype() {
+        DType::Plain(ts)
+            if matches!(
+                ts.type_char(),
+                TypeChar::Float | TypeChar::Int | TypeChar::Uint | TypeChar::Bool
+            ) =>
+        {
+            (ts.type_char(), ts.size_field())
+        }
         other => {
             return Err(Error::npy(
                 path,
                 format!(
-                    "unsupported dtype {}; expected float32 or float64",
+                    "unsupported dtype {}; expected a float, integer or bool array",
                     other.descr()
                 ),
             ));
         }
     };
     let io_err = |e: std::io::Error| Error::npy(path, format!("corrupt or truncated data: {e}"));
-    let data: Vec<T> = match size {
-        4 => npy
+    // Integers are converted exactly when they fit the float type (faces, kinematic trees).
+    let data: Vec<T> = match (kind, size) {
+        (TypeChar::Float, 4) => npy
             .into_vec::<f32>()
             .map_err(io_err)?
             .into_iter()
             .map(T::from_f32)
             .collect(),
-        8 => npy
+        (TypeChar::Float, 8) => npy
             .into_vec::<f64>()
             .map_err(io_err)?
             .into_iter()
             .map(T::from_f64)
             .collect(),
-        other => {
+        (TypeChar::Int, 1) => ints(npy.into_vec::<i8>().map_err(io_err)?),
+        (TypeChar::Int, 2) => ints(npy.into_vec::<i16>().map_err(io_err)?),
+        (TypeChar::Int, 4) => ints(npy.into_vec::<i32>().map_err(io_err)?),
+        (TypeChar::Int, 8) => npy
+            .into_vec::<i64>()
+            .map_err(io_err)?
+            .into_iter()
+            .map(|v| T::from_f64(v as f64))
+            .collect(),
+        (TypeChar::Uint | TypeChar::Bool, 1) => ints(npy.into_vec::<u8>().map_err(io_err)?),
+        (TypeChar::Uint, 2) => ints(npy.into_vec::<u16>().map_err(io_err)?),
+        (TypeChar::Uint, 4) => ints(npy.into_vec::<u32>().map_err(io_err)?),
+        (TypeChar::Uint, 8) => npy
+            .into_vec::<u64>()
+            .map_err(io_err)?
+            .into_iter()
+            .map(|v| T::from_f64(v as f64))
+            .collect(),
+        (k, other) => {
             return Err(Error::npy(
                 path,
-                format!("unsupported float width {other} bytes"),
+                format!("unsupported {k:?} width {other} bytes"),
             ));
         }
     };
+    let data = if fortran {
+        c_order_from_fortran(&shape, &data)
+    } else {
+        data
+    };
     NpyArray::new(shape, data).map_err(|_| Error::npy(path, "data length does not match shape"))
+}
+
+/// Reorders `data` of `shape` from Fortran (first axis fastest) to C order (last axis fastest).
+///
+/// # Example
+/// ```
+/// use flowhoi_hoi_repr::npy::c_order_from_fortran;
+/// // A 2 x 3 matrix stored column by column.
+/// let c = c_order_from_fortran(&[2, 3], &[1, 4, 2, 5, 3, 6]);
+/// assert_eq!(c, vec![1, 2, 3, 4, 5, 6]);
+/// ```
+pub fn c_order_from_fortran<T: Copy>(shape: &[usize], data: &[T]) -> Vec<T> {
+    if shape.len() < 2 || data.is_empty() {
+        return data.to_vec();
+    }
+    let mut out = data.to_vec();
+    let mut idx = vec![0usize; shape.len()];
+    for &v in data {
+        // `idx` walks the multi-index in Fortran order (first axis fastest).
+        let c_index = idx.iter().zip(shape).fold(0, |acc, (&i, &n)| acc * n + i);
+        out[c_index] = v;
+        for (i, &n) in idx.iter_mut().zip(shape) {
+            *i += 1;
+            if *i < n {
+                break;
+            }
+            *i = 0;
+        }
+    }
+    out
+}
+
+fn ints<T: NpyElement, I: Into<f64>>(v: Vec<I>) -> Vec<T> {
+    v.into_iter().map(|x| T::from_f64(x.into())).collect()
 }
 
 fn open_npy<R: Read>(reader: R, path: &Path) -> Result<NpyFile<R>> {
@@ -426,10 +487,24 @@ mod tests {
     }
 
     #[test]
-    fn non_float_dtype_is_rejected() {
+    fn integer_arrays_are_converted_and_others_rejected() {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("i.npy");
-        npyz::to_file_1d(&path, vec![1i32, 2, 3]).unwrap();
+        npyz::to_file_1d(&path, vec![1i32, -2, 3]).unwrap();
+        assert_eq!(read_npy::<f64>(&path).unwrap().data(), &[1.0, -2.0, 3.0]);
+        npyz::to_file_1d(&path, vec![7u64, 4_294_967_295]).unwrap();
+        assert_eq!(
+            read_npy::<f64>(&path).unwrap().data(),
+            &[7.0, 4_294_967_295.0]
+        );
+        npyz::to_file_1d(&path, vec![1i16, 2]).unwrap();
+        assert_eq!(read_npy::<f32>(&path).unwrap().data(), &[1.0, 2.0]);
+        // A complex array is not something the loaders accept.
+        let mut bytes = std::fs::read(&path).unwrap();
+        let at = bytes.windows(3).position(|w| w == b"<i2").unwrap();
+        bytes[at + 1] = b'c';
+        bytes[at + 2] = b'8';
+        std::fs::write(&path, &bytes).unwrap();
         let e = read_npy::<f64>(&path).unwrap_err().to_string();
         assert!(e.contains("unsupported dtype"), "{e}");
     }

@@ -31,12 +31,24 @@ pub fn tip_vertices(hand: Hand) -> [usize; 5] {
 /// `openpose[i] = mano_with_tips[OPENPOSE_FROM_MANO[i]]`: reorders the 16 MANO joints plus the 5
 /// tips (indices 16..21) into the OpenPose / manopth order (wrist, then each finger from root to
 /// tip: thumb, index, middle, ring, pinky).
+///
+/// # Example
+/// ```
+/// use flowhoi_mano::joints::OPENPOSE_FROM_MANO;
+/// // OpenPose 1..=4 is the thumb: MANO joints 13, 14, 15, then the thumb tip (16).
+/// assert_eq!(&OPENPOSE_FROM_MANO[1..5], &[13, 14, 15, 16]);
+/// ```
 pub const OPENPOSE_FROM_MANO: [usize; JOINTS_WITH_TIPS] = [
     0, 13, 14, 15, 16, 1, 2, 3, 17, 4, 5, 6, 18, 10, 11, 12, 19, 7, 8, 9, 20,
 ];
 
 /// The 16 boundary vertices of MANO's wrist opening, in ring order. A barycentre vertex over
 /// them plus 16 triangles closes the mesh (for volume-based metrics).
+///
+/// # Example
+/// ```
+/// assert_eq!(flowhoi_mano::joints::WRIST_RING.len(), 16);
+/// ```
 pub const WRIST_RING: [usize; 16] = [
     78, 121, 214, 215, 279, 239, 234, 92, 38, 122, 118, 117, 119, 120, 108, 79,
 ];

@@ -4,4 +4,14 @@
     deny(clippy::unwrap_used, clippy::expect_used, clippy::panic)
 )]
 
+pub mod embedded;
+mod error;
 pub mod joints;
+pub mod lbs;
+pub mod load;
+pub mod model;
+mod pickle;
+
+pub use error::{Error, Result};
+pub use lbs::{HandOutput, HandParams, HandPose};
+pub use model::{HandModel, HandModelParts};
