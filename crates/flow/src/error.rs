@@ -1,5 +1,7 @@
 //! The error type of `flowhoi-flow`.
 
+use std::path::PathBuf;
+
 /// Everything that can go wrong in this crate.
 #[derive(Debug, thiserror::Error)]
 #[non_exhaustive]
@@ -14,6 +16,16 @@ pub enum Error {
         /// The given length.
         got: usize,
     },
+    /// A tensor input had the wrong shape.
+    #[error("{what}: expected shape {expected:?}, got {got:?}")]
+    TensorShape {
+        /// The input.
+        what: String,
+        /// The expected shape (0 = any size).
+        expected: Vec<usize>,
+        /// The given shape.
+        got: Vec<usize>,
+    },
     /// A time or parameter outside its domain.
     #[error("{what} = {value} is outside {domain}")]
     OutOfDomain {
@@ -23,6 +35,33 @@ pub enum Error {
         value: f64,
         /// The allowed range, in words.
         domain: &'static str,
+    },
+    /// A model configuration that cannot be built.
+    #[error("invalid configuration: {reason}")]
+    InvalidConfig {
+        /// Why.
+        reason: String,
+    },
+    /// Checkpoint keys did not match the model.
+    #[error("{source_name}: checkpoint does not match the model: missing keys [{}], unexpected keys [{}], shape mismatches [{}]",
+        .missing.join(", "), .unexpected.join(", "), .mismatched.join(", "))]
+    KeyMismatch {
+        /// The checkpoint.
+        source_name: String,
+        /// Keys the model needs that the checkpoint lacks.
+        missing: Vec<String>,
+        /// Keys the checkpoint has that the model does not use.
+        unexpected: Vec<String>,
+        /// `key: expected [..], got [..]` for each shape mismatch.
+        mismatched: Vec<String>,
+    },
+    /// A checkpoint file could not be read.
+    #[error("{path}: {reason}")]
+    Checkpoint {
+        /// The file.
+        path: PathBuf,
+        /// What went wrong.
+        reason: String,
     },
 }
 

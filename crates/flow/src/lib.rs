@@ -4,7 +4,10 @@
     deny(clippy::unwrap_used, clippy::expect_used, clippy::panic)
 )]
 
+pub mod dit;
 mod error;
 pub mod path;
+pub mod sampler;
+pub mod weights;
 
 pub use error::{Error, Result};

@@ -1,0 +1,9 @@
+//! The HOIDiT of the released code (spec §2), in burn.
+
+mod config;
+mod layers;
+mod model;
+
+pub use config::{BPS_ENCODER_HIDDEN, DitConfig, PoseCondType};
+pub use layers::{KeyValue, LayerNorm, Linear, MultiheadAttention};
+pub use model::{DitBlock, DitInput, EncodedText, HoiDit, positional_table, timestep_embedding};

@@ -1,0 +1,554 @@
+//! `HoiDit`: the released HOIDiT (spec §2.2–§2.5), an x1-predicting DiT with adaLN-Zero blocks
+//! and text cross-attention (paper Sec. IV-C, supplementary Sec. A).
+
+use burn::module::Module;
+use burn::tensor::activation::{gelu, relu, silu};
+use burn::tensor::{Bool, Device, Tensor, TensorData};
+
+use crate::dit::config::{BPS_ENCODER_HIDDEN, DitConfig, PoseCondType};
+use crate::dit::layers::{KeyValue, LayerNorm, Linear, MultiheadAttention};
+use crate::error::{Error, Result};
+use crate::weights::{RawTensor, WeightMap, raw, tensor};
+
+/// Rows of the positional table (`max_len` upstream).
+const PE_ROWS: usize = 5000;
+/// `max_period` of the sinusoidal embeddings.
+const MAX_PERIOD: f64 = 10000.0;
+/// LayerNorm eps of blocks and projections.
+const LN_EPS: f32 = 1e-5;
+/// LayerNorm eps of the final layer (no affine).
+const FINAL_LN_EPS: f32 = 1e-6;
+
+/// The timestep embedding `[cos(t·ω) | sin(t·ω)]`, `ω_k = exp(−ln(10⁴)·k/half)`, evaluated in
+/// `f32` in the released order (spec §2.3 step 1). `t` is the raw flow time.
+///
+/// # Example
+/// ```
+/// let e = flowhoi_flow::dit::timestep_embedding(&[0.0, 0.5], 4);
+/// assert_eq!(e.len(), 8);
+/// assert_eq!(&e[..4], &[1.0, 1.0, 0.0, 0.0]); // t = 0: cos = 1, sin = 0
+/// ```
+pub fn timestep_embedding(t: &[f32], dim: usize) -> Vec<f32> {
+    let half = dim / 2;
+    let neg_log = -(MAX_PERIOD.ln()) as f32;
+    let freqs: Vec<f32> = (0..half)
+        .map(|k| (neg_log * k as f32 / half as f32).exp())
+        .collect();
+    let mut out = Vec::with_capacity(t.len() * dim);
+    for &tb in t {
+        let args: Vec<f32> = freqs.iter().map(|f| tb * f).collect();
+        out.extend(args.iter().map(|a| a.cos()));
+        out.extend(args.iter().map(|a| a.sin()));
+        if dim % 2 == 1 {
+            out.push(0.0);
+        }
+    }
+    out
+}
+
+/// The sinusoidal positional table, interleaved: `pe[p, 2k] = sin(p·div_k)`,
+/// `pe[p, 2k+1] = cos(p·div_k)`, `div_k = exp(2k · (−ln(10⁴)/D))` (spec §2.3 step 6), `f32`.
+///
+/// # Example
+/// ```
+/// let pe = flowhoi_flow::dit::positional_table(3, 4);
+/// assert_eq!(&pe[..4], &[0.0, 1.0, 0.0, 1.0]); // position 0
+/// ```
+pub fn positional_table(rows: usize, dim: usize) -> Vec<f32> {
+    let scale = (-(MAX_PERIOD.ln()) / dim as f64) as f32;
+    let div: Vec<f32> = (0..dim)
+        .step_by(2)
+        .map(|k| (k as f32 * scale).exp())
+        .collect();
+    let mut out = vec![0.0; rows * dim];
+    for p in 0..rows {
+        for (k, d) in div.iter().enumerate() {
+            let a = p as f32 * d;
+            out[p * dim + 2 * k] = a.sin();
+            if 2 * k + 1 < dim {
+                out[p * dim + 2 * k + 1] = a.cos();
+            }
+        }
+    }
+    out
+}
+
+/// One adaLN-Zero DiT block with text cross-attention (spec §2.4).
+#[derive(Module, Debug)]
+pub struct DitBlock {
+    /// Self-attention.
+    pub self_attn: MultiheadAttention,
+    /// Norm before self-attention.
+    pub norm1: LayerNorm,
+    /// Text cross-attention.
+    pub cross_attn: MultiheadAttention,
+    /// Norm before cross-attention.
+    pub norm_ca: LayerNorm,
+    /// FFN in.
+    pub linear1: Linear,
+    /// FFN out.
+    pub linear2: Linear,
+    /// Norm before the FFN.
+    pub norm2: LayerNorm,
+    /// `adaLN_modulation.1`: `D → 9D`.
+    pub ada_ln_modulation: Linear,
+}
+
+fn modulate(u: Tensor<3>, shift: &Tensor<3>, scale: &Tensor<3>) -> Tensor<3> {
+    u * scale.clone().add_scalar(1.0) + shift.clone()
+}
+
+impl DitBlock {
+    fn load(w: &mut WeightMap, p: &str, c: &DitConfig, device: &Device) -> Self {
+        let d = c.latent_dim;
+        DitBlock {
+            self_attn: MultiheadAttention::load(w, &format!("{p}.self_attn"), d, c.heads, device),
+            norm1: LayerNorm::load(w, &format!("{p}.norm1"), d, LN_EPS, device),
+            cross_attn: MultiheadAttention::load(w, &format!("{p}.cross_attn"), d, c.heads, device),
+            norm_ca: LayerNorm::load(w, &format!("{p}.norm_ca"), d, LN_EPS, device),
+            linear1: Linear::load(w, &format!("{p}.linear1"), d, c.ff_size, device),
+            linear2: Linear::load(w, &format!("{p}.linear2"), c.ff_size, d, device),
+            norm2: LayerNorm::load(w, &format!("{p}.norm2"), d, LN_EPS, device),
+            ada_ln_modulation: Linear::load(
+                w,
+                &format!("{p}.adaLN_modulation.1"),
+                d,
+                9 * d,
+                device,
+            ),
+        }
+    }
+
+    fn save(&self, w: &mut WeightMap, p: &str) {
+        self.self_attn.save(w, &format!("{p}.self_attn"));
+        self.norm1.save(w, &format!("{p}.norm1"));
+        self.cross_attn.save(w, &format!("{p}.cross_attn"));
+        self.norm_ca.save(w, &format!("{p}.norm_ca"));
+        self.linear1.save(w, &format!("{p}.linear1"));
+        self.linear2.save(w, &format!("{p}.linear2"));
+        self.norm2.save(w, &format!("{p}.norm2"));
+        self.ada_ln_modulation
+            .save(w, &format!("{p}.adaLN_modulation.1"));
+    }
+
+    /// The 9 modulation chunks of `c` (`[batch, d]`), each `[batch, 1, d]`, in the released
+    /// order: shift/scale/gate for self-attention, cross-attention and the FFN.
+    pub fn modulation(&self, c_act: &Tensor<2>) -> Vec<Tensor<3>> {
+        let [b, _] = c_act.dims();
+        let m = self.ada_ln_modulation.forward(c_act.clone());
+        let d = m.dims()[1] / 9;
+        (0..9)
+            .map(|k| m.clone().narrow(1, k * d, d).reshape([b, 1, d]))
+            .collect()
+    }
+
+    /// One block: `h` is `[batch, frames, d]`, `c_act = SiLU(c)` is `[batch, d]`.
+    pub fn forward(
+        &self,
+        h: Tensor<3>,
+        c_act: &Tensor<2>,
+        text: Option<(&KeyValue, Option<&Tensor<2, Bool>>)>,
+    ) -> Tensor<3> {
+        let m = self.modulation(c_act);
+        let u = modulate(self.norm1.forward(h.clone()), &m[0], &m[1]);
+        let mut h = h + m[2].clone() * self.self_attn.forward_self(u);
+        if let Some((kv, kpm)) = text {
+            let u = modulate(self.norm_ca.forward(h.clone()), &m[3], &m[4]);
+            h = h + m[5].clone() * self.cross_attn.forward_kv(u, kv, kpm);
+        }
+        let u = modulate(self.norm2.forward(h.clone()), &m[6], &m[7]);
+        h + m[8].clone() * self.linear2.forward(gelu(self.linear1.forward(u)))
+    }
+}
+
+/// Text conditioning, projected once and reused across sampling steps: the projected tokens,
+/// the key-padding mask and every block's cross-attention keys and values.
+#[derive(Debug, Clone)]
+pub struct EncodedText {
+    /// `LayerNorm(Linear(emb))`, `[batch, tokens, d]`.
+    pub tokens: Tensor<3>,
+    /// `true` where a token is padding, `[batch, tokens]` (absent: attend to all).
+    pub key_padding: Option<Tensor<2, Bool>>,
+    /// Per block, the cross-attention keys and values.
+    pub kv: Vec<KeyValue>,
+}
+
+/// Inputs of one forward pass (batch-first, frame-major).
+#[derive(Debug, Clone)]
+pub struct DitInput<'a> {
+    /// The flow state `x_t`, `[batch, frames, F]`.
+    pub x: Tensor<3>,
+    /// Flow time per sample, `[batch]`, in `[0, 1)`.
+    pub t: Vec<f32>,
+    /// Encoded text, conditional or unconditional (see [`HoiDit::encode_text`]).
+    pub text: Option<&'a EncodedText>,
+    /// Pose-condition source `x_start`, `[batch, frames, F]`.
+    pub x_start: Option<Tensor<3>>,
+    /// `cond_mask`, `[batch, frames]`: 0 keeps `x_start` at that frame. Default: 0 at frame 0
+    /// and (for [`PoseCondType::Full`]) at the grasp frame.
+    pub cond_mask: Option<Tensor<2>>,
+    /// Object BPS, `[batch, bps_dim]`.
+    pub bps: Option<Tensor<2>>,
+}
+
+impl<'a> DitInput<'a> {
+    /// The flow state and times; everything else absent.
+    pub fn new(x: Tensor<3>, t: Vec<f32>) -> Self {
+        DitInput {
+            x,
+            t,
+            text: None,
+            x_start: None,
+            cond_mask: None,
+            bps: None,
+        }
+    }
+
+    /// Sets the text conditioning.
+    pub fn text(mut self, text: &'a EncodedText) -> Self {
+        self.text = Some(text);
+        self
+    }
+
+    /// Sets the pose-condition source.
+    pub fn x_start(mut self, x_start: Tensor<3>) -> Self {
+        self.x_start = Some(x_start);
+        self
+    }
+
+    /// Sets an explicit `cond_mask`.
+    pub fn cond_mask(mut self, cond_mask: Tensor<2>) -> Self {
+        self.cond_mask = Some(cond_mask);
+        self
+    }
+
+    /// Sets the object BPS.
+    pub fn bps(mut self, bps: Tensor<2>) -> Self {
+        self.bps = Some(bps);
+        self
+    }
+}
+
+/// The HOIDiT.
+///
+/// Parameters live at the released state-dict keys (snake-cased field names; the loader maps
+/// them one to one, e.g. `seqTransEncoder.layers.3.adaLN_modulation.1.weight` is
+/// `blocks[3].ada_ln_modulation.weight`), so released checkpoints load without a remap table.
+#[derive(Module, Debug)]
+pub struct HoiDit {
+    /// `embed_timestep.time_embed.0`.
+    pub time_embed_0: Linear,
+    /// `embed_timestep.time_embed.2`.
+    pub time_embed_2: Linear,
+    /// `text_proj.0`.
+    pub text_proj_0: Linear,
+    /// `text_proj.1`.
+    pub text_proj_1: LayerNorm,
+    /// `input_process.poseEmbedding`.
+    pub pose_embedding: Linear,
+    /// `bps_encoder.0` (if `use_bps`).
+    pub bps_encoder_0: Option<Linear>,
+    /// `bps_encoder.2` (if `use_bps`).
+    pub bps_encoder_2: Option<Linear>,
+    /// `seqTransEncoder.layers.*`.
+    pub blocks: Vec<DitBlock>,
+    /// `output_process.poseFinal.adaLN_modulation.1`.
+    pub final_ada_ln_modulation: Linear,
+    /// `output_process.poseFinal.linear`.
+    pub final_linear: Linear,
+    /// `sequence_pos_encoder.pe`, `[5000, D]`.
+    #[module(skip)]
+    pub pe: Tensor<2>,
+    /// The configuration.
+    #[module(skip)]
+    pub config: DitConfig,
+}
+
+fn check_dims(what: &str, got: &[usize], expected: &[usize]) -> Result<()> {
+    let ok =
+        got.len() == expected.len() && got.iter().zip(expected).all(|(g, e)| *e == 0 || g == e);
+    if ok {
+        Ok(())
+    } else {
+        Err(Error::TensorShape {
+            what: what.to_string(),
+            expected: expected.to_vec(),
+            got: got.to_vec(),
+        })
+    }
+}
+
+impl HoiDit {
+    /// Builds the model from released-layout weights.
+    ///
+    /// # Errors
+    /// [`Error::InvalidConfig`] for a bad configuration; [`Error::KeyMismatch`] listing every
+    /// missing, unexpected or mis-shaped key (keys under the ignored training-only prefixes
+    /// are allowed).
+    pub fn from_weights(config: &DitConfig, mut w: WeightMap, device: &Device) -> Result<Self> {
+        config.validate()?;
+        let c = config;
+        let d = c.latent_dim;
+        let pe = match w.take_optional("sequence_pos_encoder.pe", &[PE_ROWS, 1, d]) {
+            Some(t) => RawTensor {
+                shape: vec![PE_ROWS, d],
+                data: t.data,
+            },
+            None => RawTensor {
+                shape: vec![PE_ROWS, d],
+                data: positional_table(PE_ROWS, d),
+            },
+        };
+        // The timestep embedder holds the same buffer a second time.
+        w.skip_prefix("embed_timestep.sequence_pos_encoder.");
+        let (bps0, bps2) = if c.use_bps {
+            (
+                Some(Linear::load(
+                    &mut w,
+                    "bps_encoder.0",
+                    c.bps_dim,
+                    BPS_ENCODER_HIDDEN,
+                    device,
+                )),
+                Some(Linear::load(
+                    &mut w,
+                    "bps_encoder.2",
+                    BPS_ENCODER_HIDDEN,
+                    c.bps_hidden,
+                    device,
+                )),
+            )
+        } else {
+            (None, None)
+        };
+        let model = HoiDit {
+            time_embed_0: Linear::load(&mut w, "embed_timestep.time_embed.0", d, d, device),
+            time_embed_2: Linear::load(&mut w, "embed_timestep.time_embed.2", d, d, device),
+            text_proj_0: Linear::load(&mut w, "text_proj.0", c.text_dim, d, device),
+            text_proj_1: LayerNorm::load(&mut w, "text_proj.1", d, LN_EPS, device),
+            pose_embedding: Linear::load(
+                &mut w,
+                "input_process.poseEmbedding",
+                c.input_width(),
+                d,
+                device,
+            ),
+            bps_encoder_0: bps0,
+            bps_encoder_2: bps2,
+            blocks: (0..c.layers)
+                .map(|i| DitBlock::load(&mut w, &format!("seqTransEncoder.layers.{i}"), c, device))
+                .collect(),
+            final_ada_ln_modulation: Linear::load(
+                &mut w,
+                "output_process.poseFinal.adaLN_modulation.1",
+                d,
+                2 * d,
+                device,
+            ),
+            final_linear: Linear::load(
+                &mut w,
+                "output_process.poseFinal.linear",
+                d,
+                c.n_feats,
+                device,
+            ),
+            pe: tensor(pe, device),
+            config: c.clone(),
+        };
+        w.finish()?;
+        Ok(model)
+    }
+
+    /// The weights in the released layout and key names (PyTorch `[out, in]` matrices, packed
+    /// attention projections, both copies of the positional table).
+    pub fn to_weights(&self, name: &str) -> WeightMap {
+        let mut w = WeightMap::new(name);
+        let d = self.config.latent_dim;
+        let pe = raw(&self.pe);
+        let pe3 = RawTensor {
+            shape: vec![PE_ROWS, 1, d],
+            data: pe.data,
+        };
+        w.insert("sequence_pos_encoder.pe", pe3.clone());
+        w.insert("embed_timestep.sequence_pos_encoder.pe", pe3);
+        self.time_embed_0
+            .save(&mut w, "embed_timestep.time_embed.0");
+        self.time_embed_2
+            .save(&mut w, "embed_timestep.time_embed.2");
+        self.text_proj_0.save(&mut w, "text_proj.0");
+        self.text_proj_1.save(&mut w, "text_proj.1");
+        self.pose_embedding
+            .save(&mut w, "input_process.poseEmbedding");
+        if let (Some(a), Some(b)) = (&self.bps_encoder_0, &self.bps_encoder_2) {
+            a.save(&mut w, "bps_encoder.0");
+            b.save(&mut w, "bps_encoder.2");
+        }
+        for (i, blk) in self.blocks.iter().enumerate() {
+            blk.save(&mut w, &format!("seqTransEncoder.layers.{i}"));
+        }
+        self.final_ada_ln_modulation
+            .save(&mut w, "output_process.poseFinal.adaLN_modulation.1");
+        self.final_linear
+            .save(&mut w, "output_process.poseFinal.linear");
+        w
+    }
+
+    fn device(&self) -> Device {
+        self.final_linear.bias.val().device()
+    }
+
+    /// `c = W2·SiLU(W1·e + b1) + b2` for flow times `t`, `[batch, D]`.
+    pub fn time_condition(&self, t: &[f32]) -> Tensor<2> {
+        let d = self.config.latent_dim;
+        let e = timestep_embedding(t, d);
+        let e: Tensor<2> = Tensor::from_data(TensorData::new(e, [t.len(), d]), &self.device());
+        self.time_embed_2
+            .forward(silu(self.time_embed_0.forward(e)))
+    }
+
+    /// Projects text features once: `emb` is `[batch, tokens, E_txt]` (T5 features), `mask`
+    /// `[batch, tokens]` with 1 for a token and 0 for padding (absent: no padding mask). With
+    /// `uncond`, the embedding is replaced by zeros before the projection and the mask is
+    /// kept, as the released CFG does.
+    ///
+    /// # Errors
+    /// [`Error::TensorShape`] for a wrong width or mismatched mask.
+    pub fn encode_text(
+        &self,
+        emb: Tensor<3>,
+        mask: Option<Tensor<2>>,
+        uncond: bool,
+    ) -> Result<EncodedText> {
+        let [b, s, e] = emb.dims();
+        check_dims("text features", &[b, s, e], &[0, 0, self.config.text_dim])?;
+        if let Some(m) = &mask {
+            check_dims("text mask", &m.dims(), &[b, s])?;
+        }
+        let emb = if uncond { emb.zeros_like() } else { emb };
+        let tokens = self.text_proj_1.forward(self.text_proj_0.forward(emb));
+        let kv = self
+            .blocks
+            .iter()
+            .map(|blk| blk.cross_attn.key_value(tokens.clone()))
+            .collect();
+        Ok(EncodedText {
+            tokens,
+            key_padding: mask.map(|m| m.equal_elem(0.0)),
+            kv,
+        })
+    }
+
+    /// The predicted clean sample `x̂₁`, `[batch, frames, F]` (spec §2.3).
+    ///
+    /// # Errors
+    /// [`Error::TensorShape`] for inputs whose shapes do not match `x` and the configuration.
+    pub fn forward(&self, input: &DitInput<'_>) -> Result<Tensor<3>> {
+        let c = &self.config;
+        let [b, t, f] = input.x.dims();
+        check_dims("x", &[b, t, f], &[0, 0, c.n_feats])?;
+        if input.t.len() != b {
+            return Err(Error::TensorShape {
+                what: "t".into(),
+                expected: vec![b],
+                got: vec![input.t.len()],
+            });
+        }
+        if t > PE_ROWS {
+            return Err(Error::TensorShape {
+                what: "frames".into(),
+                expected: vec![PE_ROWS],
+                got: vec![t],
+            });
+        }
+        let device = self.device();
+        let c_act = silu(self.time_condition(&input.t));
+        let mut parts = vec![input.x.clone()];
+        if c.use_pose_cond {
+            let pose_cond = match &input.x_start {
+                Some(xs) => {
+                    check_dims("x_start", &xs.dims(), &[b, t, f])?;
+                    let keep = match &input.cond_mask {
+                        Some(m) => {
+                            check_dims("cond_mask", &m.dims(), &[b, t])?;
+                            m.clone().neg().add_scalar(1.0)
+                        }
+                        None => {
+                            let mut k = vec![0.0f32; t];
+                            k[0] = 1.0;
+                            if c.pose_cond_type == PoseCondType::Full && c.grasp_frame < t {
+                                k[c.grasp_frame] = 1.0;
+                            }
+                            let row: Tensor<2> =
+                                Tensor::from_data(TensorData::new(k, [1, t]), &device);
+                            row.expand([b, t])
+                        }
+                    };
+                    xs.clone() * keep.reshape([b, t, 1])
+                }
+                None => Tensor::zeros([b, t, f], &device),
+            };
+            parts.push(pose_cond);
+        }
+        if c.use_bps {
+            let feat = match (&input.bps, &self.bps_encoder_0, &self.bps_encoder_2) {
+                (Some(bps), Some(l0), Some(l2)) => {
+                    check_dims("bps", &bps.dims(), &[b, c.bps_dim])?;
+                    l2.forward(relu(l0.forward(bps.clone())))
+                }
+                _ => Tensor::zeros([b, c.bps_hidden], &device),
+            };
+            parts.push(
+                feat.reshape([b, 1, c.bps_hidden])
+                    .expand([b, t, c.bps_hidden]),
+            );
+        }
+        let x_cat = Tensor::cat(parts, 2);
+        let d = c.latent_dim;
+        let mut h =
+            self.pose_embedding.forward(x_cat) + self.pe.clone().narrow(0, 0, t).reshape([1, t, d]);
+        if let Some(text) = input.text {
+            check_dims("text tokens", &text.tokens.dims(), &[b, 0, d])?;
+        }
+        for (i, blk) in self.blocks.iter().enumerate() {
+            let ctx = input.text.map(|tx| (&tx.kv[i], tx.key_padding.as_ref()));
+            h = blk.forward(h, &c_act, ctx);
+        }
+        let m = self.final_ada_ln_modulation.forward(c_act);
+        let shift = m.clone().narrow(1, 0, d).reshape([b, 1, d]);
+        let scale = m.narrow(1, d, d).reshape([b, 1, d]);
+        let z = modulate(LayerNorm::plain(FINAL_LN_EPS).forward(h), &shift, &scale);
+        Ok(self.final_linear.forward(z))
+    }
+
+    /// Classifier-free guidance (spec §2.5): `x̂ = f_u + s·(f_c − f_u)` per sample, with a
+    /// single conditional forward when every scale is 1. `uncond_text` is
+    /// [`HoiDit::encode_text`] with `uncond = true`; pose condition and BPS are kept.
+    ///
+    /// # Errors
+    /// As [`HoiDit::forward`], plus [`Error::TensorShape`] if `scales` is not one per sample.
+    pub fn forward_cfg(
+        &self,
+        input: &DitInput<'_>,
+        uncond_text: Option<&EncodedText>,
+        scales: &[f32],
+    ) -> Result<Tensor<3>> {
+        let [b, t, f] = input.x.dims();
+        if scales.len() != b {
+            return Err(Error::TensorShape {
+                what: "CFG scales".into(),
+                expected: vec![b],
+                got: vec![scales.len()],
+            });
+        }
+        let cond = self.forward(input)?;
+        if scales.iter().all(|&s| s == 1.0) {
+            return Ok(cond);
+        }
+        let mut u_in = input.clone();
+        u_in.text = uncond_text;
+        let uncond = self.forward(&u_in)?;
+        let s: Tensor<3> =
+            Tensor::from_data(TensorData::new(scales.to_vec(), [b, 1, 1]), &self.device());
+        Ok(uncond.clone() + s.expand([b, t, f]) * (cond - uncond))
+    }
+}

@@ -1,0 +1,334 @@
+//! Named weight tensors in the released PyTorch layout, with bookkeeping of which keys the
+//! model used, so that a checkpoint that does not match the model is an error listing every
+//! missing, unexpected and mis-shaped key (spec §2.2, §7.3).
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::path::Path;
+
+use burn::module::Param;
+use burn::tensor::{Device, Tensor, TensorData};
+
+use crate::error::{Error, Result};
+
+/// One tensor: shape and row-major `f32` values.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RawTensor {
+    /// The shape.
+    pub shape: Vec<usize>,
+    /// The values, row-major.
+    pub data: Vec<f32>,
+}
+
+/// Key prefixes the released loader tolerates and inference never uses (spec §2.2).
+pub const IGNORED_PREFIXES: [&str; 6] = [
+    "text_model.",
+    "clip_model.",
+    "motion_encoder.",
+    "text_pooler.",
+    "tmr_loss.",
+    "output_process2.",
+];
+
+/// A checkpoint's tensors by state-dict key.
+///
+/// # Example
+/// ```
+/// use flowhoi_flow::weights::{RawTensor, WeightMap};
+/// let mut w = WeightMap::new("example");
+/// w.insert("a.weight", RawTensor { shape: vec![2, 3], data: vec![0.0; 6] });
+/// assert_eq!(w.keys().count(), 1);
+/// ```
+#[derive(Debug, Clone)]
+pub struct WeightMap {
+    name: String,
+    tensors: BTreeMap<String, RawTensor>,
+    used: BTreeSet<String>,
+    missing: Vec<String>,
+    mismatched: Vec<String>,
+}
+
+impl WeightMap {
+    /// An empty map; `name` names the checkpoint in errors.
+    pub fn new(name: impl Into<String>) -> Self {
+        WeightMap {
+            name: name.into(),
+            tensors: BTreeMap::new(),
+            used: BTreeSet::new(),
+            missing: Vec::new(),
+            mismatched: Vec::new(),
+        }
+    }
+
+    /// Adds a tensor.
+    pub fn insert(&mut self, key: impl Into<String>, tensor: RawTensor) {
+        self.tensors.insert(key.into(), tensor);
+    }
+
+    /// The keys, sorted.
+    pub fn keys(&self) -> impl Iterator<Item = &str> {
+        self.tensors.keys().map(String::as_str)
+    }
+
+    /// A tensor by key, without marking it used.
+    pub fn get(&self, key: &str) -> Option<&RawTensor> {
+        self.tensors.get(key)
+    }
+
+    /// Reads every tensor of a `.safetensors` file (f32, f16, bf16 or f64 are converted to f32).
+    ///
+    /// # Errors
+    /// [`Error::Checkpoint`] if the file cannot be read or parsed, or holds an integer tensor.
+    pub fn from_safetensors(path: impl AsRef<Path>) -> Result<Self> {
+        let path = path.as_ref();
+        let bytes = std::fs::read(path).map_err(|e| Error::Checkpoint {
+            path: path.to_path_buf(),
+            reason: e.to_string(),
+        })?;
+        Self::from_safetensors_bytes(&path.display().to_string(), &bytes)
+    }
+
+    /// [`WeightMap::from_safetensors`] on bytes in memory.
+    ///
+    /// # Errors
+    /// As [`WeightMap::from_safetensors`].
+    pub fn from_safetensors_bytes(name: &str, bytes: &[u8]) -> Result<Self> {
+        let err = |reason: String| Error::Checkpoint {
+            path: name.into(),
+            reason,
+        };
+        let st = safetensors::SafeTensors::deserialize(bytes).map_err(|e| err(e.to_string()))?;
+        let mut map = WeightMap::new(name);
+        for (key, view) in st.tensors() {
+            let data = view.data();
+            let values: Vec<f32> = match view.dtype() {
+                safetensors::Dtype::F32 => data
+                    .chunks_exact(4)
+                    .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+                    .collect(),
+                safetensors::Dtype::F64 => data
+                    .chunks_exact(8)
+                    .map(|c| {
+                        f64::from_le_bytes([c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7]]) as f32
+                    })
+                    .collect(),
+                safetensors::Dtype::BF16 => data
+                    .chunks_exact(2)
+                    .map(|c| f32::from_bits(u32::from(u16::from_le_bytes([c[0], c[1]])) << 16))
+                    .collect(),
+                safetensors::Dtype::F16 => data
+                    .chunks_exact(2)
+                    .map(|c| f16_to_f32(u16::from_le_bytes([c[0], c[1]])))
+                    .collect(),
+                other => return Err(err(format!("tensor {key} has unsupported dtype {other:?}"))),
+            };
+            map.insert(
+                key,
+                RawTensor {
+                    shape: view.shape().to_vec(),
+                    data: values,
+                },
+            );
+        }
+        Ok(map)
+    }
+
+    /// Writes the tensors to a `.safetensors` file (f32), atomically.
+    ///
+    /// # Errors
+    /// [`Error::Checkpoint`] if the file cannot be written.
+    pub fn write_safetensors(&self, path: impl AsRef<Path>) -> Result<()> {
+        let path = path.as_ref();
+        let err = |reason: String| Error::Checkpoint {
+            path: path.to_path_buf(),
+            reason,
+        };
+        let bytes: Vec<(String, Vec<u8>, Vec<usize>)> = self
+            .tensors
+            .iter()
+            .map(|(k, t)| {
+                (
+                    k.clone(),
+                    t.data.iter().flat_map(|v| v.to_le_bytes()).collect(),
+                    t.shape.clone(),
+                )
+            })
+            .collect();
+        let views = bytes
+            .iter()
+            .map(|(k, b, s)| {
+                safetensors::tensor::TensorView::new(safetensors::Dtype::F32, s.clone(), b)
+                    .map(|v| (k.clone(), v))
+            })
+            .collect::<std::result::Result<Vec<_>, _>>()
+            .map_err(|e| err(e.to_string()))?;
+        let out = safetensors::tensor::serialize(views, None).map_err(|e| err(e.to_string()))?;
+        let dir = match path.parent() {
+            Some(d) if !d.as_os_str().is_empty() => d,
+            _ => Path::new("."),
+        };
+        let mut tmp = tempfile::NamedTempFile::new_in(dir).map_err(|e| err(e.to_string()))?;
+        std::io::Write::write_all(&mut tmp, &out).map_err(|e| err(e.to_string()))?;
+        tmp.persist(path).map_err(|e| err(e.error.to_string()))?;
+        Ok(())
+    }
+
+    /// Takes `key`, checking its shape (`expected`); records a problem instead of failing, so
+    /// that [`WeightMap::finish`] can list every problem at once. Returns zeros on a problem.
+    pub(crate) fn take(&mut self, key: &str, expected: &[usize]) -> RawTensor {
+        let zeros = RawTensor {
+            shape: expected.to_vec(),
+            data: vec![0.0; expected.iter().product()],
+        };
+        match self.tensors.get(key) {
+            None => {
+                self.missing.push(key.to_string());
+                zeros
+            }
+            Some(t) if t.shape != expected => {
+                self.mismatched
+                    .push(format!("{key}: expected {expected:?}, got {:?}", t.shape));
+                self.used.insert(key.to_string());
+                zeros
+            }
+            Some(t) => {
+                self.used.insert(key.to_string());
+                t.clone()
+            }
+        }
+    }
+
+    /// Takes `key` if present (optional buffers such as `pe`).
+    pub(crate) fn take_optional(&mut self, key: &str, expected: &[usize]) -> Option<RawTensor> {
+        if self.tensors.contains_key(key) {
+            Some(self.take(key, expected))
+        } else {
+            None
+        }
+    }
+
+    /// Marks keys under `prefix` as used without loading them (duplicate buffers).
+    pub(crate) fn skip_prefix(&mut self, prefix: &str) {
+        let keys: Vec<String> = self
+            .tensors
+            .keys()
+            .filter(|k| k.starts_with(prefix))
+            .cloned()
+            .collect();
+        self.used.extend(keys);
+    }
+
+    /// Checks that every key was used (besides [`IGNORED_PREFIXES`]) and none was missing or
+    /// mis-shaped.
+    ///
+    /// # Errors
+    /// [`Error::KeyMismatch`] listing every missing, unexpected and mis-shaped key.
+    pub(crate) fn finish(self) -> Result<()> {
+        let unexpected: Vec<String> = self
+            .tensors
+            .keys()
+            .filter(|k| {
+                !self.used.contains(*k) && !IGNORED_PREFIXES.iter().any(|p| k.starts_with(p))
+            })
+            .cloned()
+            .collect();
+        if self.missing.is_empty() && unexpected.is_empty() && self.mismatched.is_empty() {
+            return Ok(());
+        }
+        Err(Error::KeyMismatch {
+            source_name: self.name,
+            missing: self.missing,
+            unexpected,
+            mismatched: self.mismatched,
+        })
+    }
+}
+
+fn f16_to_f32(h: u16) -> f32 {
+    let sign = u32::from(h >> 15) << 31;
+    let exp = u32::from((h >> 10) & 0x1f);
+    let frac = u32::from(h & 0x3ff);
+    let bits = match (exp, frac) {
+        (0, 0) => sign,
+        (0, f) => {
+            // Subnormal: normalise.
+            let mut e = 127 - 15 + 1;
+            let mut f = f;
+            while f & 0x400 == 0 {
+                f <<= 1;
+                e -= 1;
+            }
+            sign | (e << 23) | ((f & 0x3ff) << 13)
+        }
+        (0x1f, f) => sign | 0x7f80_0000 | (f << 13),
+        (e, f) => sign | ((e + 127 - 15) << 23) | (f << 13),
+    };
+    f32::from_bits(bits)
+}
+
+/// A burn tensor from raw values.
+pub(crate) fn tensor<const D: usize>(t: RawTensor, device: &Device) -> Tensor<D> {
+    Tensor::from_data(TensorData::new(t.data, t.shape), device)
+}
+
+/// A parameter from raw values.
+pub(crate) fn param<const D: usize>(t: RawTensor, device: &Device) -> Param<Tensor<D>> {
+    Param::from_tensor(tensor(t, device))
+}
+
+/// The values of a burn tensor as raw row-major f32.
+pub(crate) fn raw<const D: usize>(t: &Tensor<D>) -> RawTensor {
+    let data = t.to_data();
+    let shape = data.shape().to_vec();
+    RawTensor {
+        shape,
+        data: data.try_to_vec::<f32>().unwrap_or_default(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn f16_conversion_matches_known_values() {
+        assert_eq!(f16_to_f32(0x3c00), 1.0);
+        assert_eq!(f16_to_f32(0xc000), -2.0);
+        assert_eq!(f16_to_f32(0x0001), 2f32.powi(-24));
+        assert!(f16_to_f32(0x7e00).is_nan());
+    }
+
+    #[test]
+    fn finish_lists_every_problem() {
+        let mut w = WeightMap::new("ckpt");
+        w.insert(
+            "a",
+            RawTensor {
+                shape: vec![2],
+                data: vec![0.0; 2],
+            },
+        );
+        w.insert(
+            "b",
+            RawTensor {
+                shape: vec![3],
+                data: vec![0.0; 3],
+            },
+        );
+        w.insert(
+            "text_model.x",
+            RawTensor {
+                shape: vec![1],
+                data: vec![0.0],
+            },
+        );
+        w.take("a", &[3]);
+        w.take("c", &[1]);
+        let e = w.finish().unwrap_err().to_string();
+        assert!(
+            e.contains("missing keys [c]")
+                && e.contains("unexpected keys [b]")
+                && e.contains("a: expected [3], got [2]"),
+            "{e}"
+        );
+    }
+}

@@ -1,0 +1,229 @@
+//! HOIDiT single forwards against fixtures A (interaction layout) and B (grasp layout).
+
+use burn::tensor::Tensor;
+use flowhoi_flow::dit::{DitConfig, DitInput, HoiDit, PoseCondType, timestep_embedding};
+use flowhoi_flow::weights::WeightMap;
+
+use crate::common::{Cases, assert_close, device, fixture_dir, to_released};
+
+const ATOL: f32 = 1e-6;
+const RTOL: f32 = 1e-5;
+
+fn tiny(n_feats: usize, use_pose_cond: bool, pose: PoseCondType, grasp_frame: usize) -> DitConfig {
+    DitConfig {
+        n_feats,
+        latent_dim: 32,
+        ff_size: 64,
+        layers: 2,
+        heads: 2,
+        text_dim: 1024,
+        use_pose_cond,
+        pose_cond_type: pose,
+        grasp_frame,
+        use_bps: true,
+        bps_dim: 12,
+        bps_hidden: 8,
+    }
+}
+
+fn load(dir: &str, file: &str, config: &DitConfig) -> HoiDit {
+    let w = WeightMap::from_safetensors(fixture_dir(dir).join(file)).unwrap();
+    HoiDit::from_weights(config, w, &device()).unwrap()
+}
+
+/// Runs one released case: `uncond`, whether `x_start` / mask / BPS are given, CFG scales.
+fn run(
+    model: &HoiDit,
+    c: &Cases,
+    uncond: bool,
+    x_start: bool,
+    mask: bool,
+    bps: bool,
+    scales: Option<Vec<f32>>,
+) -> Vec<f32> {
+    let x = c.motion("in/x");
+    let b = x.dims()[0];
+    let t = c.raw("in/t").1;
+    let emb: Tensor<3> = c.tensor("in/t5_emb");
+    let m: Option<Tensor<2>> = if mask {
+        Some(c.tensor("in/t5_mask"))
+    } else {
+        None
+    };
+    let text = model.encode_text(emb.clone(), m.clone(), uncond).unwrap();
+    let mut input = DitInput::new(x, t).text(&text);
+    if x_start {
+        input = input.x_start(c.motion("in/x_start"));
+    }
+    if bps {
+        let raw: Tensor<4> = c.tensor("in/object_bps");
+        input = input.bps(raw.reshape([b, 12]));
+    }
+    let out = match scales {
+        None => model.forward(&input).unwrap(),
+        Some(s) => {
+            let u = model.encode_text(emb, m, true).unwrap();
+            model.forward_cfg(&input, Some(&u), &s).unwrap()
+        }
+    };
+    to_released(&out)
+}
+
+#[test]
+fn time_condition_matches_reference() {
+    let c = Cases::open("A_base_dit", "cases.safetensors");
+    let model = load(
+        "A_base_dit",
+        "weights.safetensors",
+        &tiny(117, true, PoseCondType::Full, 3),
+    );
+    let t = c.raw("in/t").1;
+    let got = model
+        .time_condition(&t)
+        .to_data()
+        .try_to_vec::<f32>()
+        .unwrap();
+    assert_close("c", &got, &c.raw("a0_full/int/c").1, ATOL, RTOL);
+    assert_eq!(timestep_embedding(&[0.25], 33).len(), 33);
+}
+
+#[test]
+fn interaction_forwards_match_reference() {
+    let c = Cases::open("A_base_dit", "cases.safetensors");
+    let full = load(
+        "A_base_dit",
+        "weights.safetensors",
+        &tiny(117, true, PoseCondType::Full, 3),
+    );
+    let grasp_type = load(
+        "A_base_dit",
+        "weights.safetensors",
+        &tiny(117, true, PoseCondType::Grasp, 3),
+    );
+    let cases: [(&str, &HoiDit, bool, bool, bool, bool, Option<Vec<f32>>); 10] = [
+        ("a0_full", &full, false, true, true, true, None),
+        ("a1_uncond", &full, true, true, true, true, None),
+        ("a2_no_t5_mask", &full, false, true, false, true, None),
+        ("a3_no_x_start", &full, false, false, true, true, None),
+        ("a4_no_bps", &full, false, true, true, false, None),
+        ("a5_bps_list", &full, false, true, true, true, None),
+        (
+            "a6_pose_cond_grasp",
+            &grasp_type,
+            false,
+            true,
+            true,
+            true,
+            None,
+        ),
+        (
+            "a7_cfg_per_sample",
+            &full,
+            false,
+            true,
+            true,
+            true,
+            Some(vec![1.0, 2.5]),
+        ),
+        (
+            "a8_cfg_scalar",
+            &full,
+            false,
+            true,
+            true,
+            true,
+            Some(vec![2.5, 2.5]),
+        ),
+        (
+            "a9_cfg_scale1",
+            &full,
+            false,
+            true,
+            true,
+            true,
+            Some(vec![1.0, 1.0]),
+        ),
+    ];
+    for (name, model, uncond, xs, mask, bps, scales) in cases {
+        let got = run(model, &c, uncond, xs, mask, bps, scales);
+        let err = assert_close(
+            name,
+            &got,
+            &c.raw(&format!("{name}/out/x1_hat")).1,
+            ATOL,
+            RTOL,
+        );
+        eprintln!("{name}: max error {err:.2e}");
+    }
+}
+
+#[test]
+fn grasp_forwards_match_reference() {
+    let c = Cases::open("B_grasp_dit", "cases.safetensors");
+    let with_pose = load(
+        "B_grasp_dit",
+        "weights.safetensors",
+        &tiny(108, true, PoseCondType::Grasp, 49),
+    );
+    let no_pose = load(
+        "B_grasp_dit",
+        "weights_nopose.safetensors",
+        &tiny(108, false, PoseCondType::Grasp, 49),
+    );
+    let cases: [(&str, &HoiDit, bool, bool, Option<Vec<f32>>); 6] = [
+        ("b0_full", &with_pose, false, true, None),
+        ("b1_no_x_start", &with_pose, false, false, None),
+        ("b2_uncond", &with_pose, true, false, None),
+        (
+            "b3_cfg_per_sample",
+            &with_pose,
+            false,
+            false,
+            Some(vec![1.0, 2.5]),
+        ),
+        ("b4_nopose", &no_pose, false, false, None),
+        ("b5_nopose_uncond", &no_pose, true, false, None),
+    ];
+    for (name, model, uncond, xs, scales) in cases {
+        let got = run(model, &c, uncond, xs, true, true, scales);
+        let err = assert_close(
+            name,
+            &got,
+            &c.raw(&format!("{name}/out/x1_hat")).1,
+            ATOL,
+            RTOL,
+        );
+        eprintln!("{name}: max error {err:.2e}");
+    }
+}
+
+#[test]
+fn checkpoint_round_trips_and_mismatches_are_listed() {
+    let config = tiny(117, true, PoseCondType::Full, 3);
+    let model = load("A_base_dit", "weights.safetensors", &config);
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("model.safetensors");
+    model.to_weights("saved").write_safetensors(&path).unwrap();
+    let original =
+        WeightMap::from_safetensors(fixture_dir("A_base_dit").join("weights.safetensors")).unwrap();
+    let saved = WeightMap::from_safetensors(&path).unwrap();
+    assert_eq!(
+        original.keys().collect::<Vec<_>>(),
+        saved.keys().collect::<Vec<_>>()
+    );
+    for k in original.keys() {
+        assert_eq!(original.get(k), saved.get(k), "{k}");
+    }
+    // The grasp fixture's weights do not fit the interaction configuration.
+    let w =
+        WeightMap::from_safetensors(fixture_dir("B_grasp_dit").join("weights_nopose.safetensors"))
+            .unwrap();
+    let e = HoiDit::from_weights(&config, w, &device())
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("input_process.poseEmbedding.weight: expected [32, 242], got [32, 116]"),
+        "{e}"
+    );
+    assert!(e.contains("output_process.poseFinal.linear.weight"), "{e}");
+}
