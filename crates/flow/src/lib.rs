@@ -7,6 +7,7 @@
 pub mod dit;
 mod error;
 pub mod path;
+pub mod pipeline;
 pub mod sampler;
 pub mod weights;
 

@@ -99,16 +99,18 @@ impl KeyframeGuidance {
     }
 }
 
-/// One inpainting phase: `x ← x ⊙ ¬M + x_t(target, ε, t_n) ⊙ M` after each step whose
-/// `t_n = (i+1)/N` lies in the phase.
+/// One inpainting phase: after each step whose `t_n = (i+1)/N` lies in the phase,
+/// `x ← x ⊙ ¬M + y ⊙ M` with `y = x_t(target, ε, t_n)` (the released code, `noise` given) or
+/// `y = target` (the paper's Eq. 11, `noise = None`).
 #[derive(Debug, Clone)]
 pub struct InpaintPhase {
     /// The (already normalised) target, `[batch, frames, F]`.
     pub target: Tensor<3>,
     /// 1 where the target replaces the sample, 0 elsewhere.
     pub mask: Tensor<3>,
-    /// The fixed noise `ε` of this phase, drawn once before the loop.
-    pub noise: Tensor<3>,
+    /// The fixed noise `ε` of this phase, drawn once before the loop; `None` replaces with the
+    /// clean target.
+    pub noise: Option<Tensor<3>>,
 }
 
 /// Replacement inpainting (spec §4.3): phase 1 for `t_n ≤ τ₁`, the optional phase 2 for
@@ -132,6 +134,33 @@ impl Inpainting {
         }
         (t_next <= *tau1).then_some(p1)
     }
+}
+
+/// The paper's hard constraint (Sec. IV-C, Eq. 12): frame `frame` is set to `state`
+/// (`[batch, 1, F]`, normalised) after every step.
+#[derive(Debug, Clone)]
+pub struct FrameClamp {
+    /// The clamped frame (the transition frame `t_g`).
+    pub frame: usize,
+    /// Its value.
+    pub state: Tensor<3>,
+}
+
+/// Everything that steers a sampling run besides the model.
+///
+/// # Example
+/// ```
+/// let c = flowhoi_flow::sampler::Constraints::default();
+/// assert!(c.guidance.is_none() && c.inpainting.is_none() && c.clamp.is_none());
+/// ```
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Constraints<'a> {
+    /// Keyframe guidance (spec §4.4).
+    pub guidance: Option<&'a KeyframeGuidance>,
+    /// Replacement inpainting (spec §4.3, paper Eq. 11).
+    pub inpainting: Option<&'a Inpainting>,
+    /// Hard frame clamp (paper Eq. 12).
+    pub clamp: Option<&'a FrameClamp>,
 }
 
 /// What one Euler step saw and produced (for parity checks and debugging).
@@ -163,7 +192,7 @@ pub struct StepRecord {
 /// }
 /// let device = Device::default();
 /// let x0: Tensor<3> = Tensor::zeros([1, 4, 2], &device);
-/// let out = EulerSampler::new(50, 0.0)?.sample(&Toward(3.0), x0, None, None)?;
+/// let out = EulerSampler::new(50, 0.0)?.sample(&Toward(3.0), x0, &Default::default())?;
 /// // A constant x1-prediction is reached exactly at t = 1.
 /// let v = out.to_data().try_to_vec::<f32>().unwrap();
 /// assert!(v.iter().all(|x| (x - 3.0).abs() < 1e-4));
@@ -206,10 +235,9 @@ impl EulerSampler {
         &self,
         model: &dyn XPredictor,
         x0: Tensor<3>,
-        guidance: Option<&KeyframeGuidance>,
-        inpainting: Option<&Inpainting>,
+        constraints: &Constraints<'_>,
     ) -> Result<Tensor<3>> {
-        self.sample_recorded(model, x0, guidance, inpainting, |_| {})
+        self.sample_recorded(model, x0, constraints, |_| {})
     }
 
     /// [`EulerSampler::sample`], calling `record` after every step.
@@ -220,10 +248,14 @@ impl EulerSampler {
         &self,
         model: &dyn XPredictor,
         x0: Tensor<3>,
-        guidance: Option<&KeyframeGuidance>,
-        inpainting: Option<&Inpainting>,
+        constraints: &Constraints<'_>,
         mut record: impl FnMut(StepRecord),
     ) -> Result<Tensor<3>> {
+        let Constraints {
+            guidance,
+            inpainting,
+            clamp,
+        } = *constraints;
         let n = self.steps;
         let b = x0.dims()[0];
         let one_minus_sigma = (1.0 - self.sigma_min) as f32;
@@ -246,11 +278,19 @@ impl EulerSampler {
                 let t_next = (i + 1) as f64 / n as f64;
                 if let Some(phase) = inp.phase_at(t_next) {
                     let tn = t_next as f32;
-                    let target_t = phase.target.clone().mul_scalar(tn)
-                        + phase.noise.clone().mul_scalar(1.0 - one_minus_sigma * tn);
+                    let y = match &phase.noise {
+                        Some(noise) => {
+                            phase.target.clone().mul_scalar(tn)
+                                + noise.clone().mul_scalar(1.0 - one_minus_sigma * tn)
+                        }
+                        None => phase.target.clone(),
+                    };
                     let keep = phase.mask.clone().neg().add_scalar(1.0);
-                    x = x * keep + target_t * phase.mask.clone();
+                    x = x * keep + y * phase.mask.clone();
                 }
+            }
+            if let Some(c) = clamp {
+                x = clamp_frame(x, c.frame, &c.state)?;
             }
             record(StepRecord {
                 t,

@@ -8,6 +8,8 @@ use std::path::Path;
 use burn::module::Param;
 use burn::tensor::{Device, Tensor, TensorData};
 
+use flowhoi_hoi_repr::numpy_rng::LegacyRandomState;
+
 use crate::error::{Error, Result};
 
 /// One tensor: shape and row-major `f32` values.
@@ -40,6 +42,8 @@ pub const IGNORED_PREFIXES: [&str; 6] = [
 /// ```
 #[derive(Debug, Clone)]
 pub struct WeightMap {
+    /// When set, missing keys are drawn instead of reported (random initialisation).
+    init: Option<LegacyRandomState>,
     name: String,
     tensors: BTreeMap<String, RawTensor>,
     used: BTreeSet<String>,
@@ -51,12 +55,35 @@ impl WeightMap {
     /// An empty map; `name` names the checkpoint in errors.
     pub fn new(name: impl Into<String>) -> Self {
         WeightMap {
+            init: None,
             name: name.into(),
             tensors: BTreeMap::new(),
             used: BTreeSet::new(),
             missing: Vec::new(),
             mismatched: Vec::new(),
         }
+    }
+
+    /// A map that initialises every tensor the model asks for: matrices `N(0, 1/fan_in)`,
+    /// vector `weight`s (LayerNorm scales) 1, biases 0, drawn in the order the model loads
+    /// them from numpy's legacy generator seeded with `seed` (deterministic on every backend).
+    ///
+    /// # Example
+    /// ```
+    /// use flowhoi_flow::dit::{DitConfig, HoiDit};
+    /// use flowhoi_flow::weights::WeightMap;
+    /// let device = burn::tensor::Device::default();
+    /// let mut c = DitConfig::flowhoi_grasp();
+    /// (c.latent_dim, c.ff_size, c.layers) = (32, 64, 2);
+    /// let a = HoiDit::from_weights(&c, WeightMap::random(7), &device)?;
+    /// let b = HoiDit::from_weights(&c, WeightMap::random(7), &device)?;
+    /// assert_eq!(a.to_weights("a").get("text_proj.0.weight"), b.to_weights("b").get("text_proj.0.weight"));
+    /// # Ok::<(), flowhoi_flow::Error>(())
+    /// ```
+    pub fn random(seed: u32) -> Self {
+        let mut w = WeightMap::new(format!("random init (seed {seed})"));
+        w.init = Some(LegacyRandomState::new(seed));
+        w
     }
 
     /// Adds a tensor.
@@ -132,6 +159,65 @@ impl WeightMap {
         Ok(map)
     }
 
+    /// Reads a PyTorch checkpoint (`.pt` / `.pth`, ZIP or legacy container) without Python,
+    /// the way the released loader selects its state dict (spec §7.3): the `model_avg` entry if
+    /// there is one, else `model`, else the file's top-level dict.
+    ///
+    /// # Errors
+    /// [`Error::Checkpoint`] if the file cannot be read, or holds a non-float tensor.
+    pub fn from_pt(path: impl AsRef<Path>) -> Result<Self> {
+        let path = path.as_ref();
+        let err = |reason: String| Error::Checkpoint {
+            path: path.to_path_buf(),
+            reason,
+        };
+        let reader = pytorch_reader::PytorchReader::new(path).map_err(|e| err(e.to_string()))?;
+        let keys = reader.keys();
+        let prefix = ["model_avg.", "model."]
+            .into_iter()
+            .find(|p| keys.iter().any(|k| k.starts_with(p)));
+        let mut map = WeightMap::new(path.display().to_string());
+        for (key, t) in reader.tensors() {
+            let key = match prefix {
+                Some(p) => match key.strip_prefix(p) {
+                    Some(k) => k,
+                    None => continue,
+                },
+                None => key.as_str(),
+            };
+            let bytes = t.read().map_err(|e| err(format!("{key}: {e}")))?;
+            let data: Vec<f32> = match t.dtype() {
+                pytorch_reader::DType::F32 => bytes
+                    .chunks_exact(4)
+                    .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+                    .collect(),
+                pytorch_reader::DType::F64 => bytes
+                    .chunks_exact(8)
+                    .map(|c| {
+                        f64::from_le_bytes([c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7]]) as f32
+                    })
+                    .collect(),
+                pytorch_reader::DType::F16 => bytes
+                    .chunks_exact(2)
+                    .map(|c| f16_to_f32(u16::from_le_bytes([c[0], c[1]])))
+                    .collect(),
+                pytorch_reader::DType::BF16 => bytes
+                    .chunks_exact(2)
+                    .map(|c| f32::from_bits(u32::from(u16::from_le_bytes([c[0], c[1]])) << 16))
+                    .collect(),
+                other => return Err(err(format!("tensor {key} has unsupported dtype {other:?}"))),
+            };
+            map.insert(
+                key,
+                RawTensor {
+                    shape: t.shape().to_vec(),
+                    data,
+                },
+            );
+        }
+        Ok(map)
+    }
+
     /// Writes the tensors to a `.safetensors` file (f32), atomically.
     ///
     /// # Errors
@@ -180,6 +266,23 @@ impl WeightMap {
             data: vec![0.0; expected.iter().product()],
         };
         match self.tensors.get(key) {
+            None if self.init.is_some() => {
+                let n: usize = expected.iter().product();
+                let data = match (self.init.as_mut(), expected.len()) {
+                    (Some(rng), 2..) => {
+                        let std = 1.0 / (expected[expected.len() - 1] as f64).sqrt();
+                        (0..n)
+                            .map(|_| (rng.standard_normal() * std) as f32)
+                            .collect()
+                    }
+                    _ if key.ends_with("weight") => vec![1.0; n],
+                    _ => vec![0.0; n],
+                };
+                RawTensor {
+                    shape: expected.to_vec(),
+                    data,
+                }
+            }
             None => {
                 self.missing.push(key.to_string());
                 zeros

@@ -8,7 +8,9 @@
     unreachable_pub
 )]
 
+mod checkpoint;
 mod common;
 mod dit;
+mod pipeline;
 mod primitives;
 mod sampler;

@@ -3,7 +3,7 @@
 use burn::tensor::Tensor;
 use flowhoi_flow::dit::{DitConfig, DitInput, EncodedText, HoiDit, PoseCondType};
 use flowhoi_flow::sampler::{
-    EulerSampler, GuidanceLoss, InpaintPhase, Inpainting, KeyframeGuidance, XPredictor,
+    Constraints, EulerSampler, GuidanceLoss, InpaintPhase, Inpainting, KeyframeGuidance, XPredictor,
 };
 use flowhoi_flow::weights::WeightMap;
 
@@ -110,7 +110,7 @@ fn five_step_chains_match_reference() {
                 InpaintPhase {
                     target: c.motion("in/inp_target1"),
                     mask: c.motion_any("in/inp_mask1"),
-                    noise: c.motion(&format!("{run}/in/inpaint_noise1")),
+                    noise: Some(c.motion(&format!("{run}/in/inpaint_noise1"))),
                 },
                 0.5,
             ),
@@ -118,7 +118,7 @@ fn five_step_chains_match_reference() {
                 InpaintPhase {
                     target: c.motion("in/inp_target2"),
                     mask: c.motion_any("in/inp_mask2"),
-                    noise: c.motion(&format!("{run}/in/inpaint_noise2")),
+                    noise: Some(c.motion(&format!("{run}/in/inpaint_noise2"))),
                 },
                 0.8,
             )),
@@ -129,8 +129,11 @@ fn five_step_chains_match_reference() {
             .sample_recorded(
                 &predictor,
                 c.motion("in/x0"),
-                guidance.as_ref(),
-                inpainting.as_ref(),
+                &Constraints {
+                    guidance: guidance.as_ref(),
+                    inpainting: inpainting.as_ref(),
+                    clamp: None,
+                },
                 |r| steps.push(r),
             )
             .unwrap();

@@ -390,6 +390,23 @@ impl Normalizer {
         self.mean.len()
     }
 
+    /// The mean `μ` (cast to `f32`).
+    ///
+    /// # Example
+    /// ```
+    /// let n = flowhoi_hoi_repr::normalize::Normalizer::new(&[1.0], &[2.0], (1.5, 0.5))?;
+    /// assert_eq!((n.mean(), n.std()), (&[1.0][..], &[3.5][..]));
+    /// # Ok::<(), flowhoi_hoi_repr::Error>(())
+    /// ```
+    pub fn mean(&self) -> &[Real] {
+        &self.mean
+    }
+
+    /// The scaled standard deviation `σ' = σ·s0 + s1` (cast to `f32`).
+    pub fn std(&self) -> &[Real] {
+        &self.std
+    }
+
     /// The projection, if any.
     pub fn projection(&self) -> Option<&Projection> {
         self.projection.as_ref()

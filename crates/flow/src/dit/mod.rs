@@ -1,5 +1,6 @@
 //! The HOIDiT of the released code (spec §2), in burn.
 
+mod args;
 mod config;
 mod layers;
 mod model;

@@ -1,0 +1,185 @@
+//! Building a [`DitConfig`] from a released `args.json` (spec §7.1–§7.4), and checking it
+//! against the checkpoint's tensor shapes.
+
+use std::path::Path;
+
+use serde_json::Value;
+
+use crate::dit::config::{DitConfig, PoseCondType};
+use crate::error::{Error, Result};
+use crate::weights::WeightMap;
+
+fn get_bool(v: &Value, key: &str, default: bool) -> bool {
+    v.get(key).and_then(Value::as_bool).unwrap_or(default)
+}
+
+fn get_usize(v: &Value, key: &str, default: usize) -> Result<usize> {
+    match v.get(key) {
+        None | Some(Value::Null) => Ok(default),
+        Some(x) => x
+            .as_u64()
+            .map(|n| n as usize)
+            .ok_or_else(|| Error::InvalidConfig {
+                reason: format!("args.json: `{key}` is not a non-negative integer: {x}"),
+            }),
+    }
+}
+
+fn get_str<'a>(v: &'a Value, key: &str, default: &'a str) -> &'a str {
+    v.get(key).and_then(Value::as_str).unwrap_or(default)
+}
+
+/// `E_txt` from the T5 model name (spec §2.1).
+fn text_dim(t5: &str) -> usize {
+    if t5.contains("xxl") {
+        4096
+    } else if t5.contains("xl") {
+        2048
+    } else if t5.contains("large") {
+        1024
+    } else if t5.contains("base") {
+        768
+    } else if t5.contains("small") {
+        512
+    } else {
+        1024
+    }
+}
+
+impl DitConfig {
+    /// Reads a released `args.json`.
+    ///
+    /// # Errors
+    /// [`Error::Checkpoint`] if unreadable or not JSON; as [`DitConfig::from_args_value`].
+    pub fn from_args_json(path: impl AsRef<Path>) -> Result<Self> {
+        let path = path.as_ref();
+        let err = |reason: String| Error::Checkpoint {
+            path: path.to_path_buf(),
+            reason,
+        };
+        let text = std::fs::read_to_string(path).map_err(|e| err(e.to_string()))?;
+        let v: Value = serde_json::from_str(&text).map_err(|e| err(format!("not JSON: {e}")))?;
+        DitConfig::from_args_value(&v)
+    }
+
+    /// The configuration the released model factory builds from these options, with the
+    /// parser defaults for absent keys (spec §7.2).
+    ///
+    /// # Errors
+    /// [`Error::InvalidConfig`] for an architecture that is not a DiT, the scene variant (built
+    /// by `flowhoi-scene-tokens`), a bad `pose_cond_type`, or a malformed number.
+    ///
+    /// # Example
+    /// ```
+    /// use flowhoi_flow::dit::DitConfig;
+    /// let v = serde_json::json!({"arch": "dit_v12_prenorm", "dataset": "grab", "traj_only": true,
+    ///     "hands_only": true, "latent_dim": 256, "ff_size": 512, "use_bps": true});
+    /// let c = DitConfig::from_args_value(&v)?;
+    /// assert_eq!((c.n_feats, c.latent_dim, c.heads, c.text_dim), (108, 256, 8, 1024));
+    /// # Ok::<(), flowhoi_flow::Error>(())
+    /// ```
+    pub fn from_args_value(v: &Value) -> Result<Self> {
+        let bad = |reason: String| Err(Error::InvalidConfig { reason });
+        let arch = get_str(v, "arch", "trans_enc");
+        if !arch.starts_with("dit") {
+            return bad(format!("arch `{arch}` is not a DiT"));
+        }
+        let version = get_str(v, "dit_version", "base");
+        if version != "base" {
+            return bad(format!(
+                "dit_version `{version}`: only the base DiT is built here"
+            ));
+        }
+        let mut njoints = 117;
+        if get_bool(v, "wrist_only", false) {
+            njoints = 27;
+        } else if get_bool(v, "drop_redundant", false) {
+            njoints = 81;
+        }
+        if get_bool(v, "use_contacts", false) {
+            njoints += 42;
+        }
+        if get_bool(v, "traj_only", false) {
+            njoints = if get_bool(v, "hands_only", false) || get_bool(v, "pre_grasp", false) {
+                108
+            } else if get_bool(v, "obj_only", false) {
+                9
+            } else {
+                99
+            };
+        }
+        let pose_cond_type = match get_str(v, "pose_cond_type", "full") {
+            "full" => PoseCondType::Full,
+            "grasp" => PoseCondType::Grasp,
+            other => return bad(format!("pose_cond_type `{other}`")),
+        };
+        let config = DitConfig {
+            n_feats: njoints,
+            latent_dim: get_usize(v, "latent_dim", 512)?,
+            ff_size: get_usize(v, "ff_size", 1024)?,
+            layers: get_usize(v, "layers", 8)?,
+            heads: get_usize(v, "heads", 8)?,
+            text_dim: text_dim(get_str(v, "t5_model_name", "google/flan-t5-large")),
+            use_pose_cond: get_bool(v, "use_pose_cond", false),
+            pose_cond_type,
+            grasp_frame: get_usize(v, "grasp_frame", 49)?,
+            use_bps: get_bool(v, "use_bps", false),
+            bps_dim: get_usize(v, "bps_dim", 3072)?,
+            bps_hidden: get_usize(v, "bps_hidden_dim", 256)?,
+        };
+        config.validate()?;
+        Ok(config)
+    }
+
+    /// Cross-checks the sizes against a checkpoint's tensors (spec §7.4): width, input width,
+    /// frame width, feed-forward width, layer count and the base DiT's 9 modulation chunks.
+    ///
+    /// # Errors
+    /// [`Error::InvalidConfig`] naming every size that disagrees.
+    pub fn check_against(&self, w: &WeightMap) -> Result<()> {
+        let shape = |k: &str| w.get(k).map(|t| t.shape.clone());
+        let mut problems = Vec::new();
+        let mut expect = |what: &str, got: Option<usize>, want: usize| match got {
+            Some(g) if g == want => {}
+            Some(g) => problems.push(format!("{what}: options say {want}, checkpoint has {g}")),
+            None => problems.push(format!("{what}: tensor missing")),
+        };
+        let pe = shape("input_process.poseEmbedding.weight");
+        expect("latent_dim", pe.as_ref().map(|s| s[0]), self.latent_dim);
+        expect(
+            "input width",
+            pe.as_ref().and_then(|s| s.get(1).copied()),
+            self.input_width(),
+        );
+        expect(
+            "njoints",
+            shape("output_process.poseFinal.linear.weight").map(|s| s[0]),
+            self.n_feats,
+        );
+        expect(
+            "ff_size",
+            shape("seqTransEncoder.layers.0.linear1.weight").map(|s| s[0]),
+            self.ff_size,
+        );
+        let layers = (0..)
+            .take_while(|i| {
+                w.get(&format!("seqTransEncoder.layers.{i}.linear1.weight"))
+                    .is_some()
+            })
+            .count();
+        expect("layers", Some(layers), self.layers);
+        expect(
+            "modulation chunks",
+            shape("seqTransEncoder.layers.0.adaLN_modulation.1.weight")
+                .map(|s| s[0] / self.latent_dim.max(1)),
+            9,
+        );
+        if problems.is_empty() {
+            Ok(())
+        } else {
+            Err(Error::InvalidConfig {
+                reason: problems.join("; "),
+            })
+        }
+    }
+}
