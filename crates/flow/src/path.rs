@@ -106,6 +106,68 @@ pub fn time_grid(steps: usize) -> Result<Vec<f32>> {
         .collect())
 }
 
+/// How training draws flow times.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum TimeSampling {
+    /// `t ~ U(0, 1)`, what the released training code does.
+    Uniform,
+    /// `t = sigmoid(n)`, `n ~ N(mean, std²)`: the paper's logit-normal schedule (Sec. IV-C).
+    LogitNormal {
+        /// Mean of `n`.
+        mean: f64,
+        /// Standard deviation of `n`.
+        std: f64,
+    },
+}
+
+impl TimeSampling {
+    /// Draws one time in `(0, 1)` from two independent uniforms `u1, u2 ∈ [0, 1)` (the
+    /// caller's generator), via Box–Muller for the normal.
+    ///
+    /// # Example
+    /// ```
+    /// use flowhoi_flow::path::TimeSampling;
+    /// assert_eq!(TimeSampling::Uniform.draw(0.25, 0.9), 0.25);
+    /// let t = TimeSampling::LogitNormal { mean: 0.0, std: 1.0 }.draw(0.5, 0.25);
+    /// assert!(t > 0.0 && t < 1.0);
+    /// ```
+    pub fn draw(&self, u1: f64, u2: f64) -> f64 {
+        match *self {
+            TimeSampling::Uniform => u1,
+            TimeSampling::LogitNormal { mean, std } => {
+                let r = (-2.0 * (1.0 - u1).max(f64::MIN_POSITIVE).ln()).sqrt();
+                let n = mean + std * r * (std::f64::consts::TAU * u2).cos();
+                1.0 / (1.0 + (-n).exp())
+            }
+        }
+    }
+}
+
+/// The masked x1-prediction loss: mean of `(x̂₁ − x₁)²` over the entries where `mask` is 1
+/// (the manipulation part in the paper's Eq. 13); 0 when nothing is masked in.
+///
+/// # Errors
+/// [`Error::ShapeMismatch`] if the three buffers differ in length.
+///
+/// # Example
+/// ```
+/// use flowhoi_flow::path::masked_x1_loss;
+/// let l = masked_x1_loss(&[1.0, 5.0, 3.0], &[0.0, 0.0, 1.0], &[1.0, 0.0, 1.0])?;
+/// assert_eq!(l, 2.5); // ((1-0)² + (3-1)²) / 2; the masked-out 5 does not count
+/// # Ok::<(), flowhoi_flow::Error>(())
+/// ```
+pub fn masked_x1_loss(x1_hat: &[f32], x1: &[f32], mask: &[f32]) -> Result<f32> {
+    check_len("x1", x1_hat, x1)?;
+    check_len("mask", x1_hat, mask)?;
+    let (mut num, mut den) = (0.0f64, 0.0f64);
+    for ((p, t), m) in x1_hat.iter().zip(x1).zip(mask) {
+        let d = f64::from(p - t);
+        num += f64::from(*m) * d * d;
+        den += f64::from(*m);
+    }
+    Ok(if den > 0.0 { (num / den) as f32 } else { 0.0 })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -131,6 +193,38 @@ mod tests {
                 assert!((v[k] - want).abs() < 1e-5, "t {t}: {} vs {want}", v[k]);
             }
         }
+    }
+
+    #[test]
+    fn logit_normal_has_the_right_median_and_spread() {
+        // Deterministic quasi-random uniforms.
+        let s = TimeSampling::LogitNormal {
+            mean: 0.0,
+            std: 1.0,
+        };
+        let mut ts: Vec<f64> = (0..10_000)
+            .map(|i| {
+                s.draw(
+                    (i as f64 + 0.5) / 10_000.0,
+                    ((i * 7919) % 10_000) as f64 / 10_000.0,
+                )
+            })
+            .collect();
+        ts.sort_by(f64::total_cmp);
+        assert!((ts[5000] - 0.5).abs() < 0.02, "median {}", ts[5000]);
+        // P(n < 1) = 0.8413 -> the 84th percentile is sigmoid(1) = 0.7311.
+        assert!((ts[8413] - 0.7311).abs() < 0.02, "{}", ts[8413]);
+        assert!(ts.iter().all(|&t| t > 0.0 && t < 1.0));
+    }
+
+    #[test]
+    fn masked_loss_ignores_masked_out_entries() {
+        assert_eq!(
+            masked_x1_loss(&[1.0, 2.0], &[1.0, 9.0], &[1.0, 0.0]).unwrap(),
+            0.0
+        );
+        assert_eq!(masked_x1_loss(&[1.0], &[0.0], &[0.0]).unwrap(), 0.0);
+        assert!(masked_x1_loss(&[1.0], &[0.0, 1.0], &[1.0]).is_err());
     }
 
     #[test]

@@ -62,9 +62,23 @@ impl Linear {
         w.insert(format!("{prefix}.bias"), raw(&self.bias.val()));
     }
 
-    /// `x Wᵀ + b` over the last axis.
+    /// `x Wᵀ + b` over the last axis. Leading axes are folded into one, so the product is a
+    /// single large GEMM (which the CPU backend parallelises) rather than a batch of small ones.
     pub fn forward<const D: usize>(&self, x: Tensor<D>) -> Tensor<D> {
-        linear(x, self.weight.val(), Some(self.bias.val()))
+        let dims = x.dims();
+        if D <= 2 {
+            return linear(x, self.weight.val(), Some(self.bias.val()));
+        }
+        let [d_in, d_out] = self.weight.val().dims();
+        let rows: usize = dims[..D - 1].iter().product();
+        let y = linear(
+            x.reshape([rows, d_in]),
+            self.weight.val(),
+            Some(self.bias.val()),
+        );
+        let mut out = dims;
+        out[D - 1] = d_out;
+        y.reshape(out)
     }
 }
 

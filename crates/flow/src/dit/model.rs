@@ -173,6 +173,37 @@ pub struct EncodedText {
     pub kv: Vec<KeyValue>,
 }
 
+impl EncodedText {
+    /// Stacks two encodings along the batch axis (the conditional and unconditional halves of
+    /// a batched CFG pass). A missing padding mask counts as "no padding".
+    pub fn concat(a: &EncodedText, b: &EncodedText) -> EncodedText {
+        let key_padding = match (&a.key_padding, &b.key_padding) {
+            (None, None) => None,
+            (ka, kb) => {
+                let dims = |t: &EncodedText| [t.tokens.dims()[0], t.tokens.dims()[1]];
+                let fill = |k: &Option<Tensor<2, Bool>>, t: &EncodedText| match k {
+                    Some(k) => k.clone(),
+                    None => Tensor::<2>::zeros(dims(t), &t.tokens.device()).equal_elem(1.0),
+                };
+                Some(Tensor::cat(vec![fill(ka, a), fill(kb, b)], 0))
+            }
+        };
+        EncodedText {
+            tokens: Tensor::cat(vec![a.tokens.clone(), b.tokens.clone()], 0),
+            key_padding,
+            kv: a
+                .kv
+                .iter()
+                .zip(&b.kv)
+                .map(|(x, y)| KeyValue {
+                    k: Tensor::cat(vec![x.k.clone(), y.k.clone()], 0),
+                    v: Tensor::cat(vec![x.v.clone(), y.v.clone()], 0),
+                })
+                .collect(),
+        }
+    }
+}
+
 /// Inputs of one forward pass (batch-first, frame-major).
 #[derive(Debug, Clone)]
 pub struct DitInput<'a> {
@@ -540,13 +571,32 @@ impl HoiDit {
                 got: vec![scales.len()],
             });
         }
-        let cond = self.forward(input)?;
         if scales.iter().all(|&s| s == 1.0) {
-            return Ok(cond);
+            return self.forward(input);
         }
-        let mut u_in = input.clone();
-        u_in.text = uncond_text;
-        let uncond = self.forward(&u_in)?;
+        // One forward on the stacked [conditional; unconditional] batch: larger matmuls.
+        let (cond, uncond) = match (input.text, uncond_text) {
+            (Some(ct), Some(ut)) => {
+                let both = EncodedText::concat(ct, ut);
+                let dup2 = |x: &Tensor<2>| Tensor::cat(vec![x.clone(), x.clone()], 0);
+                let dup3 = |x: &Tensor<3>| Tensor::cat(vec![x.clone(), x.clone()], 0);
+                let stacked = DitInput {
+                    x: dup3(&input.x),
+                    t: input.t.iter().chain(&input.t).copied().collect(),
+                    text: Some(&both),
+                    x_start: input.x_start.as_ref().map(dup3),
+                    cond_mask: input.cond_mask.as_ref().map(dup2),
+                    bps: input.bps.as_ref().map(dup2),
+                };
+                let out = self.forward(&stacked)?;
+                (out.clone().narrow(0, 0, b), out.narrow(0, b, b))
+            }
+            _ => {
+                let mut u_in = input.clone();
+                u_in.text = uncond_text;
+                (self.forward(input)?, self.forward(&u_in)?)
+            }
+        };
         let s: Tensor<3> =
             Tensor::from_data(TensorData::new(scales.to_vec(), [b, 1, 1]), &self.device());
         Ok(uncond.clone() + s.expand([b, t, f]) * (cond - uncond))
