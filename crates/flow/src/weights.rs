@@ -127,27 +127,14 @@ impl WeightMap {
         let mut map = WeightMap::new(name);
         for (key, view) in st.tensors() {
             let data = view.data();
-            let values: Vec<f32> = match view.dtype() {
-                safetensors::Dtype::F32 => data
-                    .chunks_exact(4)
-                    .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-                    .collect(),
-                safetensors::Dtype::F64 => data
-                    .chunks_exact(8)
-                    .map(|c| {
-                        f64::from_le_bytes([c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7]]) as f32
-                    })
-                    .collect(),
-                safetensors::Dtype::BF16 => data
-                    .chunks_exact(2)
-                    .map(|c| f32::from_bits(u32::from(u16::from_le_bytes([c[0], c[1]])) << 16))
-                    .collect(),
-                safetensors::Dtype::F16 => data
-                    .chunks_exact(2)
-                    .map(|c| f16_to_f32(u16::from_le_bytes([c[0], c[1]])))
-                    .collect(),
+            let kind = match view.dtype() {
+                safetensors::Dtype::F32 => FloatKind::F32,
+                safetensors::Dtype::F64 => FloatKind::F64,
+                safetensors::Dtype::F16 => FloatKind::F16,
+                safetensors::Dtype::BF16 => FloatKind::Bf16,
                 other => return Err(err(format!("tensor {key} has unsupported dtype {other:?}"))),
             };
+            let values = floats_from_le_bytes(kind, data);
             map.insert(
                 key,
                 RawTensor {
@@ -186,27 +173,14 @@ impl WeightMap {
                 None => key.as_str(),
             };
             let bytes = t.read().map_err(|e| err(format!("{key}: {e}")))?;
-            let data: Vec<f32> = match t.dtype() {
-                pytorch_reader::DType::F32 => bytes
-                    .chunks_exact(4)
-                    .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-                    .collect(),
-                pytorch_reader::DType::F64 => bytes
-                    .chunks_exact(8)
-                    .map(|c| {
-                        f64::from_le_bytes([c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7]]) as f32
-                    })
-                    .collect(),
-                pytorch_reader::DType::F16 => bytes
-                    .chunks_exact(2)
-                    .map(|c| f16_to_f32(u16::from_le_bytes([c[0], c[1]])))
-                    .collect(),
-                pytorch_reader::DType::BF16 => bytes
-                    .chunks_exact(2)
-                    .map(|c| f32::from_bits(u32::from(u16::from_le_bytes([c[0], c[1]])) << 16))
-                    .collect(),
+            let kind = match t.dtype() {
+                pytorch_reader::DType::F32 => FloatKind::F32,
+                pytorch_reader::DType::F64 => FloatKind::F64,
+                pytorch_reader::DType::F16 => FloatKind::F16,
+                pytorch_reader::DType::BF16 => FloatKind::Bf16,
                 other => return Err(err(format!("tensor {key} has unsupported dtype {other:?}"))),
             };
+            let data = floats_from_le_bytes(kind, &bytes);
             map.insert(
                 key,
                 RawTensor {
@@ -343,6 +317,37 @@ impl WeightMap {
             unexpected,
             mismatched: self.mismatched,
         })
+    }
+}
+
+/// Float encodings found in checkpoints.
+#[derive(Debug, Clone, Copy)]
+enum FloatKind {
+    F32,
+    F64,
+    F16,
+    Bf16,
+}
+
+/// Little-endian float bytes to `f32` (the checkpoint formats are all little-endian).
+fn floats_from_le_bytes(kind: FloatKind, bytes: &[u8]) -> Vec<f32> {
+    match kind {
+        FloatKind::F32 => bytes
+            .chunks_exact(4)
+            .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+            .collect(),
+        FloatKind::F64 => bytes
+            .chunks_exact(8)
+            .map(|c| f64::from_le_bytes([c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7]]) as f32)
+            .collect(),
+        FloatKind::F16 => bytes
+            .chunks_exact(2)
+            .map(|c| f16_to_f32(u16::from_le_bytes([c[0], c[1]])))
+            .collect(),
+        FloatKind::Bf16 => bytes
+            .chunks_exact(2)
+            .map(|c| f32::from_bits(u32::from(u16::from_le_bytes([c[0], c[1]])) << 16))
+            .collect(),
     }
 }
 

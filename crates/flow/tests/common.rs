@@ -1,6 +1,7 @@
 use std::path::PathBuf;
 
 use burn::tensor::{Device, Tensor, TensorData};
+use flowhoi_flow::dit::{DitConfig, PoseCondType};
 use safetensors::SafeTensors;
 
 pub fn fixture_dir(name: &str) -> PathBuf {
@@ -104,4 +105,28 @@ pub fn assert_close(what: &str, got: &[f32], want: &[f32], atol: f32, rtol: f32)
         "{what}: max error {err:e} (max |ref| {max_ref:e})"
     );
     err
+}
+
+/// The fixtures' tiny DiT (D 32, FF 64, 2 layers, 2 heads, BPS hidden 8).
+pub fn tiny(
+    n_feats: usize,
+    pose: Option<PoseCondType>,
+    grasp_frame: usize,
+    text_dim: usize,
+    bps_dim: usize,
+) -> DitConfig {
+    DitConfig {
+        n_feats,
+        latent_dim: 32,
+        ff_size: 64,
+        layers: 2,
+        heads: 2,
+        text_dim,
+        use_pose_cond: pose.is_some(),
+        pose_cond_type: pose.unwrap_or(PoseCondType::Full),
+        grasp_frame,
+        use_bps: true,
+        bps_dim,
+        bps_hidden: 8,
+    }
 }

@@ -4,26 +4,19 @@ use burn::tensor::Tensor;
 use flowhoi_flow::dit::{DitConfig, DitInput, HoiDit, PoseCondType, timestep_embedding};
 use flowhoi_flow::weights::WeightMap;
 
-use crate::common::{Cases, assert_close, device, fixture_dir, to_released};
+use crate::common::{self, Cases, assert_close, device, fixture_dir, to_released};
 
 const ATOL: f32 = 1e-6;
 const RTOL: f32 = 1e-5;
 
 fn tiny(n_feats: usize, use_pose_cond: bool, pose: PoseCondType, grasp_frame: usize) -> DitConfig {
-    DitConfig {
+    common::tiny(
         n_feats,
-        latent_dim: 32,
-        ff_size: 64,
-        layers: 2,
-        heads: 2,
-        text_dim: 1024,
-        use_pose_cond,
-        pose_cond_type: pose,
+        use_pose_cond.then_some(pose),
         grasp_frame,
-        use_bps: true,
-        bps_dim: 12,
-        bps_hidden: 8,
-    }
+        1024,
+        12,
+    )
 }
 
 fn load(dir: &str, file: &str, config: &DitConfig) -> HoiDit {

@@ -9,26 +9,13 @@ use flowhoi_flow::weights::WeightMap;
 use flowhoi_hoi_repr::normalize::Normalizer;
 use flowhoi_hoi_repr::numpy_rng::LegacyRandomState;
 
-use crate::common::device;
+use crate::common::{self, device};
 
 const B: usize = 2;
 const T2: usize = 60;
 
 fn tiny(n_feats: usize, pose: bool) -> DitConfig {
-    DitConfig {
-        n_feats,
-        latent_dim: 32,
-        ff_size: 64,
-        layers: 2,
-        heads: 2,
-        text_dim: 64,
-        use_pose_cond: pose,
-        pose_cond_type: PoseCondType::Full,
-        grasp_frame: 49,
-        use_bps: true,
-        bps_dim: 30,
-        bps_hidden: 8,
-    }
+    common::tiny(n_feats, pose.then_some(PoseCondType::Full), 49, 64, 30)
 }
 
 fn randn(rng: &mut LegacyRandomState, shape: [usize; 3], s: f64) -> Tensor<3> {

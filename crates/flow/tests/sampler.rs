@@ -1,13 +1,13 @@
 //! The 5-step sampling chains of fixture D (the A model inside the CFG wrapper).
 
 use burn::tensor::Tensor;
-use flowhoi_flow::dit::{DitConfig, DitInput, EncodedText, HoiDit, PoseCondType};
+use flowhoi_flow::dit::{DitInput, EncodedText, HoiDit, PoseCondType};
 use flowhoi_flow::sampler::{
     Constraints, EulerSampler, GuidanceLoss, InpaintPhase, Inpainting, KeyframeGuidance, XPredictor,
 };
 use flowhoi_flow::weights::WeightMap;
 
-use crate::common::{Cases, assert_close, device, fixture_dir, to_released};
+use crate::common::{self, Cases, assert_close, device, fixture_dir, to_released};
 
 /// 1e-5 relative (of each tensor's max) and 1e-5 absolute on every step: the fixture README's
 /// chain tolerance. Errors grow a little per step through the model, and the raw guidance
@@ -37,20 +37,7 @@ impl XPredictor for Predictor<'_> {
 
 #[test]
 fn five_step_chains_match_reference() {
-    let config = DitConfig {
-        n_feats: 117,
-        latent_dim: 32,
-        ff_size: 64,
-        layers: 2,
-        heads: 2,
-        text_dim: 1024,
-        use_pose_cond: true,
-        pose_cond_type: PoseCondType::Full,
-        grasp_frame: 3,
-        use_bps: true,
-        bps_dim: 12,
-        bps_hidden: 8,
-    };
+    let config = common::tiny(117, Some(PoseCondType::Full), 3, 1024, 12);
     let w =
         WeightMap::from_safetensors(fixture_dir("A_base_dit").join("weights.safetensors")).unwrap();
     let model = HoiDit::from_weights(&config, w, &device()).unwrap();
