@@ -1,0 +1,168 @@
+//! Finite-difference motion metrics: `np.gradient`-exact derivatives, jerk, final displacement
+//! error (paper supplementary Sec. G.4).
+
+use nalgebra::Vector3;
+
+use crate::error::{Error, Result};
+
+/// `numpy.gradient(values, spacing)` along the only axis, with numpy's defaults
+/// (`edge_order = 1`): second-order central differences inside, first-order one-sided
+/// differences at both ends.
+///
+/// # Errors
+/// [`Error::LengthMismatch`] for fewer than 2 samples; [`Error::OutOfDomain`] for a
+/// non-positive spacing.
+///
+/// # Example
+/// ```
+/// let g = flowhoi_metrics::kinematics::gradient(&[1.0, 2.0, 4.0, 7.0, 11.0], 1.0)?;
+/// assert_eq!(g, vec![1.0, 1.5, 2.5, 3.5, 4.0]); // what numpy.gradient returns
+/// # Ok::<(), flowhoi_metrics::Error>(())
+/// ```
+pub fn gradient(values: &[f64], spacing: f64) -> Result<Vec<f64>> {
+    let n = values.len();
+    if n < 2 {
+        return Err(Error::LengthMismatch {
+            what: "gradient samples".into(),
+            expected: 2,
+            got: n,
+        });
+    }
+    if !(spacing > 0.0 && spacing.is_finite()) {
+        return Err(Error::OutOfDomain {
+            what: "spacing",
+            value: spacing,
+            domain: "(0, inf)",
+        });
+    }
+    let mut g = vec![0.0; n];
+    g[0] = (values[1] - values[0]) / spacing;
+    g[n - 1] = (values[n - 1] - values[n - 2]) / spacing;
+    for i in 1..n - 1 {
+        g[i] = (values[i + 1] - values[i - 1]) / (2.0 * spacing);
+    }
+    Ok(g)
+}
+
+/// The `order`-th derivative of a 3-D trajectory, by repeated [`gradient`] per axis.
+///
+/// # Errors
+/// As [`gradient`]; [`Error::NonFinite`] for a NaN sample.
+///
+/// # Example
+/// ```
+/// use flowhoi_metrics::kinematics::derivative;
+/// use nalgebra::Vector3;
+/// let p: Vec<_> = (0..6).map(|i| Vector3::new(i as f64, 0.0, 0.0)).collect();
+/// let v = derivative(&p, 0.5, 1)?;
+/// assert!(v.iter().all(|d| (d.x - 2.0).abs() < 1e-12)); // 1 unit per 0.5 s
+/// # Ok::<(), flowhoi_metrics::Error>(())
+/// ```
+pub fn derivative(traj: &[Vector3<f64>], dt: f64, order: usize) -> Result<Vec<Vector3<f64>>> {
+    if let Some(i) = traj.iter().position(|p| !p.iter().all(|v| v.is_finite())) {
+        return Err(Error::NonFinite {
+            what: "trajectory".into(),
+            index: i,
+        });
+    }
+    let mut axes: Vec<Vec<f64>> = (0..3)
+        .map(|k| traj.iter().map(|p| p[k]).collect())
+        .collect();
+    for _ in 0..order {
+        for a in &mut axes {
+            *a = gradient(a, dt)?;
+        }
+    }
+    Ok((0..traj.len())
+        .map(|i| Vector3::new(axes[0][i], axes[1][i], axes[2][i]))
+        .collect())
+}
+
+/// Mean jerk magnitude `mean_t ‖d³p/dt³‖` of a trajectory sampled at `fps`, in units/s³.
+///
+/// # Errors
+/// As [`derivative`]; [`Error::OutOfDomain`] for a non-positive frame rate.
+///
+/// # Example
+/// ```
+/// use flowhoi_metrics::kinematics::mean_jerk;
+/// use nalgebra::Vector3;
+/// // p = t³/6 has jerk 1 everywhere the differences are central enough.
+/// let p: Vec<_> = (0..40).map(|i| { let t = i as f64 / 10.0; Vector3::new(t * t * t / 6.0, 0.0, 0.0) }).collect();
+/// let j = mean_jerk(&p, 10.0)?;
+/// assert!(j > 0.5 && j < 1.5);
+/// # Ok::<(), flowhoi_metrics::Error>(())
+/// ```
+pub fn mean_jerk(traj: &[Vector3<f64>], fps: f64) -> Result<f64> {
+    if !(fps > 0.0 && fps.is_finite()) {
+        return Err(Error::OutOfDomain {
+            what: "fps",
+            value: fps,
+            domain: "(0, inf)",
+        });
+    }
+    let j = derivative(traj, 1.0 / fps, 3)?;
+    Ok(j.iter().map(|v| v.norm()).sum::<f64>() / j.len() as f64)
+}
+
+/// Final displacement error of the object: the distance between the generated and the
+/// reference object positions at the last frame, in the input's units.
+///
+/// # Errors
+/// [`Error::LengthMismatch`] for empty trajectories.
+///
+/// # Example
+/// ```
+/// use nalgebra::Vector3;
+/// let a = [Vector3::zeros(), Vector3::new(0.3, 0.0, 0.4)];
+/// let b = [Vector3::zeros(), Vector3::zeros()];
+/// assert_eq!(flowhoi_metrics::kinematics::final_displacement_error(&a, &b)?, 0.5);
+/// # Ok::<(), flowhoi_metrics::Error>(())
+/// ```
+pub fn final_displacement_error(
+    generated: &[Vector3<f64>],
+    reference: &[Vector3<f64>],
+) -> Result<f64> {
+    match (generated.last(), reference.last()) {
+        (Some(g), Some(r)) => Ok((g - r).norm()),
+        _ => Err(Error::LengthMismatch {
+            what: "object trajectory".into(),
+            expected: 1,
+            got: 0,
+        }),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn gradient_is_exact_for_quadratics_inside() {
+        // f = x², h = 0.1: central differences are exact for quadratics.
+        let x: Vec<f64> = (0..10).map(|i| i as f64 * 0.1).collect();
+        let f: Vec<f64> = x.iter().map(|v| v * v).collect();
+        let g = gradient(&f, 0.1).unwrap();
+        for i in 1..9 {
+            assert!((g[i] - 2.0 * x[i]).abs() < 1e-12);
+        }
+        // numpy's one-sided edges: (f1 - f0)/h = 0.1, (f9 - f8)/h = 1.7.
+        assert!((g[0] - 0.1).abs() < 1e-12 && (g[9] - 1.7).abs() < 1e-12);
+    }
+
+    #[test]
+    fn bad_inputs_are_errors() {
+        assert!(gradient(&[1.0], 1.0).is_err());
+        assert!(gradient(&[1.0, 2.0], 0.0).is_err());
+        assert!(
+            derivative(
+                &[Vector3::new(f64::NAN, 0.0, 0.0), Vector3::zeros()],
+                1.0,
+                1
+            )
+            .is_err()
+        );
+        assert!(mean_jerk(&[Vector3::zeros(); 4], -1.0).is_err());
+        assert!(final_displacement_error(&[], &[]).is_err());
+    }
+}
