@@ -5,6 +5,7 @@
 )]
 
 mod error;
+pub mod feasibility;
 pub mod kinematics;
 pub mod physical;
 

@@ -1,0 +1,124 @@
+//! Realizable physical feasibility, Phy (paper supplementary Sec. G.3): a sequence is feasible
+//! when, at every interaction frame, at least one hand joint lies within δ = 5 mm of the object
+//! surface (`|d| ≤ δ`), and the object never goes below the ground plane.
+
+use crate::error::{Error, Result};
+
+/// One frame's inputs to the feasibility test.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FeasibilityFrame<'a> {
+    /// Signed joint–object distances of both hands, metres (e.g. slots `66..108` of a frame).
+    pub joint_distances: &'a [f32],
+    /// Whether this is an interaction frame (the object is meant to be held).
+    pub interacting: bool,
+    /// The lowest object vertex height, metres.
+    pub object_min_height: f32,
+}
+
+/// The verdict and where it failed.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Feasibility {
+    /// Phy: every interaction frame in contact and no frame below ground.
+    pub feasible: bool,
+    /// Interaction frames without a joint within δ of the surface.
+    pub frames_without_contact: Vec<usize>,
+    /// Frames with the object below the ground plane.
+    pub frames_below_ground: Vec<usize>,
+}
+
+/// Evaluates Phy over a sequence.
+///
+/// # Errors
+/// [`Error::NonFinite`] naming the first frame with a NaN distance or height;
+/// [`Error::LengthMismatch`] for a frame without distances.
+///
+/// # Example
+/// ```
+/// use flowhoi_metrics::feasibility::{FeasibilityFrame, feasibility};
+/// fn f(d: &[f32], interacting: bool) -> FeasibilityFrame<'_> {
+///     FeasibilityFrame { joint_distances: d, interacting, object_min_height: 0.1 }
+/// }
+/// let (near, far) = ([0.003f32, 0.05], [0.02f32, 0.05]);
+/// let ok = feasibility(&[f(&far, false), f(&near, true)], 0.005, 0.0)?;
+/// assert!(ok.feasible);
+/// let bad = feasibility(&[f(&near, true), f(&far, true)], 0.005, 0.0)?;
+/// assert_eq!(bad.frames_without_contact, vec![1]);
+/// # Ok::<(), flowhoi_metrics::Error>(())
+/// ```
+pub fn feasibility(
+    frames: &[FeasibilityFrame<'_>],
+    contact_threshold: f32,
+    ground_height: f32,
+) -> Result<Feasibility> {
+    let mut without = Vec::new();
+    let mut below = Vec::new();
+    for (t, f) in frames.iter().enumerate() {
+        if f.joint_distances.is_empty() {
+            return Err(Error::LengthMismatch {
+                what: format!("joint distances of frame {t}"),
+                expected: 1,
+                got: 0,
+            });
+        }
+        if !f.object_min_height.is_finite() || f.joint_distances.iter().any(|d| !d.is_finite()) {
+            return Err(Error::NonFinite {
+                what: format!("frame {t}"),
+                index: t,
+            });
+        }
+        if f.interacting
+            && !f
+                .joint_distances
+                .iter()
+                .any(|d| d.abs() <= contact_threshold)
+        {
+            without.push(t);
+        }
+        if f.object_min_height < ground_height {
+            below.push(t);
+        }
+    }
+    Ok(Feasibility {
+        feasible: without.is_empty() && below.is_empty(),
+        frames_without_contact: without,
+        frames_below_ground: below,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn below_ground_and_deep_penetration_fail() {
+        let deep = [-0.02f32];
+        let touch = [-0.004f32];
+        let frames = [
+            FeasibilityFrame {
+                joint_distances: &touch,
+                interacting: true,
+                object_min_height: 0.0,
+            },
+            FeasibilityFrame {
+                joint_distances: &deep,
+                interacting: true,
+                object_min_height: -0.001,
+            },
+        ];
+        let r = feasibility(&frames, 0.005, 0.0).unwrap();
+        assert!(!r.feasible);
+        assert_eq!(
+            r.frames_without_contact,
+            vec![1],
+            "2 cm inside is not within 5 mm of the surface"
+        );
+        assert_eq!(r.frames_below_ground, vec![1]);
+        let nan = [f32::NAN];
+        let frames = [FeasibilityFrame {
+            joint_distances: &nan,
+            interacting: false,
+            object_min_height: 0.0,
+        }];
+        assert!(feasibility(&frames, 0.005, 0.0).is_err());
+    }
+}
