@@ -6,6 +6,7 @@
 
 mod error;
 pub mod feasibility;
+pub mod grasp;
 pub mod kinematics;
 pub mod physical;
 
