@@ -1,6 +1,7 @@
-//! Realizable physical feasibility, Phy (paper supplementary Sec. G.3): a sequence is feasible
-//! when, at every interaction frame, at least one hand joint lies within δ = 5 mm of the object
-//! surface (`|d| ≤ δ`), and the object never goes below the ground plane.
+//! Realizable physical feasibility, Phy (paper supplementary Sec. G.3, after LatentHOI): a
+//! sequence is feasible when, at every interaction frame, at least one hand joint has a
+//! **signed** distance of at most δ = 5 mm to the object surface (`d ≤ δ`, so penetrating joints
+//! count, as the paper's wording has it), and the object never goes below the ground plane.
 
 use crate::error::{Error, Result};
 
@@ -66,12 +67,7 @@ pub fn feasibility(
                 index: t,
             });
         }
-        if f.interacting
-            && !f
-                .joint_distances
-                .iter()
-                .any(|d| d.abs() <= contact_threshold)
-        {
+        if f.interacting && !f.joint_distances.iter().any(|&d| d <= contact_threshold) {
             without.push(t);
         }
         if f.object_min_height < ground_height {
@@ -89,36 +85,37 @@ pub fn feasibility(
 mod tests {
     use super::*;
 
+    fn frame(d: &[f32], interacting: bool, height: f32) -> FeasibilityFrame<'_> {
+        FeasibilityFrame {
+            joint_distances: d,
+            interacting,
+            object_min_height: height,
+        }
+    }
+
     #[test]
-    fn below_ground_and_deep_penetration_fail() {
-        let deep = [-0.02f32];
-        let touch = [-0.004f32];
-        let frames = [
-            FeasibilityFrame {
-                joint_distances: &touch,
-                interacting: true,
-                object_min_height: 0.0,
-            },
-            FeasibilityFrame {
-                joint_distances: &deep,
-                interacting: true,
-                object_min_height: -0.001,
-            },
-        ];
-        let r = feasibility(&frames, 0.005, 0.0).unwrap();
+    fn signed_threshold_and_ground_are_checked() {
+        let (deep, off) = ([-0.02f32], [0.006f32]);
+        let r = feasibility(
+            &[frame(&deep, true, 0.0), frame(&off, true, -0.001)],
+            0.005,
+            0.0,
+        )
+        .unwrap();
         assert!(!r.feasible);
         assert_eq!(
             r.frames_without_contact,
             vec![1],
-            "2 cm inside is not within 5 mm of the surface"
+            "signed: penetration counts, 6 mm away does not"
         );
         assert_eq!(r.frames_below_ground, vec![1]);
+        // Outside the interaction phase contact is not required.
+        assert!(
+            feasibility(&[frame(&off, false, 0.0)], 0.005, 0.0)
+                .unwrap()
+                .feasible
+        );
         let nan = [f32::NAN];
-        let frames = [FeasibilityFrame {
-            joint_distances: &nan,
-            interacting: false,
-            object_min_height: 0.0,
-        }];
-        assert!(feasibility(&frames, 0.005, 0.0).is_err());
+        assert!(feasibility(&[frame(&nan, false, 0.0)], 0.005, 0.0).is_err());
     }
 }

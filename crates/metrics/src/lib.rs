@@ -4,6 +4,7 @@
     deny(clippy::unwrap_used, clippy::expect_used, clippy::panic)
 )]
 
+pub mod diversity;
 mod error;
 pub mod feasibility;
 pub mod grasp;
