@@ -1,7 +1,8 @@
 //! Finite-difference motion metrics: `np.gradient`-exact derivatives, jerk, final displacement
 //! error (paper supplementary Sec. G.4).
 
-use nalgebra::Vector3;
+use flowhoi_hoi_repr::rotation::axis_angle_from_rotmat;
+use nalgebra::{Matrix3, Vector3};
 
 use crate::error::{Error, Result};
 
@@ -131,6 +132,103 @@ pub fn final_displacement_error(
             got: 0,
         }),
     }
+}
+
+/// Mean magnitude of the `order`-th derivative, units/sᵒʳᵈᵉʳ.
+fn mean_derivative_norm(traj: &[Vector3<f64>], fps: f64, order: usize) -> Result<f64> {
+    if !(fps > 0.0 && fps.is_finite()) {
+        return Err(Error::OutOfDomain {
+            what: "fps",
+            value: fps,
+            domain: "(0, inf)",
+        });
+    }
+    let d = derivative(traj, 1.0 / fps, order)?;
+    Ok(d.iter().map(|v| v.norm()).sum::<f64>() / d.len() as f64)
+}
+
+/// Mean positional acceleration `mean_t ‖d²p/dt²‖` (global: world positions; local: pass
+/// root-relative positions, e.g. joints minus the wrist), units/s².
+///
+/// # Errors
+/// As [`mean_jerk`].
+///
+/// # Example
+/// ```
+/// use nalgebra::Vector3;
+/// // p = t², acceleration 2 (exact for central differences inside).
+/// let p: Vec<_> = (0..50).map(|i| { let t = i as f64 / 10.0; Vector3::new(t * t, 0.0, 0.0) }).collect();
+/// let a = flowhoi_metrics::kinematics::mean_acceleration(&p, 10.0)?;
+/// assert!((a - 2.0).abs() < 0.2);
+/// # Ok::<(), flowhoi_metrics::Error>(())
+/// ```
+pub fn mean_acceleration(traj: &[Vector3<f64>], fps: f64) -> Result<f64> {
+    mean_derivative_norm(traj, fps, 2)
+}
+
+/// Angular velocity of a rotation sequence, rad/s: `ω_t = log(R_tᵀ R_{t+1}) · fps` in the
+/// body frame for `t < T − 1`, the last value repeated (so there are `T` samples).
+///
+/// # Errors
+/// [`Error::LengthMismatch`] for fewer than 2 rotations; [`Error::OutOfDomain`] for a bad fps.
+///
+/// # Example
+/// ```
+/// use flowhoi_hoi_repr::rotation::rotmat_from_axis_angle;
+/// use nalgebra::Vector3;
+/// let r: Vec<_> = (0..5).map(|i| rotmat_from_axis_angle(&Vector3::new(0.0, 0.0, 0.1 * i as f32))).collect();
+/// let w = flowhoi_metrics::kinematics::angular_velocity(&r, 30.0)?;
+/// assert!((w[2].z - 3.0).abs() < 1e-4); // 0.1 rad per frame at 30 fps
+/// # Ok::<(), flowhoi_metrics::Error>(())
+/// ```
+pub fn angular_velocity(rotations: &[Matrix3<f32>], fps: f64) -> Result<Vec<Vector3<f64>>> {
+    if rotations.len() < 2 {
+        return Err(Error::LengthMismatch {
+            what: "rotations".into(),
+            expected: 2,
+            got: rotations.len(),
+        });
+    }
+    if !(fps > 0.0 && fps.is_finite()) {
+        return Err(Error::OutOfDomain {
+            what: "fps",
+            value: fps,
+            domain: "(0, inf)",
+        });
+    }
+    let mut w: Vec<Vector3<f64>> = rotations
+        .windows(2)
+        .map(|p| axis_angle_from_rotmat(&(p[0].transpose() * p[1])).cast::<f64>() * fps)
+        .collect();
+    if let Some(&last) = w.last() {
+        w.push(last);
+    }
+    Ok(w)
+}
+
+/// Mean angular acceleration (`‖dω/dt‖`, rad/s²) and mean angular jerk (`‖d²ω/dt²‖`, rad/s³)
+/// of a rotation sequence (global: world orientations; local: pass orientations relative to
+/// the object, `R_objᵀ R_hand`).
+///
+/// # Errors
+/// As [`angular_velocity`].
+///
+/// # Example
+/// ```
+/// use flowhoi_hoi_repr::rotation::rotmat_from_axis_angle;
+/// use nalgebra::Vector3;
+/// // Constant spin: no angular acceleration or jerk.
+/// let r: Vec<_> = (0..10).map(|i| rotmat_from_axis_angle(&Vector3::new(0.05 * i as f32, 0.0, 0.0))).collect();
+/// let (acc, jerk) = flowhoi_metrics::kinematics::angular_acceleration_and_jerk(&r, 20.0)?;
+/// assert!(acc < 0.05 && jerk < 1.0);
+/// # Ok::<(), flowhoi_metrics::Error>(())
+/// ```
+pub fn angular_acceleration_and_jerk(rotations: &[Matrix3<f32>], fps: f64) -> Result<(f64, f64)> {
+    let w = angular_velocity(rotations, fps)?;
+    Ok((
+        mean_derivative_norm(&w, fps, 1)?,
+        mean_derivative_norm(&w, fps, 2)?,
+    ))
 }
 
 #[cfg(test)]
