@@ -10,5 +10,6 @@ pub mod feasibility;
 pub mod grasp;
 pub mod kinematics;
 pub mod physical;
+pub mod report;
 
 pub use error::{Error, Result};

@@ -64,7 +64,7 @@ pub struct FramePhysical {
 }
 
 /// Sequence-level physical metrics of one hand (or the average of two).
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
 pub struct SequencePhysical {
     /// IV, cm³.
     pub iv_cm3: f64,

@@ -1,0 +1,231 @@
+//! `EvalReport`: per-sequence rows and the aggregate, as JSON or CSV (written atomically).
+
+use std::io::Write;
+use std::path::Path;
+
+use serde::Serialize;
+
+use crate::error::{Error, Result};
+use crate::physical::SequencePhysical;
+
+/// The metrics of one generated sequence. Metrics a run does not compute are `None` and are
+/// left out of the aggregate (never reported as NaN).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct SequenceRow {
+    /// A name for the sequence (data id, file name).
+    pub name: String,
+    /// IV, ID, CR, IVU averaged over hands.
+    pub physical: Option<SequencePhysical>,
+    /// Phy verdict.
+    pub phy: Option<bool>,
+    /// Grasp error at the transition frame, metres.
+    pub ge_m: Option<f64>,
+    /// Final displacement error of the object, metres.
+    pub fde_m: Option<f64>,
+    /// Mean positional jerk of the hand joints, m/s³.
+    pub jerk_m_s3: Option<f64>,
+    /// Mean angular jerk of the hand orientations, rad/s³.
+    pub angular_jerk_rad_s3: Option<f64>,
+}
+
+impl SequenceRow {
+    /// A row with only a name.
+    pub fn new(name: impl Into<String>) -> Self {
+        SequenceRow {
+            name: name.into(),
+            physical: None,
+            phy: None,
+            ge_m: None,
+            fde_m: None,
+            jerk_m_s3: None,
+            angular_jerk_rad_s3: None,
+        }
+    }
+}
+
+/// Means over the rows that have each metric, plus the set-level metrics.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Aggregate {
+    /// Number of rows.
+    pub sequences: usize,
+    /// Mean IV, cm³.
+    pub iv_cm3: Option<f64>,
+    /// Mean ID, cm.
+    pub id_cm: Option<f64>,
+    /// Mean CR.
+    pub cr: Option<f64>,
+    /// Mean IVU, cm.
+    pub ivu_cm: Option<f64>,
+    /// Phy: percentage of feasible sequences.
+    pub phy_percent: Option<f64>,
+    /// Mean GE, metres.
+    pub ge_m: Option<f64>,
+    /// Mean FDE, metres.
+    pub fde_m: Option<f64>,
+    /// Mean positional jerk, m/s³.
+    pub jerk_m_s3: Option<f64>,
+    /// Mean angular jerk, rad/s³.
+    pub angular_jerk_rad_s3: Option<f64>,
+    /// Sample diversity (set-level, given by the caller).
+    pub sd: Option<f64>,
+    /// Overall diversity (set-level).
+    pub od: Option<f64>,
+    /// Action-recognition accuracy (set-level).
+    pub ar: Option<f64>,
+}
+
+/// A whole evaluation.
+///
+/// # Example
+/// ```
+/// use flowhoi_metrics::report::{EvalReport, SequenceRow};
+/// let mut a = SequenceRow::new("seq_a");
+/// a.fde_m = Some(0.02);
+/// a.phy = Some(true);
+/// let mut b = SequenceRow::new("seq_b");
+/// b.fde_m = Some(0.04);
+/// b.phy = Some(false);
+/// let report = EvalReport::new(vec![a, b]);
+/// assert!((report.aggregate.fde_m.unwrap() - 0.03).abs() < 1e-12);
+/// assert_eq!(report.aggregate.phy_percent, Some(50.0));
+/// assert!(report.to_csv().starts_with("name,iv_cm3,"));
+/// assert!(report.to_json()?.contains("\"seq_b\""));
+/// # Ok::<(), flowhoi_metrics::Error>(())
+/// ```
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct EvalReport {
+    /// Per-sequence rows.
+    pub rows: Vec<SequenceRow>,
+    /// The aggregate.
+    pub aggregate: Aggregate,
+}
+
+fn mean(values: impl Iterator<Item = f64>) -> Option<f64> {
+    let (s, n) = values.fold((0.0, 0usize), |(s, n), v| (s + v, n + 1));
+    (n > 0).then(|| s / n as f64)
+}
+
+const CSV_HEADER: &str = "name,iv_cm3,id_cm,cr,ivu_cm,phy,ge_m,fde_m,jerk_m_s3,angular_jerk_rad_s3";
+
+impl EvalReport {
+    /// Aggregates `rows` (set-level SD, OD and AR start empty; set them on `aggregate`).
+    pub fn new(rows: Vec<SequenceRow>) -> Self {
+        let phys = |g: fn(&SequencePhysical) -> f64| {
+            mean(rows.iter().filter_map(|r| r.physical.as_ref().map(g)))
+        };
+        let opt = |g: fn(&SequenceRow) -> Option<f64>| mean(rows.iter().filter_map(g));
+        let aggregate = Aggregate {
+            sequences: rows.len(),
+            iv_cm3: phys(|p| p.iv_cm3),
+            id_cm: phys(|p| p.id_cm),
+            cr: phys(|p| p.cr),
+            ivu_cm: phys(|p| p.ivu_cm),
+            phy_percent: mean(
+                rows.iter()
+                    .filter_map(|r| r.phy.map(|p| if p { 100.0 } else { 0.0 })),
+            ),
+            ge_m: opt(|r| r.ge_m),
+            fde_m: opt(|r| r.fde_m),
+            jerk_m_s3: opt(|r| r.jerk_m_s3),
+            angular_jerk_rad_s3: opt(|r| r.angular_jerk_rad_s3),
+            sd: None,
+            od: None,
+            ar: None,
+        };
+        EvalReport { rows, aggregate }
+    }
+
+    /// Pretty JSON of rows and aggregate.
+    ///
+    /// # Errors
+    /// Never in practice; serialisation errors are reported as [`Error::OutOfDomain`].
+    pub fn to_json(&self) -> Result<String> {
+        serde_json::to_string_pretty(self).map_err(|_| Error::OutOfDomain {
+            what: "report",
+            value: 0.0,
+            domain: "serialisable values",
+        })
+    }
+
+    /// CSV: one header line, one line per row; empty cells for metrics not computed.
+    pub fn to_csv(&self) -> String {
+        let cell = |v: Option<f64>| v.map_or(String::new(), |x| format!("{x}"));
+        let mut out = String::from(CSV_HEADER);
+        out.push('\n');
+        for r in &self.rows {
+            let p = r.physical.as_ref();
+            let name = if r.name.contains([',', '"', '\n']) {
+                format!("\"{}\"", r.name.replace('"', "\"\""))
+            } else {
+                r.name.clone()
+            };
+            let cols = [
+                name,
+                cell(p.map(|p| p.iv_cm3)),
+                cell(p.map(|p| p.id_cm)),
+                cell(p.map(|p| p.cr)),
+                cell(p.map(|p| p.ivu_cm)),
+                r.phy.map_or(String::new(), |b| u8::from(b).to_string()),
+                cell(r.ge_m),
+                cell(r.fde_m),
+                cell(r.jerk_m_s3),
+                cell(r.angular_jerk_rad_s3),
+            ];
+            out.push_str(&cols.join(","));
+            out.push('\n');
+        }
+        out
+    }
+
+    /// Writes [`EvalReport::to_json`] or [`EvalReport::to_csv`] (by the extension: `.csv` is CSV,
+    /// anything else JSON) atomically.
+    ///
+    /// # Errors
+    /// [`Error::OutOfDomain`] naming the path if it cannot be written.
+    pub fn write(&self, path: impl AsRef<Path>) -> Result<()> {
+        let path = path.as_ref();
+        let text = if path.extension().is_some_and(|e| e == "csv") {
+            self.to_csv()
+        } else {
+            self.to_json()?
+        };
+        let fail = |_| Error::OutOfDomain {
+            what: "report path (not writable)",
+            value: 0.0,
+            domain: "a writable directory",
+        };
+        let dir = match path.parent() {
+            Some(d) if !d.as_os_str().is_empty() => d,
+            _ => Path::new("."),
+        };
+        let mut tmp = tempfile::NamedTempFile::new_in(dir).map_err(fail)?;
+        tmp.write_all(text.as_bytes()).map_err(fail)?;
+        tmp.persist(path).map_err(|e| fail(e.error))?;
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn missing_metrics_are_empty_not_nan() {
+        let r = EvalReport::new(vec![SequenceRow::new("a,b")]);
+        assert_eq!(r.aggregate.iv_cm3, None);
+        let csv = r.to_csv();
+        assert!(
+            csv.lines().nth(1).unwrap().starts_with("\"a,b\",,,"),
+            "{csv}"
+        );
+        assert!(!r.to_json().unwrap().contains("NaN"));
+        let dir = tempfile::tempdir().unwrap();
+        r.write(dir.path().join("r.csv")).unwrap();
+        r.write(dir.path().join("r.json")).unwrap();
+        assert!(
+            std::fs::read_to_string(dir.path().join("r.json"))
+                .unwrap()
+                .contains("aggregate")
+        );
+    }
+}
