@@ -182,8 +182,8 @@ impl XPredictor for Predictor<'_> {
     }
 }
 
-fn values(t: &Tensor<3>) -> Vec<f32> {
-    t.to_data().try_to_vec::<f32>().unwrap_or_default()
+fn values(t: &Tensor<3>) -> Result<Vec<f32>> {
+    Ok(crate::weights::raw(t)?.data)
 }
 
 fn tensor3(v: Vec<f32>, shape: [usize; 3], device: &Device) -> Tensor<3> {
@@ -250,7 +250,7 @@ pub fn generate(
         &[b, t2, FULL_DIM],
     )?;
     let device = request.bps.device();
-    let kf = values(&request.keyframes);
+    let kf = values(&request.keyframes)?;
     let kf0 = |s: usize| &kf[s * 2 * FULL_DIM..s * 2 * FULL_DIM + FULL_DIM];
     let kf49 = |s: usize| &kf[s * 2 * FULL_DIM + FULL_DIM..(s + 1) * 2 * FULL_DIM];
     let sampler = EulerSampler::new(config.steps, config.sigma_min)?;
@@ -340,7 +340,7 @@ pub fn generate(
         },
     )?;
     let s1 = grasp_transform
-        .inverse(&values(&x1), ProjectionUse::Off)
+        .inverse(&values(&x1)?, ProjectionUse::Off)
         .map_err(norm_err)?;
 
     // Stage 2 (spec §5.5).
@@ -436,7 +436,7 @@ pub fn generate(
         },
     )?;
     let p2_phys = interaction_transform
-        .inverse(&values(&x2), ProjectionUse::Default)
+        .inverse(&values(&x2)?, ProjectionUse::Default)
         .map_err(norm_err)?;
 
     let to_seq = |v: &[f32], layout: &'static FrameLayout| {

@@ -77,7 +77,7 @@ impl WeightMap {
     /// (c.latent_dim, c.ff_size, c.layers) = (32, 64, 2);
     /// let a = HoiDit::from_weights(&c, WeightMap::random(7), &device)?;
     /// let b = HoiDit::from_weights(&c, WeightMap::random(7), &device)?;
-    /// assert_eq!(a.to_weights("a").get("text_proj.0.weight"), b.to_weights("b").get("text_proj.0.weight"));
+    /// assert_eq!(a.to_weights("a")?.get("text_proj.0.weight"), b.to_weights("b")?.get("text_proj.0.weight"));
     /// # Ok::<(), flowhoi_flow::Error>(())
     /// ```
     pub fn random(seed: u32) -> Self {
@@ -384,13 +384,19 @@ pub(crate) fn param<const D: usize>(t: RawTensor, device: &Device) -> Param<Tens
 }
 
 /// The values of a burn tensor as raw row-major f32.
-pub(crate) fn raw<const D: usize>(t: &Tensor<D>) -> RawTensor {
+///
+/// # Errors
+/// [`Error::InvalidConfig`] if the backend cannot hand the values back as f32.
+pub(crate) fn raw<const D: usize>(t: &Tensor<D>) -> Result<RawTensor> {
     let data = t.to_data();
     let shape = data.shape().to_vec();
-    RawTensor {
-        shape,
-        data: data.try_to_vec::<f32>().unwrap_or_default(),
-    }
+    let data = data
+        .try_cast_as::<f32>()
+        .and_then(|d| d.try_to_vec::<f32>())
+        .map_err(|e| Error::InvalidConfig {
+            reason: format!("reading a tensor back: {e:?}"),
+        })?;
+    Ok(RawTensor { shape, data })
 }
 
 #[cfg(test)]

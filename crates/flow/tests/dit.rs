@@ -196,7 +196,11 @@ fn checkpoint_round_trips_and_mismatches_are_listed() {
     let model = load("A_base_dit", "weights.safetensors", &config);
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("model.safetensors");
-    model.to_weights("saved").write_safetensors(&path).unwrap();
+    model
+        .to_weights("saved")
+        .unwrap()
+        .write_safetensors(&path)
+        .unwrap();
     let original =
         WeightMap::from_safetensors(fixture_dir("A_base_dit").join("weights.safetensors")).unwrap();
     let saved = WeightMap::from_safetensors(&path).unwrap();

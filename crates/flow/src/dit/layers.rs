@@ -6,10 +6,11 @@
 //! Tensors are batch-first: `[batch, tokens, features]`.
 
 use burn::module::{Module, Param};
-use burn::tensor::activation::softmax;
-use burn::tensor::module::linear;
+use burn::tensor::module::{attention, linear};
+use burn::tensor::ops::AttentionModuleOptions;
 use burn::tensor::{Bool, Device, Tensor};
 
+use crate::error::Result;
 use crate::weights::{RawTensor, WeightMap, param, raw};
 
 /// `y = x Wᵀ + b` with `W` stored as burn does, `[in, out]` (the PyTorch `[out, in]` is
@@ -54,12 +55,13 @@ impl Linear {
     }
 
     /// Writes the parameters back in the PyTorch layout.
-    pub(crate) fn save(&self, w: &mut WeightMap, prefix: &str) {
+    pub(crate) fn save(&self, w: &mut WeightMap, prefix: &str) -> Result<()> {
         w.insert(
             format!("{prefix}.weight"),
-            transpose(&raw(&self.weight.val())),
+            transpose(&raw(&self.weight.val())?),
         );
-        w.insert(format!("{prefix}.bias"), raw(&self.bias.val()));
+        w.insert(format!("{prefix}.bias"), raw(&self.bias.val())?);
+        Ok(())
     }
 
     /// `x Wᵀ + b` over the last axis. Leading axes are folded into one, so the product is a
@@ -118,11 +120,12 @@ impl LayerNorm {
         }
     }
 
-    pub(crate) fn save(&self, w: &mut WeightMap, prefix: &str) {
+    pub(crate) fn save(&self, w: &mut WeightMap, prefix: &str) -> Result<()> {
         if let (Some(g), Some(b)) = (&self.weight, &self.bias) {
-            w.insert(format!("{prefix}.weight"), raw(&g.val()));
-            w.insert(format!("{prefix}.bias"), raw(&b.val()));
+            w.insert(format!("{prefix}.weight"), raw(&g.val())?);
+            w.insert(format!("{prefix}.bias"), raw(&b.val())?);
         }
+        Ok(())
     }
 
     /// Normalises over the last axis.
@@ -182,16 +185,16 @@ impl MultiheadAttention {
         }
     }
 
-    pub(crate) fn save(&self, w: &mut WeightMap, prefix: &str) {
+    pub(crate) fn save(&self, w: &mut WeightMap, prefix: &str) -> Result<()> {
         w.insert(
             format!("{prefix}.in_proj_weight"),
-            transpose(&raw(&self.in_proj_weight.val())),
+            transpose(&raw(&self.in_proj_weight.val())?),
         );
         w.insert(
             format!("{prefix}.in_proj_bias"),
-            raw(&self.in_proj_bias.val()),
+            raw(&self.in_proj_bias.val())?,
         );
-        self.out_proj.save(w, &format!("{prefix}.out_proj"));
+        self.out_proj.save(w, &format!("{prefix}.out_proj"))
     }
 
     fn d(&self) -> usize {
@@ -230,24 +233,26 @@ impl MultiheadAttention {
         key_padding: Option<&Tensor<2, Bool>>,
     ) -> Tensor<3> {
         let [bsz, n, d] = query.dims();
-        let dh = d / self.heads;
         let q = self.project(query, 0);
-        let mut scores = q
-            .matmul(kv.k.clone().swap_dims(2, 3))
-            .div_scalar((dh as f32).sqrt());
-        if let Some(mask) = key_padding {
-            let [b, s] = mask.dims();
-            let [_, h, t, _] = scores.dims();
-            let mask: Tensor<4, Bool> = mask.clone().reshape([b, 1, 1, s]).expand([b, h, t, s]);
-            scores = scores.mask_fill(mask, f32::NEG_INFINITY);
-        }
-        let attn = softmax(scores, 3);
+        let mask = key_padding.map(|m| {
+            let [b, s] = m.dims();
+            m.clone()
+                .reshape([b, 1, 1, s])
+                .expand([b, self.heads, n, s])
+        });
+        // The backend's fused scaled-dot-product attention (scale 1/√d_head, `true` = masked):
+        // on burn-flex it runs heads in parallel and tiles long key sequences.
+        let o = attention(
+            q,
+            kv.k.clone(),
+            kv.v.clone(),
+            mask,
+            None,
+            AttentionModuleOptions::default(),
+        );
         // [batch, heads, tokens, d_head] -> [batch, tokens, d]
-        let o = attn
-            .matmul(kv.v.clone())
-            .swap_dims(1, 2)
-            .reshape([bsz, n, d]);
-        self.out_proj.forward(o)
+        self.out_proj
+            .forward(o.swap_dims(1, 2).reshape([bsz, n, d]))
     }
 
     /// Self-attention.
