@@ -36,7 +36,7 @@ fn physical(c: &mut Criterion) {
         .collect();
     let object = ObjectMesh::new(ov.clone(), of.clone()).unwrap();
     let hand = embedded_hand(Hand::Right);
-    // The mean grasp, its palm pressed 2 cm into the object's side.
+    // The mean grasp pressed deep into the object (about 100 cm³ of overlap).
     let out = hand
         .forward(
             &HandParams::new(HandPose::Pca(vec![0.0; 24])).transl(Vector3::new(-0.09, 0.02, 0.0)),
