@@ -338,9 +338,11 @@ impl HandModel {
 
     fn forward_shaped(&self, shaped: &Shaped, params: &HandParams) -> Result<HandOutput> {
         let posed = self.pose_stage(params)?;
-        let mut v = vec![shaped.v_shaped.clone()];
-        self.add_pose_blend(std::slice::from_ref(&posed), &mut v);
-        let v_posed = v.pop().unwrap_or_default();
+        let mut v_posed = shaped.v_shaped.clone();
+        self.add_pose_blend(
+            std::slice::from_ref(&posed),
+            std::slice::from_mut(&mut v_posed),
+        );
         Ok(self.skin(shaped, &posed, &v_posed, params))
     }
 
