@@ -1,0 +1,2 @@
+//! Retargeting benchmarks (filled in below).
+fn main() {}
