@@ -524,24 +524,44 @@ struct FrameBlock {
     jtr: DVector<f64>,
 }
 
-/// Fills `Jᵀ J` and `Jᵀ r` of every block, over the available cores.
-fn normal_blocks(blocks: &mut [FrameBlock]) {
-    let one = |b: &mut FrameBlock| {
-        b.j.tr_mul_to(&b.r, &mut b.jtr);
-        b.j.tr_mul_to(&b.j, &mut b.jtj);
-    };
+/// Runs `f(first_index, chunk)` over contiguous chunks of `blocks`, one per core when there
+/// are enough blocks, and sums the results in chunk order (deterministic: each block is
+/// written by exactly one thread).
+fn par_chunks<F>(blocks: &mut [FrameBlock], f: F) -> f64
+where
+    F: Fn(usize, &mut [FrameBlock]) -> f64 + Sync,
+{
     let threads = std::thread::available_parallelism()
         .map_or(1, |n| n.get())
         .min(8);
     if blocks.len() < 32 || threads < 2 {
-        blocks.iter_mut().for_each(one);
-        return;
+        return f(0, blocks);
     }
     let chunk = blocks.len().div_ceil(threads);
     std::thread::scope(|scope| {
-        for part in blocks.chunks_mut(chunk) {
-            scope.spawn(move || part.iter_mut().for_each(one));
+        let handles: Vec<_> = blocks
+            .chunks_mut(chunk)
+            .enumerate()
+            .map(|(c, part)| {
+                let f = &f;
+                scope.spawn(move || f(c * chunk, part))
+            })
+            .collect();
+        handles
+            .into_iter()
+            .map(|h| h.join().unwrap_or(f64::NAN))
+            .sum()
+    })
+}
+
+/// Fills `Jᵀ J` and `Jᵀ r` of every block, over the available cores.
+fn normal_blocks(blocks: &mut [FrameBlock]) {
+    par_chunks(blocks, |_, part| {
+        for b in part {
+            b.j.tr_mul_to(&b.r, &mut b.jtr);
+            b.j.tr_mul_to(&b.j, &mut b.jtj);
         }
+        0.0
     });
 }
 
@@ -838,39 +858,15 @@ impl HandRetargeter {
         blocks: &mut [FrameBlock],
         jacobian: bool,
     ) -> f64 {
-        let run = |first: usize, blocks: &mut [FrameBlock]| -> f64 {
+        par_chunks(blocks, |first, part| {
             let mut poses = vec![Isometry3::identity(); self.hand.tree.num_links()];
             let mut cost = 0.0;
-            for (i, b) in blocks.iter_mut().enumerate() {
-                let t = first + i;
+            for (i, b) in part.iter_mut().enumerate() {
+                let t = n_fixed + first + i;
                 self.eval_frame(&states[t], &targets[t], &mut poses, b, jacobian);
                 cost += 0.5 * b.r.norm_squared();
             }
             cost
-        };
-        let n_free = states.len() - n_fixed;
-        let threads = std::thread::available_parallelism()
-            .map_or(1, |n| n.get())
-            .min(8);
-        if n_free < 32 || threads < 2 {
-            return run(n_fixed, blocks);
-        }
-        // Frames are independent: split them over the cores (deterministic: each block is
-        // written by exactly one thread and the partial costs are summed in order).
-        let chunk = n_free.div_ceil(threads);
-        std::thread::scope(|scope| {
-            let handles: Vec<_> = blocks
-                .chunks_mut(chunk)
-                .enumerate()
-                .map(|(c, part)| {
-                    let run = &run;
-                    scope.spawn(move || run(n_fixed + c * chunk, part))
-                })
-                .collect();
-            handles
-                .into_iter()
-                .map(|h| h.join().unwrap_or(f64::NAN))
-                .sum()
         })
     }
 
