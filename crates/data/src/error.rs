@@ -58,6 +58,53 @@ pub enum Error {
         /// What is wrong.
         reason: String,
     },
+    /// A frame rate the target rate does not divide (GRAB is 120 Hz; FlowHOI trains at 20 Hz).
+    #[error("{}: frame rate {framerate} Hz is not a whole multiple of the target {target} Hz", path.display())]
+    FrameRate {
+        /// The file.
+        path: PathBuf,
+        /// The file's rate.
+        framerate: f64,
+        /// The rate asked for.
+        target: f64,
+    },
+    /// A sequence too short for the grasp stage.
+    #[error("{}: {frames} frames after resampling, at least {needed} needed", path.display())]
+    TooShort {
+        /// The file.
+        path: PathBuf,
+        /// Frames it has (at the target rate).
+        frames: usize,
+        /// Frames needed.
+        needed: usize,
+    },
+    /// No frame meets the transition rule.
+    #[error("{}: no grasp-to-manipulation transition: {rule}", path.display())]
+    NoTransition {
+        /// The file.
+        path: PathBuf,
+        /// The rule that found none.
+        rule: String,
+    },
+    /// A model, mesh or sequence the file's data cannot be combined with (e.g. a hand template
+    /// with the wrong vertex count, a mesh that is not watertight where signs are asked for).
+    #[error("{}: {stage}: {reason}", path.display())]
+    Process {
+        /// The file.
+        path: PathBuf,
+        /// What was being done.
+        stage: &'static str,
+        /// What went wrong.
+        reason: String,
+    },
+    /// A dataset directory that is malformed (manifest, shards, statistics).
+    #[error("{}: {reason}", path.display())]
+    Dataset {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong.
+        reason: String,
+    },
 }
 
 /// The result type of this crate.

@@ -4,8 +4,10 @@
     deny(clippy::unwrap_used, clippy::expect_used, clippy::panic)
 )]
 
+pub mod dataset;
 mod error;
 pub mod grab;
 pub mod npz;
+pub mod preprocess;
 
 pub use error::{Error, Result};

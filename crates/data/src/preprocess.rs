@@ -1,0 +1,602 @@
+//! GRAB to 117-D frames: the conversion neither DiffH2O nor FlowHOI released, written down.
+//!
+//! For one sequence ([`preprocess_sequence`]):
+//! 1. **Resample** 120 Hz to 20 Hz by keeping every 6th frame, starting at frame 0
+//!    ([`resample_indices`]; a rate the target does not divide is [`Error::FrameRate`]).
+//! 2. **MANO forward with GRAB's conventions**: `flat_hand_mean = true`, the 24 PCA coefficients
+//!    of `params.hand_pose`, `params.global_orient`, `params.transl`, zero betas and the
+//!    subject's hand template (`vtemp`) as `v_template` ([`subject_hand`]).
+//! 3. **The frame** ([`FrameLayout::GRAB_117`]): the wrist position is the posed MANO joint 0
+//!    (so a renderer's `transl = pos − J0_rest` recovers GRAB's `transl` exactly), the PCA
+//!    coefficients are copied, the orientation is the 6D of `rotmat(global_orient)`, the 21 + 21
+//!    per-joint distances are the signed distances (negative inside) of the posed 21 joints
+//!    (OpenPose order, with fingertips) to the posed object mesh, and the object pose is
+//!    GRAB's row-vector rotation `V·R + t` turned into FlowHOI's column convention.
+//! 4. **The transition frame** by the DiffH2O-lineage rule ([`TransitionRule`]): the first
+//!    frame at which the object has risen more than 1 cm, or moved more than 1 cm sideways,
+//!    from its frame-0 position, or has more than 6 object vertices in contact.
+//! 5. **The window** ([`cut_window`]): `N = 200` frames with the transition at frame
+//!    `N_g − 1 = 49`. Missing frames before the sequence start repeat frame 0 (the object is
+//!    still at rest there); missing frames after its end repeat the last frame, and `length`
+//!    says how many are real.
+//! 6. Optionally **canonicalise** (paper Eq. 5): wrists relative to the object position at the
+//!    transition frame, with the anchor kept so the inverse is exact.
+//!
+//! [`preprocess_dir`] runs this over `grab/s*/*.npz`, continuing past bad files and listing them.
+
+use std::path::{Path, PathBuf};
+
+use flowhoi_hoi_repr::canonical::canonicalize;
+use flowhoi_hoi_repr::mesh::ObjectMesh;
+use flowhoi_hoi_repr::object_pose::ObjectPose;
+use flowhoi_hoi_repr::rotation::{rot6d_from_rotmat, rotmat_from_axis_angle};
+use flowhoi_hoi_repr::sdf::{SignMode, joint_distances_into};
+use flowhoi_hoi_repr::{FrameLayout, Hand, HoiSequence};
+use flowhoi_mano::{HandModel, HandParams, HandPose};
+use nalgebra::{Point3, Vector3};
+
+use crate::error::{Error, Result};
+use crate::grab::{GrabHand, GrabSequence};
+
+/// The DiffH2O-lineage grasp-to-manipulation rule: the first frame where the object lifts,
+/// slides, or is touched enough.
+///
+/// # Example
+/// ```
+/// use flowhoi_data::preprocess::TransitionRule;
+/// let rule = TransitionRule::default();
+/// let t = [[0.0, 0.0, 0.8], [0.0, 0.0, 0.805], [0.0, 0.0, 0.82]];
+/// assert_eq!(rule.first_frame(&t, None), Some(2)); // 2 cm up
+/// assert_eq!(rule.first_frame(&t[..2], Some(&[0, 7])), Some(1)); // 7 contacts
+/// ```
+#[derive(Debug, Clone, PartialEq)]
+pub struct TransitionRule {
+    /// Rise along the up axis beyond which the object counts as lifted, metres (0.01).
+    pub lift: f64,
+    /// Displacement in the horizontal plane beyond which it counts as moved, metres (0.01).
+    pub lateral: f64,
+    /// Contact vertices beyond which it counts as grasped (6: "more than 6 contacts").
+    pub contacts: usize,
+    /// The up axis (2: GRAB and FlowHOI are Z-up).
+    pub up_axis: usize,
+}
+
+impl Default for TransitionRule {
+    fn default() -> Self {
+        TransitionRule {
+            lift: 0.01,
+            lateral: 0.01,
+            contacts: 6,
+            up_axis: 2,
+        }
+    }
+}
+
+impl TransitionRule {
+    /// The first frame that meets the rule, given the object translation per frame and, when
+    /// known, the number of object vertices in contact per frame.
+    pub fn first_frame(&self, object_t: &[[f32; 3]], contacts: Option<&[usize]>) -> Option<usize> {
+        let first = object_t.first()?;
+        let up = self.up_axis.min(2);
+        (0..object_t.len()).find(|&t| {
+            let d: Vec<f64> = (0..3)
+                .map(|k| f64::from(object_t[t][k]) - f64::from(first[k]))
+                .collect();
+            let lateral = (0..3)
+                .filter(|&k| k != up)
+                .map(|k| d[k] * d[k])
+                .sum::<f64>()
+                .sqrt();
+            let touched = contacts.is_some_and(|c| c.get(t).is_some_and(|&n| n > self.contacts));
+            d[up] > self.lift || lateral > self.lateral || touched
+        })
+    }
+
+    fn describe(&self) -> String {
+        format!(
+            "no frame lifts the object more than {} m, moves it more than {} m sideways or has more than {} contacts",
+            self.lift, self.lateral, self.contacts
+        )
+    }
+}
+
+/// How a sequence becomes training windows.
+///
+/// # Example
+/// ```
+/// let c = flowhoi_data::preprocess::PreprocessConfig::default();
+/// assert_eq!((c.target_fps, c.frames, c.grasp_frames), (20.0, 200, 50));
+/// ```
+#[derive(Debug, Clone, PartialEq)]
+pub struct PreprocessConfig {
+    /// Output frame rate (20 Hz, paper supplementary Sec. D).
+    pub target_fps: f64,
+    /// Window length `N` (200).
+    pub frames: usize,
+    /// Grasp frames `N_g` (50); the transition sits at `N_g − 1`.
+    pub grasp_frames: usize,
+    /// How the transition frame is found.
+    pub rule: TransitionRule,
+    /// Express wrists relative to the object at the transition frame (paper Eq. 5).
+    pub canonicalize: bool,
+    /// Signed distances (negative inside, the default) or unsigned.
+    pub sign: SignMode,
+    /// Whether an open object mesh falls back to unsigned distances (recorded per sequence)
+    /// instead of failing.
+    pub unsigned_fallback: bool,
+}
+
+impl Default for PreprocessConfig {
+    fn default() -> Self {
+        PreprocessConfig {
+            target_fps: 20.0,
+            frames: 200,
+            grasp_frames: 50,
+            rule: TransitionRule::default(),
+            canonicalize: true,
+            sign: SignMode::Signed,
+            unsigned_fallback: true,
+        }
+    }
+}
+
+/// The frames kept when resampling `n` frames from `framerate` to `target` Hz: every
+/// `framerate / target`-th, from frame 0.
+///
+/// # Errors
+/// [`Error::FrameRate`] (naming `path`) if `framerate / target` is not a whole number ≥ 1.
+///
+/// # Example
+/// ```
+/// use flowhoi_data::preprocess::resample_indices;
+/// assert_eq!(resample_indices("a.npz".as_ref(), 120.0, 13, 20.0)?, vec![0, 6, 12]);
+/// assert!(resample_indices("a.npz".as_ref(), 100.0, 13, 30.0).is_err());
+/// # Ok::<(), flowhoi_data::Error>(())
+/// ```
+pub fn resample_indices(path: &Path, framerate: f64, n: usize, target: f64) -> Result<Vec<usize>> {
+    let ratio = framerate / target;
+    let step = ratio.round();
+    if !(ratio.is_finite() && step >= 1.0 && (ratio - step).abs() <= 1e-6 * step) {
+        return Err(Error::FrameRate {
+            path: path.to_path_buf(),
+            framerate,
+            target,
+        });
+    }
+    Ok((0..n).step_by(step as usize).collect())
+}
+
+/// `base` with the subject's template as `v_template` (GRAB's MANO layers).
+///
+/// # Errors
+/// [`Error::Process`] if the template's vertex count differs from the model's, or a vertex is
+/// not finite.
+pub fn subject_hand(base: &HandModel, template: &[[f32; 3]], path: &Path) -> Result<HandModel> {
+    let bad = |reason: String| Error::Process {
+        path: path.to_path_buf(),
+        stage: "subject hand template",
+        reason,
+    };
+    if template.len() != base.num_vertices() {
+        return Err(bad(format!(
+            "{} vertices, the MANO model has {}",
+            template.len(),
+            base.num_vertices()
+        )));
+    }
+    let mut parts = base.to_parts();
+    parts.v_template = template.iter().flatten().copied().collect();
+    HandModel::new(parts).map_err(|e| bad(e.to_string()))
+}
+
+/// The 117-D frames of `frames` (indices into the sequence) with the given hand models (already
+/// carrying the subject templates) and object mesh.
+///
+/// Returns the sequence and whether its distances are signed.
+///
+/// # Errors
+/// [`Error::Process`] naming the sequence file for a PCA width other than 24, a failed forward
+/// pass or an open mesh when signs are required.
+pub fn frames_117(
+    seq: &GrabSequence,
+    frames: &[usize],
+    left: &HandModel,
+    right: &HandModel,
+    object: &ObjectMesh,
+    config: &PreprocessConfig,
+) -> Result<(HoiSequence, bool)> {
+    let fail = |stage: &'static str, reason: String| Error::Process {
+        path: seq.path.clone(),
+        stage,
+        reason,
+    };
+    let layout = &FrameLayout::GRAB_117;
+    let signed = match config.sign {
+        SignMode::Unsigned => false,
+        SignMode::Signed if object.is_watertight() => true,
+        SignMode::Signed if config.unsigned_fallback => false,
+        SignMode::Signed => {
+            return Err(fail(
+                "signed distances",
+                "the object mesh is not watertight (set unsigned_fallback or SignMode::Unsigned)"
+                    .into(),
+            ));
+        }
+    };
+    let mode = if signed {
+        SignMode::Signed
+    } else {
+        SignMode::Unsigned
+    };
+    let mut out =
+        HoiSequence::zeros(layout, frames.len()).map_err(|e| fail("frames", e.to_string()))?;
+    for (hand, model, data) in [
+        (Hand::Left, left, &seq.lhand),
+        (Hand::Right, right, &seq.rhand),
+    ] {
+        let params = hand_params(data, frames).map_err(|r| fail("MANO parameters", r))?;
+        let outs = model
+            .forward_batch(&params)
+            .map_err(|(i, e)| fail("MANO forward", format!("frame {}: {e}", frames[i])))?;
+        for (k, (&t, o)) in frames.iter().zip(&outs).enumerate() {
+            let pose = object_pose(seq, t);
+            let joints: Vec<Point3<f32>> = o.joints21.clone();
+            let mut d = [0.0f32; 21];
+            joint_distances_into(object, &pose, &joints, mode, &mut d)
+                .map_err(|e| fail("joint distances", format!("frame {t}: {e}")))?;
+            let r = rotmat_from_axis_angle(&Vector3::from(data.global_orient[t]));
+            let mut f = out
+                .frame_mut(k)
+                .map_err(|e| fail("frames", e.to_string()))?;
+            f.set_wrist_position(hand, o.joints21[0].coords);
+            f.set_orientation_6d(hand, &rot6d_from_rotmat(&r));
+            f.set_pose_pca(hand, &data.hand_pose[t])
+                .map_err(|e| fail("PCA pose", e.to_string()))?;
+            f.set_joint_distances(hand, &d)
+                .map_err(|e| fail("joint distances", e.to_string()))?;
+            f.set_object_pose(&pose)
+                .map_err(|e| fail("object pose", e.to_string()))?;
+        }
+    }
+    Ok((out, signed))
+}
+
+fn hand_params(h: &GrabHand, frames: &[usize]) -> std::result::Result<Vec<HandParams>, String> {
+    frames
+        .iter()
+        .map(|&t| {
+            let pca = &h.hand_pose[t];
+            if pca.len() != 24 {
+                return Err(format!(
+                    "{} PCA coefficients, the 117-D layout holds 24",
+                    pca.len()
+                ));
+            }
+            Ok(HandParams::new(HandPose::Pca(pca.clone()))
+                .flat_hand_mean(true)
+                .global_orient(Vector3::from(h.global_orient[t]))
+                .transl(Vector3::from(h.transl[t])))
+        })
+        .collect()
+}
+
+fn object_pose(seq: &GrabSequence, t: usize) -> ObjectPose {
+    let r = rotmat_from_axis_angle(&Vector3::from(seq.object.global_orient[t]));
+    ObjectPose::from_grab_row_rotation(&r, Vector3::from(seq.object.transl[t]))
+}
+
+/// A training window cut from a longer sequence.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Window {
+    /// `frames` frames.
+    pub sequence: HoiSequence,
+    /// Frames that are real (the rest repeat the last real frame).
+    pub length: usize,
+    /// Index in the source of the window's frame 0 (negative when it starts before the
+    /// source, whose frame 0 then repeats).
+    pub start: isize,
+}
+
+/// The `frames`-frame window of `full` with `transition` at `grasp_frames − 1`.
+///
+/// # Errors
+/// [`Error::TooShort`] (naming `path`) if `full` has fewer than `grasp_frames` frames, or
+/// [`Error::Process`] if `transition` is not a frame of `full` or `grasp_frames` is 0 or
+/// exceeds `frames`.
+///
+/// # Example
+/// ```
+/// use flowhoi_data::preprocess::cut_window;
+/// use flowhoi_hoi_repr::{FrameLayout, HoiSequence};
+/// let data: Vec<f32> = (0..60).flat_map(|t| vec![t as f32; 117]).collect();
+/// let full = HoiSequence::new(&FrameLayout::GRAB_117, data)?;
+/// let w = cut_window(&full, 20, 200, 50, "a.npz".as_ref())?;
+/// assert_eq!((w.start, w.length), (-29, 89));
+/// let at = |t: usize| w.sequence.frame(t).unwrap().as_slice()[0];
+/// assert_eq!((at(0), at(28), at(49), at(88), at(199)), (0.0, 0.0, 20.0, 59.0, 59.0));
+/// # Ok::<(), Box<dyn std::error::Error>>(())
+/// ```
+pub fn cut_window(
+    full: &HoiSequence,
+    transition: usize,
+    frames: usize,
+    grasp_frames: usize,
+    path: &Path,
+) -> Result<Window> {
+    let n = full.frames();
+    if n < grasp_frames {
+        return Err(Error::TooShort {
+            path: path.to_path_buf(),
+            frames: n,
+            needed: grasp_frames,
+        });
+    }
+    if transition >= n || grasp_frames == 0 || grasp_frames > frames {
+        return Err(Error::Process {
+            path: path.to_path_buf(),
+            stage: "window",
+            reason: format!(
+                "transition {transition} of {n} frames, {grasp_frames} grasp frames of {frames}"
+            ),
+        });
+    }
+    let start = transition as isize - (grasp_frames as isize - 1);
+    let dim = full.dim();
+    let src = full.as_slice();
+    let mut data = Vec::with_capacity(frames * dim);
+    for k in 0..frames {
+        let t = (start + k as isize).clamp(0, n as isize - 1) as usize;
+        data.extend_from_slice(&src[t * dim..(t + 1) * dim]);
+    }
+    let length = ((n as isize - start).max(0) as usize).min(frames);
+    let sequence = HoiSequence::new(full.layout(), data).map_err(|e| Error::Process {
+        path: path.to_path_buf(),
+        stage: "window",
+        reason: e.to_string(),
+    })?;
+    Ok(Window {
+        sequence,
+        length,
+        start,
+    })
+}
+
+/// The MANO models GRAB's hands are posed with (the official `MANO_LEFT.pkl` /
+/// `MANO_RIGHT.pkl`, or any model in their format); subject templates replace `v_template`.
+#[derive(Debug, Clone)]
+pub struct BaseHands {
+    /// Left model.
+    pub left: HandModel,
+    /// Right model.
+    pub right: HandModel,
+}
+
+/// One GRAB sequence, converted.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Processed {
+    /// The source file.
+    pub path: PathBuf,
+    /// `sN/<obj>_<intent>` (the file's name under `grab/`, without extension).
+    pub id: String,
+    /// Object name.
+    pub object: String,
+    /// Motion intent.
+    pub intent: String,
+    /// Subject.
+    pub subject: String,
+    /// All frames at the target rate, world coordinates.
+    pub full: HoiSequence,
+    /// The transition frame in `full`.
+    pub transition: usize,
+    /// The training window (canonicalised if asked).
+    pub window: Window,
+    /// The anchor subtracted from the wrists (zero if not canonicalised).
+    pub anchor: [f32; 3],
+    /// Whether the distances are signed.
+    pub signed: bool,
+}
+
+/// Number of object vertices in contact at each of `frames`.
+fn contact_counts(seq: &GrabSequence, frames: &[usize]) -> Option<Vec<usize>> {
+    let c = seq.object_contact.as_ref()?;
+    let per = c.data.len() / c.shape.first().copied().filter(|&t| t > 0)?;
+    Some(
+        frames
+            .iter()
+            .map(|&t| {
+                c.data[t * per..(t + 1) * per]
+                    .iter()
+                    .filter(|&&v| v != 0.0)
+                    .count()
+            })
+            .collect(),
+    )
+}
+
+/// Converts one GRAB sequence (the file already read) under the GRAB root `root` (the folder
+/// holding `tools/`).
+///
+/// # Errors
+/// [`Error::FrameRate`], [`Error::TooShort`], [`Error::NoTransition`], [`Error::Mesh`] for a
+/// missing or bad object mesh or hand template, [`Error::Process`] for the rest; each names
+/// the file.
+pub fn preprocess_sequence(
+    seq: &GrabSequence,
+    root: &Path,
+    hands: &BaseHands,
+    config: &PreprocessConfig,
+) -> Result<Processed> {
+    let frames = resample_indices(&seq.path, seq.framerate, seq.n_frames, config.target_fps)?;
+    if frames.len() < config.grasp_frames {
+        return Err(Error::TooShort {
+            path: seq.path.clone(),
+            frames: frames.len(),
+            needed: config.grasp_frames,
+        });
+    }
+    let mesh = seq.object_mesh(root)?;
+    let object = ObjectMesh::new(
+        mesh.vertices.iter().map(|&v| Point3::from(v)).collect(),
+        mesh.faces.clone(),
+    )
+    .map_err(|e| Error::Mesh {
+        path: root.join(seq.object.mesh.as_deref().unwrap_or_default()),
+        reason: e.to_string(),
+    })?;
+    let left = subject_hand(
+        &hands.left,
+        &seq.hand_template(root, Hand::Left)?,
+        &seq.path,
+    )?;
+    let right = subject_hand(
+        &hands.right,
+        &seq.hand_template(root, Hand::Right)?,
+        &seq.path,
+    )?;
+    let (full, signed) = frames_117(seq, &frames, &left, &right, &object, config)?;
+    let object_t: Vec<[f32; 3]> = frames.iter().map(|&t| seq.object.transl[t]).collect();
+    let contacts = contact_counts(seq, &frames);
+    let transition = config
+        .rule
+        .first_frame(&object_t, contacts.as_deref())
+        .ok_or_else(|| Error::NoTransition {
+            path: seq.path.clone(),
+            rule: config.rule.describe(),
+        })?;
+    let mut window = cut_window(
+        &full,
+        transition,
+        config.frames,
+        config.grasp_frames,
+        &seq.path,
+    )?;
+    let mut anchor = [0.0; 3];
+    if config.canonicalize {
+        let c = canonicalize(&window.sequence, config.grasp_frames - 1).map_err(|e| {
+            Error::Process {
+                path: seq.path.clone(),
+                stage: "canonicalise",
+                reason: e.to_string(),
+            }
+        })?;
+        window.sequence = c.sequence;
+        anchor = c.anchor.into();
+    }
+    Ok(Processed {
+        path: seq.path.clone(),
+        id: sequence_id(&seq.path),
+        object: seq.obj_name.clone(),
+        intent: seq.motion_intent.clone(),
+        subject: seq.sbj_id.clone(),
+        full,
+        transition,
+        window,
+        anchor,
+        signed,
+    })
+}
+
+/// `sN/<name>` from `.../sN/<name>.npz`.
+fn sequence_id(path: &Path) -> String {
+    let stem = path
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    match path.parent().and_then(Path::file_name) {
+        Some(dir) => format!("{}/{stem}", dir.to_string_lossy()),
+        None => stem,
+    }
+}
+
+/// What [`preprocess_dir`] did: every good sequence, and every bad file with its error.
+#[derive(Debug)]
+pub struct DirReport {
+    /// Converted sequences, in file order.
+    pub processed: Vec<Processed>,
+    /// Files that failed, in file order.
+    pub failures: Vec<(PathBuf, Error)>,
+}
+
+/// The sequence files under `root/grab/`: `s*/*.npz`, sorted.
+///
+/// # Errors
+/// [`Error::Io`] if `root/grab` cannot be listed.
+pub fn grab_files(root: &Path) -> Result<Vec<PathBuf>> {
+    let grab = root.join("grab");
+    let io = |path: &Path, e: std::io::Error| Error::Io {
+        path: path.to_path_buf(),
+        source: e,
+    };
+    let mut files = Vec::new();
+    let mut subjects: Vec<PathBuf> = std::fs::read_dir(&grab)
+        .map_err(|e| io(&grab, e))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.is_dir())
+        .collect();
+    subjects.sort();
+    for dir in subjects {
+        let mut here: Vec<PathBuf> = std::fs::read_dir(&dir)
+            .map_err(|e| io(&dir, e))?
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| p.extension().is_some_and(|x| x == "npz"))
+            .collect();
+        here.sort();
+        files.extend(here);
+    }
+    Ok(files)
+}
+
+/// Converts every `root/grab/s*/*.npz`, on all cores, continuing past bad files: each failure
+/// is reported with its path, and no good sequence is lost.
+///
+/// # Errors
+/// Only [`Error::Io`] if `root/grab` cannot be listed; per-file errors go to
+/// [`DirReport::failures`].
+pub fn preprocess_dir(
+    root: &Path,
+    hands: &BaseHands,
+    config: &PreprocessConfig,
+) -> Result<DirReport> {
+    let files = grab_files(root)?;
+    let one = |p: &PathBuf| {
+        GrabSequence::read(p).and_then(|s| preprocess_sequence(&s, root, hands, config))
+    };
+    let threads = std::thread::available_parallelism()
+        .map_or(1, |n| n.get())
+        .max(1);
+    let chunk = files.len().div_ceil(threads).max(1);
+    let results: Vec<Result<Processed>> = std::thread::scope(|scope| {
+        let handles: Vec<_> = files
+            .chunks(chunk)
+            .map(|c| scope.spawn(move || c.iter().map(one).collect::<Vec<_>>()))
+            .collect();
+        handles
+            .into_iter()
+            .zip(files.chunks(chunk))
+            .flat_map(|(h, c)| {
+                h.join().unwrap_or_else(|_| {
+                    c.iter()
+                        .map(|p| {
+                            Err(Error::Process {
+                                path: p.clone(),
+                                stage: "preprocess",
+                                reason: "the worker thread panicked".into(),
+                            })
+                        })
+                        .collect()
+                })
+            })
+            .collect()
+    });
+    let mut report = DirReport {
+        processed: Vec::new(),
+        failures: Vec::new(),
+    };
+    for (path, r) in files.into_iter().zip(results) {
+        match r {
+            Ok(p) => report.processed.push(p),
+            Err(e) => report.failures.push((path, e)),
+        }
+    }
+    Ok(report)
+}

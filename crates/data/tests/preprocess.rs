@@ -1,0 +1,235 @@
+//! GRAB → 117-D against smplx + scipy + trimesh (`scripts/make_grab117_fixtures.py`), the
+//! directory run past bad files, and the dataset round trip.
+#![allow(clippy::unwrap_used, clippy::panic, missing_docs)]
+
+use std::path::{Path, PathBuf};
+
+use flowhoi_data::Error;
+use flowhoi_data::dataset::{Dataset, DatasetWriter, Part, SequenceMeta, SplitRule, StdMode};
+use flowhoi_data::grab::GrabSequence;
+use flowhoi_data::preprocess::{BaseHands, PreprocessConfig, preprocess_dir, preprocess_sequence};
+use flowhoi_hoi_repr::Hand;
+use flowhoi_hoi_repr::mesh::ObjectMesh;
+use flowhoi_hoi_repr::npy::{read_npy, read_npz_array};
+use flowhoi_mano::HandModel;
+use flowhoi_mano::load::LoadOptions;
+
+fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/grab117")
+}
+
+/// The MANO-format test models of flowhoi-mano (random, not MANO), which the script posed
+/// with smplx.
+fn hands() -> BaseHands {
+    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../mano/tests/fixtures");
+    let o = LoadOptions::default();
+    BaseHands {
+        left: HandModel::from_pkl(dir.join("MANO_LEFT.pkl"), Hand::Left, &o).unwrap(),
+        right: HandModel::from_pkl(dir.join("MANO_RIGHT.pkl"), Hand::Right, &o).unwrap(),
+    }
+}
+
+fn expected(name: &str) -> (Vec<usize>, Vec<f64>) {
+    let a = read_npz_array::<f64>(root().join("expected.npz"), name).unwrap();
+    (a.shape().to_vec(), a.data().to_vec())
+}
+
+fn max_abs_diff(a: &[f32], b: &[f64]) -> (f64, usize) {
+    assert_eq!(a.len(), b.len());
+    a.iter()
+        .zip(b)
+        .enumerate()
+        .map(|(i, (&x, &y))| ((f64::from(x) - y).abs(), i))
+        .fold((0.0, 0), |m, v| if v.0 > m.0 { v } else { m })
+}
+
+fn convert(name: &str) -> flowhoi_data::preprocess::Processed {
+    let seq = GrabSequence::read(root().join(format!("grab/s1/{name}.npz"))).unwrap();
+    preprocess_sequence(&seq, &root(), &hands(), &PreprocessConfig::default()).unwrap()
+}
+
+#[test]
+fn grab_fixtures_convert_to_the_reference_117d_frames() {
+    for name in ["ellipsoid_lift_1", "ellipsoid_pass_1"] {
+        let p = convert(name);
+        let (shape, full) = expected(&format!("{name}_full"));
+        assert_eq!(shape, [p.full.frames(), 117], "{name}");
+        let (d, i) = max_abs_diff(p.full.as_slice(), &full);
+        assert!(
+            d < 1e-6,
+            "{name}: full frames differ by {d} at frame {} dim {}",
+            i / 117,
+            i % 117
+        );
+        let (_, window) = expected(&format!("{name}_window"));
+        let (d, i) = max_abs_diff(p.window.sequence.as_slice(), &window);
+        assert!(
+            d < 1e-6,
+            "{name}: window differs by {d} at frame {} dim {}",
+            i / 117,
+            i % 117
+        );
+        let (_, meta) = expected(&format!("{name}_meta"));
+        assert_eq!(
+            [
+                p.transition as f64,
+                p.window.start as f64,
+                p.window.length as f64
+            ],
+            [meta[0], meta[1], meta[2]],
+            "{name}"
+        );
+        let (_, anchor) = expected(&format!("{name}_anchor"));
+        let (d, _) = max_abs_diff(&p.anchor, &anchor);
+        assert!(d < 1e-6, "{name}: anchor");
+        assert!(p.signed);
+        assert_eq!(
+            (p.id.as_str(), p.object.as_str()),
+            (format!("s1/{name}").as_str(), "ellipsoid")
+        );
+        // Both signs occur, so the inside test is exercised.
+        let sdf: Vec<f32> = (0..p.full.frames())
+            .flat_map(|t| p.full.frame(t).unwrap().as_slice()[66..108].to_vec())
+            .collect();
+        assert!(sdf.iter().any(|&v| v < 0.0) && sdf.iter().any(|&v| v > 0.0));
+    }
+}
+
+#[test]
+fn the_contact_rule_fires_before_the_lift_and_six_contacts_are_not_enough() {
+    // Contacts pass 6 at raw frame 150 (20 Hz frame 25); exactly 6 from raw frame 144 (24)
+    // must not count; the lift starts at raw frame 240 (40).
+    assert_eq!(convert("ellipsoid_lift_1").transition, 25);
+    // No contact entry: the sideways motion decides (raw 300 → 20 Hz 50; > 1 cm at 55).
+    assert_eq!(convert("ellipsoid_pass_1").transition, 55);
+}
+
+#[test]
+fn a_directory_run_reports_every_bad_file_and_keeps_every_good_one() {
+    let report = preprocess_dir(&root(), &hands(), &PreprocessConfig::default()).unwrap();
+    let ids: Vec<&str> = report.processed.iter().map(|p| p.id.as_str()).collect();
+    assert_eq!(ids, ["s1/ellipsoid_lift_1", "s1/ellipsoid_pass_1"]);
+    let names: Vec<String> = report
+        .failures
+        .iter()
+        .map(|(p, _)| p.file_name().unwrap().to_string_lossy().into_owned())
+        .collect();
+    assert_eq!(
+        names,
+        [
+            "corrupt_lift_1.npz",
+            "ellipsoid_rate_1.npz",
+            "ellipsoid_short_1.npz",
+            "ghost_lift_1.npz"
+        ]
+    );
+    let errs: Vec<&Error> = report.failures.iter().map(|(_, e)| e).collect();
+    assert!(
+        matches!(errs[0], Error::Npz { path, .. } | Error::Io { path, .. } if path.ends_with("corrupt_lift_1.npz")),
+        "{}",
+        errs[0]
+    );
+    assert!(
+        matches!(errs[1], Error::FrameRate { framerate, .. } if *framerate == 90.0),
+        "{}",
+        errs[1]
+    );
+    assert!(
+        matches!(
+            errs[2],
+            Error::TooShort {
+                frames: 20,
+                needed: 50,
+                ..
+            }
+        ),
+        "{}",
+        errs[2]
+    );
+    assert!(
+        matches!(errs[3], Error::Mesh { path, .. } if path.ends_with("ghost.ply")),
+        "{}",
+        errs[3]
+    );
+    for (p, e) in &report.failures {
+        let name = p.file_name().unwrap().to_string_lossy().into_owned();
+        let msg = e.to_string();
+        assert!(msg.contains(&name) || msg.contains("ghost.ply"), "{msg}");
+    }
+}
+
+fn mesh_of(root: &Path) -> ObjectMesh {
+    let m = flowhoi_scene_tokens::ply::read_ply_mesh(
+        root.join("tools/object_meshes/contact_meshes/ellipsoid.ply"),
+    )
+    .unwrap();
+    ObjectMesh::new(m.vertices.iter().map(|&v| v.into()).collect(), m.faces).unwrap()
+}
+
+#[test]
+fn a_written_dataset_reads_back_with_splits_statistics_and_bps() {
+    let dir = tempfile::tempdir().unwrap();
+    let report = preprocess_dir(&root(), &hands(), &PreprocessConfig::default()).unwrap();
+    let mut w = DatasetWriter::create(dir.path(), "grab", 1, 200, 50, 20.0).unwrap();
+    w.add_object("ellipsoid", &mesh_of(&root())).unwrap();
+    for p in &report.processed {
+        let mut m = SequenceMeta::new(&p.id, &p.object, &p.intent, &p.subject);
+        m.length = p.window.length;
+        m.anchor = p.anchor;
+        m.transition = p.transition;
+        m.start = p.window.start as i64;
+        w.push(m, p.window.sequence.clone()).unwrap();
+    }
+    for (path, e) in &report.failures {
+        w.add_failure(path, e);
+    }
+    let manifest = w
+        .finish(
+            &[
+                ("objects_unseen", SplitRule::ObjectsUnseen),
+                ("hashed", SplitRule::Hashed { percent: 50 }),
+            ],
+            Some("objects_unseen"),
+            StdMode::Grouped,
+        )
+        .unwrap();
+    assert_eq!(manifest.shards.len(), 2);
+    assert_eq!(manifest.failures.len(), 4);
+    let ds = Dataset::open(dir.path()).unwrap();
+    let all = ds.load(None).unwrap();
+    assert_eq!(all.len(), 2);
+    assert_eq!(all[1].sequence, report.processed[1].window.sequence);
+    assert_eq!(all[0].meta.text, "lift the ellipsoid");
+    assert_eq!(
+        ds.load(Some(("objects_unseen", Part::Train)))
+            .unwrap()
+            .len(),
+        2
+    );
+    assert!(ds.load(Some(("nope", Part::Train))).is_err());
+    assert_eq!(ds.object_bps("ellipsoid").unwrap().len(), 1024 * 3);
+    // Statistics: per-dim means over real frames; grouped standard deviations.
+    let (mean, std) = ds.stats_paths("full");
+    let mean = read_npy::<f64>(mean).unwrap().into_data();
+    let std = read_npy::<f64>(std).unwrap().into_data();
+    let mut s = 0.0f64;
+    let mut n = 0usize;
+    for smp in &all {
+        for t in 0..smp.meta.length {
+            s += f64::from(smp.sequence.frame(t).unwrap().as_slice()[70]);
+            n += 1;
+        }
+    }
+    assert!((mean[70] - s / n as f64).abs() < 1e-9);
+    assert!((66..108).all(|i| std[i] == std[66]) && std[66] > 0.0);
+    assert_ne!(std[0], std[6]);
+    let (gm, _) = ds.stats_paths("grasp");
+    assert_eq!(read_npy::<f64>(gm).unwrap().shape(), [108]);
+    // A damaged manifest is a typed error naming it.
+    std::fs::write(dir.path().join("manifest.json"), b"{\"format\": 3").unwrap();
+    let e = Dataset::open(dir.path()).unwrap_err();
+    assert!(
+        matches!(e, Error::Dataset { .. }) && e.to_string().contains("manifest.json"),
+        "{e}"
+    );
+}
