@@ -9,5 +9,6 @@ mod error;
 pub mod grab;
 pub mod npz;
 pub mod preprocess;
+pub mod transition;
 
 pub use error::{Error, Result};

@@ -233,3 +233,48 @@ fn a_written_dataset_reads_back_with_splits_statistics_and_bps() {
         "{e}"
     );
 }
+
+#[test]
+fn the_wrist_smoothing_is_scipys_gaussian_filter1d() {
+    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/gaussian.npz");
+    for name in ["long", "short"] {
+        let x = read_npz_array::<f64>(&path, &format!("{name}_x"))
+            .unwrap()
+            .into_data();
+        let y = read_npz_array::<f64>(&path, &format!("{name}_y"))
+            .unwrap()
+            .into_data();
+        let got = flowhoi_data::transition::gaussian_smooth(&x, 2.0);
+        for (a, b) in got.iter().zip(&y) {
+            assert!((a - b).abs() < 1e-12, "{name}: {a} vs {b}");
+        }
+    }
+}
+
+#[test]
+fn the_wrist_cue_needs_both_a_speed_minimum_and_a_turn() {
+    use flowhoi_data::transition::{WristCue, candidates};
+    use nalgebra::{Rotation3, Vector3};
+    let track = |turn_deg: f64| -> (Vec<Vector3<f64>>, Vec<nalgebra::Matrix3<f64>>) {
+        (0..80)
+            .map(|t| {
+                let s = (t as f64 - 40.25) / 20.0;
+                let a = turn_deg.to_radians() / (1.0 + (-12.0 * s).exp());
+                (
+                    Vector3::new(s * s * s, 0.1 * s, 0.0),
+                    *Rotation3::from_euler_angles(a, 0.0, 0.0).matrix(),
+                )
+            })
+            .unzip()
+    };
+    let (p, r) = track(90.0);
+    assert_eq!(candidates(&p, &r, 20.0, &WristCue::default()), vec![40]);
+    // A 20° turn is not enough; a 90° turn without a stop (constant speed) neither.
+    let (p, r) = track(20.0);
+    assert!(candidates(&p, &r, 20.0, &WristCue::default()).is_empty());
+    let (_, r) = track(90.0);
+    let line: Vec<Vector3<f64>> = (0..80)
+        .map(|t| Vector3::new(0.01 * t as f64, 0.0, 0.0))
+        .collect();
+    assert!(candidates(&line, &r, 20.0, &WristCue::default()).is_empty());
+}

@@ -6,6 +6,7 @@
 
 pub mod embedded;
 mod error;
+pub mod frame;
 pub mod joints;
 pub mod lbs;
 pub mod load;
