@@ -7,6 +7,7 @@
 pub mod dataset;
 mod error;
 pub mod grab;
+pub mod mirror;
 pub mod npz;
 pub mod preprocess;
 pub mod transition;

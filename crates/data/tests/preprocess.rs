@@ -278,3 +278,75 @@ fn the_wrist_cue_needs_both_a_speed_minimum_and_a_turn() {
         .collect();
     assert!(candidates(&line, &r, 20.0, &WristCue::default()).is_empty());
 }
+
+#[test]
+fn a_mirrored_sequence_poses_the_mirror_image_of_each_hand_and_the_object() {
+    use flowhoi_data::mirror::{mirror_mesh, mirror_sequence};
+    use flowhoi_hoi_repr::rotation::{Rot6d, rot6d_from_rotmat, rotmat_from_axis_angle};
+    use flowhoi_hoi_repr::{FrameLayout, HoiSequence};
+    use flowhoi_mano::embedded::embedded_hand;
+    use nalgebra::Vector3;
+    let (l, r) = (embedded_hand(Hand::Left), embedded_hand(Hand::Right));
+    let mut seq = HoiSequence::zeros(&FrameLayout::GRAB_117, 1).unwrap();
+    {
+        let mut f = seq.frame_mut(0).unwrap();
+        f.set_wrist_position(Hand::Right, Vector3::new(0.2, -0.1, 0.9));
+        f.set_wrist_position(Hand::Left, Vector3::new(-0.25, 0.05, 0.85));
+        f.set_orientation_6d(
+            Hand::Right,
+            &rot6d_from_rotmat(&rotmat_from_axis_angle(&Vector3::new(0.3, -0.5, 1.1))),
+        );
+        f.set_orientation_6d(
+            Hand::Left,
+            &rot6d_from_rotmat(&rotmat_from_axis_angle(&Vector3::new(-0.7, 0.2, 0.4))),
+        );
+        let pca: Vec<f32> = (0..24)
+            .map(|k| ((k * 7 % 11) as f32 - 5.0) * 0.15)
+            .collect();
+        f.set_pose_pca(Hand::Right, &pca).unwrap();
+        f.set_pose_pca(Hand::Left, &pca.iter().rev().copied().collect::<Vec<_>>())
+            .unwrap();
+        let d: Vec<f32> = (0..21).map(|k| k as f32 * 0.01).collect();
+        f.set_joint_distances(Hand::Right, &d).unwrap();
+        f.set_object_pose(&flowhoi_hoi_repr::object_pose::ObjectPose::from_rot6d(
+            &rot6d_from_rotmat(&rotmat_from_axis_angle(&Vector3::new(0.1, 0.9, -0.3))),
+            Vector3::new(0.05, 0.1, 0.8),
+        ))
+        .unwrap();
+    }
+    let m = mirror_sequence(&seq, l, r, 0).unwrap();
+    let (f, g) = (seq.frame(0).unwrap(), m.frame(0).unwrap());
+    for (from, to, mf, mt) in [
+        (Hand::Right, Hand::Left, r, l),
+        (Hand::Left, Hand::Right, l, r),
+    ] {
+        let a = mf.forward(&mf.params_from_frame(&f, from)).unwrap();
+        let b = mt.forward(&mt.params_from_frame(&g, to)).unwrap();
+        let worst = a
+            .joints21
+            .iter()
+            .zip(&b.joints21)
+            .map(|(p, q)| (Vector3::new(-p.x, p.y, p.z) - q.coords).norm())
+            .fold(0.0f32, f32::max);
+        assert!(worst < 2e-5, "{from:?} → {to:?}: {worst} m");
+    }
+    assert_eq!(
+        g.joint_distances(Hand::Left),
+        f.joint_distances(Hand::Right)
+    );
+    // The mirrored mesh under the mirrored pose is the mirror image of the posed mesh.
+    let mesh = mesh_of(&root());
+    let mm = mirror_mesh(&mesh, 0).unwrap();
+    let (pa, pb) = (f.object_pose().unwrap(), g.object_pose().unwrap());
+    for (v, w) in mesh.vertices().iter().zip(mm.vertices()).take(20) {
+        let a = pa.transform_point(v);
+        let b = pb.transform_point(w);
+        assert!((Vector3::new(-a.x, a.y, a.z) - b.coords).norm() < 1e-6);
+    }
+    // Twice is the identity (up to rounding).
+    let back = mirror_sequence(&m, l, r, 0).unwrap();
+    for (a, b) in back.as_slice().iter().zip(seq.as_slice()) {
+        assert!((a - b).abs() < 1e-4, "{a} vs {b}");
+    }
+    let _ = Rot6d::IDENTITY;
+}
