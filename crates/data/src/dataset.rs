@@ -7,6 +7,7 @@
 //! <dir>/shards/shard_00000.npz   motion [n, N, 117] float32, anchor [n, 3] float32
 //! <dir>/bps/<object>.npy         [1024, 3] float32 BPS deltas of each object mesh
 //! <dir>/meshes/<object>.ply      the object meshes (binary PLY)
+//! <dir>/scenes/<scene>.ply       scenes as 3DGS-style PLY (when there are any)
 //! <dir>/Mean_<name>_full.npy     117 float64 (Std_…: the standard deviations)
 //! <dir>/Mean_<name>_grasp.npy    108 float64, over the grasp frames only
 //! ```
@@ -29,6 +30,7 @@ use flowhoi_hoi_repr::npy::{
     NpyArray, atomic_write, read_npy, read_npz_array, write_npy, write_npz,
 };
 use flowhoi_hoi_repr::{Field, FrameLayout, HoiSequence};
+use flowhoi_scene_tokens::ply::{GaussianSplats, write_splats_ply};
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
@@ -155,6 +157,9 @@ pub struct SequenceMeta {
     pub signed: bool,
     /// Whether the sequence is a mirror image of another.
     pub mirrored: bool,
+    /// The scene (a key of the manifest's `scenes`), if any.
+    #[serde(default)]
+    pub scene: Option<String>,
     /// Shard file index.
     pub shard: usize,
     /// Row in the shard.
@@ -177,6 +182,7 @@ impl SequenceMeta {
             anchor: [0.0; 3],
             signed: true,
             mirrored: false,
+            scene: None,
             shard: 0,
             row: 0,
         }
@@ -247,6 +253,9 @@ pub struct Manifest {
     pub splits: BTreeMap<String, Vec<Part>>,
     /// Object name → files.
     pub objects: BTreeMap<String, ObjectEntry>,
+    /// Scene name → 3DGS-style PLY file (relative).
+    #[serde(default)]
+    pub scenes: BTreeMap<String, String>,
     /// Files that failed to convert, with the error.
     pub failures: Vec<(String, String)>,
 }
@@ -265,6 +274,7 @@ pub struct DatasetWriter {
     metas: Vec<SequenceMeta>,
     shards: Vec<(String, usize)>,
     objects: BTreeMap<String, ObjectEntry>,
+    scenes: BTreeMap<String, String>,
     failures: Vec<(String, String)>,
     /// Per-sequence sums for the statistics, kept so that a split can be chosen at the end.
     sums: Vec<Moments>,
@@ -302,7 +312,7 @@ impl DatasetWriter {
                 ),
             });
         }
-        for sub in ["shards", "bps", "meshes"] {
+        for sub in ["shards", "bps", "meshes", "scenes"] {
             let d = dir.join(sub);
             std::fs::create_dir_all(&d).map_err(|e| Error::Io { path: d, source: e })?;
         }
@@ -317,6 +327,7 @@ impl DatasetWriter {
             metas: Vec::new(),
             shards: Vec::new(),
             objects: BTreeMap::new(),
+            scenes: BTreeMap::new(),
             failures: Vec::new(),
             sums: Vec::new(),
         })
@@ -352,6 +363,20 @@ impl DatasetWriter {
         Ok(())
     }
 
+    /// Adds a scene as a 3DGS-style PLY (`scenes/<name>.ply`).
+    ///
+    /// # Errors
+    /// [`Error::Dataset`] for a name that is not a plain file name or a failed write.
+    pub fn add_scene(&mut self, name: &str, splats: &GaussianSplats) -> Result<()> {
+        if name.is_empty() || name.contains(['/', '\\']) || name.starts_with('.') {
+            return Err(self.bad(format!("scene name {name:?} is not a plain file name")));
+        }
+        let rel = format!("scenes/{name}.ply");
+        write_splats_ply(self.dir.join(&rel), splats).map_err(|e| self.bad(e.to_string()))?;
+        self.scenes.insert(name.into(), rel);
+        Ok(())
+    }
+
     /// Records a file that failed, for the manifest.
     pub fn add_failure(&mut self, path: &Path, error: &Error) {
         self.failures
@@ -372,6 +397,11 @@ impl DatasetWriter {
                 sequence.frames(),
                 self.frames
             )));
+        }
+        if let Some(sc) = &meta.scene
+            && !self.scenes.contains_key(sc)
+        {
+            return Err(self.bad(format!("{}: scene {sc:?} was not added", meta.id)));
         }
         if !self.objects.contains_key(&meta.object) {
             return Err(self.bad(format!(
@@ -518,6 +548,7 @@ impl DatasetWriter {
             sequences: self.metas.clone(),
             splits: split_parts,
             objects: self.objects.clone(),
+            scenes: self.scenes.clone(),
             failures: self.failures.clone(),
         };
         let json = serde_json::to_vec_pretty(&manifest).map_err(|e| self.bad(e.to_string()))?;

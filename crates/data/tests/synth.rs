@@ -1,0 +1,78 @@
+//! The procedural synthesiser: determinism, the dataset it writes, and contact at the grasp.
+#![allow(clippy::unwrap_used, clippy::panic, missing_docs)]
+
+use flowhoi_data::dataset::{Dataset, Part};
+use flowhoi_data::synth::{ACTIONS, SynthConfig, synthesize};
+use flowhoi_hoi_repr::Hand;
+use flowhoi_mano::embedded::embedded_hand;
+
+fn small() -> SynthConfig {
+    SynthConfig {
+        sequences: 24,
+        objects_per_kind: 1,
+        scenes: 2,
+        scene_points: 512,
+        shard_size: 10,
+        ..SynthConfig::default()
+    }
+}
+
+#[test]
+fn the_synthesiser_is_deterministic_and_writes_a_loadable_dataset() {
+    let (a, b) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    let (l, r) = (embedded_hand(Hand::Left), embedded_hand(Hand::Right));
+    let ra = synthesize(a.path(), l, r, &small()).unwrap();
+    let rb = synthesize(b.path(), l, r, &small()).unwrap();
+    assert_eq!(ra.manifest, rb.manifest);
+    // Every grasp the optimiser found meets the contact hypotheses.
+    assert_eq!(ra.grasps_ok.0, ra.grasps_ok.1);
+    let (da, db) = (
+        Dataset::open(a.path()).unwrap(),
+        Dataset::open(b.path()).unwrap(),
+    );
+    let (sa, sb) = (da.load(None).unwrap(), db.load(None).unwrap());
+    assert_eq!(sa.len(), 24);
+    assert_eq!(sa, sb);
+    assert_eq!(da.manifest.shards.len(), 3);
+    assert_eq!(da.manifest.scenes.len(), 2);
+    for s in &sa {
+        assert!(
+            ACTIONS.contains(&s.meta.intent.as_str()),
+            "{}",
+            s.meta.intent
+        );
+        assert!(!s.meta.text.is_empty());
+        // Canonicalised at the transition: the anchor is the object position there.
+        let f = s.sequence.frame(49).unwrap();
+        let t = f.object_translation().unwrap();
+        for k in 0..3 {
+            assert!((t[k] - s.meta.anchor[k]).abs() < 1e-6);
+        }
+        // At the transition some hand touches the object: a joint within 1.5 cm of it.
+        let near = Hand::BOTH
+            .iter()
+            .map(|&h| {
+                f.joint_distances(h)
+                    .iter()
+                    .map(|d| d.abs())
+                    .fold(f32::MAX, f32::min)
+            })
+            .fold(f32::MAX, f32::min);
+        assert!(
+            near < 0.015,
+            "{}: nearest joint {near} m at the transition",
+            s.meta.id
+        );
+        // Before the transition the object rests.
+        let t0 = s.sequence.frame(0).unwrap().object_translation().unwrap();
+        assert!((t0 - t).norm() < 1e-6, "{}", s.meta.id);
+    }
+    // Splits and statistics are there for training.
+    let train = da.load(Some(("random", Part::Train))).unwrap();
+    let test = da.load(Some(("random", Part::Test))).unwrap();
+    assert_eq!(train.len() + test.len(), 24);
+    let (m, sd) = da.stats_paths("full");
+    assert!(m.exists() && sd.exists());
+    assert_eq!(da.object_bps(&sa[0].meta.object).unwrap().len(), 3072);
+    assert!(da.object_mesh_path(&sa[0].meta.object).unwrap().exists());
+}
