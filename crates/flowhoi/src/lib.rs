@@ -3,6 +3,8 @@
 #[doc(inline)]
 pub use flowhoi_data as data;
 #[doc(inline)]
+pub use flowhoi_export as export;
+#[doc(inline)]
 pub use flowhoi_flow as flow;
 #[doc(inline)]
 pub use flowhoi_hoi_repr as hoi_repr;

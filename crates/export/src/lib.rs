@@ -1,0 +1,15 @@
+#![doc = include_str!("../README.md")]
+#![cfg_attr(
+    not(test),
+    deny(clippy::unwrap_used, clippy::expect_used, clippy::panic)
+)]
+
+pub mod decode;
+mod error;
+pub mod glb;
+pub mod npz;
+pub mod sheet;
+mod write;
+
+pub use error::{Error, Result};
+pub use write::{Outputs, write_all};

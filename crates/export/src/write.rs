@@ -1,0 +1,66 @@
+//! All three outputs of a sequence at once.
+
+use std::path::{Path, PathBuf};
+
+use flowhoi_hoi_repr::HoiSequence;
+use flowhoi_hoi_repr::mesh::ObjectMesh;
+use flowhoi_mano::HandModel;
+
+use crate::decode::decode;
+use crate::error::{Error, Result};
+use crate::glb::write_glb;
+use crate::npz::write_sequence_npz;
+use crate::sheet::{SheetConfig, render_sheet, write_png};
+
+/// The files [`write_all`] wrote.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Outputs {
+    /// `<stem>.npz`.
+    pub npz: PathBuf,
+    /// `<stem>.glb`.
+    pub glb: PathBuf,
+    /// `<stem>_sheet.png`.
+    pub png: PathBuf,
+}
+
+/// Writes `<dir>/<stem>.npz`, `<stem>.glb` and `<stem>_sheet.png` for a sequence, with the
+/// `[left, right]` hand models. Each file
+/// is written to a temporary and renamed, so a failure leaves no half-written output.
+///
+/// # Errors
+/// [`Error::Input`] for a sequence that cannot be decoded; [`Error::Io`] on write.
+pub fn write_all(
+    dir: &Path,
+    stem: &str,
+    seq: &HoiSequence,
+    [left, right]: [&HandModel; 2],
+    object: &ObjectMesh,
+    fps: f32,
+    sheet: &SheetConfig,
+) -> Result<Outputs> {
+    if stem.is_empty() || stem.contains(['/', '\\']) {
+        return Err(Error::Input(format!(
+            "output name {stem:?} is not a plain file name"
+        )));
+    }
+    if let Some(i) = seq.as_slice().iter().position(|v| !v.is_finite()) {
+        return Err(Error::Input(format!(
+            "non-finite value at frame {} dim {}",
+            i / seq.dim(),
+            i % seq.dim()
+        )));
+    }
+    std::fs::create_dir_all(dir).map_err(|e| Error::Io(format!("{}: {e}", dir.display())))?;
+    let decoded = decode(seq, left, right)?;
+    // Render first: everything that can fail on the input fails before any file is written.
+    let img = render_sheet(&decoded, [left.faces(), right.faces()], object, sheet)?;
+    let out = Outputs {
+        npz: dir.join(format!("{stem}.npz")),
+        glb: dir.join(format!("{stem}.glb")),
+        png: dir.join(format!("{stem}_sheet.png")),
+    };
+    write_sequence_npz(&out.npz, seq, &decoded)?;
+    write_glb(&out.glb, &decoded, [left, right], object, fps)?;
+    write_png(&out.png, &img)?;
+    Ok(out)
+}
