@@ -385,13 +385,8 @@ pub fn write_f32_safetensors(
         .collect::<std::result::Result<Vec<_>, _>>()
         .map_err(|e| err(e.to_string()))?;
     let out = safetensors::tensor::serialize(views, metadata).map_err(|e| err(e.to_string()))?;
-    let dir = match path.parent() {
-        Some(d) if !d.as_os_str().is_empty() => d,
-        _ => Path::new("."),
-    };
-    let mut tmp = tempfile::NamedTempFile::new_in(dir).map_err(|e| err(e.to_string()))?;
-    std::io::Write::write_all(&mut tmp, &out).map_err(|e| err(e.to_string()))?;
-    tmp.persist(path).map_err(|e| err(e.error.to_string()))?;
+    flowhoi_hoi_repr::npy::atomic_write(path, |f| std::io::Write::write_all(f, &out))
+        .map_err(|e| err(e.to_string()))?;
     Ok(())
 }
 

@@ -407,6 +407,11 @@ pub fn write_npz<T: NpyElement>(
 /// let p = dir.path().join("a.txt");
 /// flowhoi_hoi_repr::npy::atomic_write(&p, |f| f.write_all(b"hi"))?;
 /// assert_eq!(std::fs::read(&p)?, b"hi");
+/// #[cfg(unix)]
+/// {
+///     use std::os::unix::fs::PermissionsExt;
+///     assert_eq!(std::fs::metadata(&p)?.permissions().mode() & 0o777, 0o644);
+/// }
 /// # Ok::<(), Box<dyn std::error::Error>>(())
 /// ```
 pub fn atomic_write(
@@ -419,6 +424,14 @@ pub fn atomic_write(
     };
     let mut tmp = tempfile::NamedTempFile::new_in(dir).map_err(|e| Error::io(path, e))?;
     write(tmp.as_file_mut()).map_err(|e| Error::io(path, e))?;
+    // Temporary files are created owner-only (0600); outputs get the usual 0644.
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        tmp.as_file()
+            .set_permissions(std::fs::Permissions::from_mode(0o644))
+            .map_err(|e| Error::io(path, e))?;
+    }
     tmp.as_file().sync_all().map_err(|e| Error::io(path, e))?;
     tmp.persist(path).map_err(|e| Error::io(path, e.error))?;
     Ok(())

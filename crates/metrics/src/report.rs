@@ -224,13 +224,8 @@ impl EvalReport {
             value: 0.0,
             domain: "a writable directory",
         };
-        let dir = match path.parent() {
-            Some(d) if !d.as_os_str().is_empty() => d,
-            _ => Path::new("."),
-        };
-        let mut tmp = tempfile::NamedTempFile::new_in(dir).map_err(fail)?;
-        tmp.write_all(text.as_bytes()).map_err(fail)?;
-        tmp.persist(path).map_err(|e| fail(e.error))?;
+        flowhoi_hoi_repr::npy::atomic_write(path, |f| f.write_all(text.as_bytes()))
+            .map_err(fail)?;
         Ok(())
     }
 }

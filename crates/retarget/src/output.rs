@@ -111,16 +111,11 @@ impl Retargeted {
 
 /// Writes `text` to `path` via a temporary file and a rename.
 pub(crate) fn atomic_write_text(path: &Path, text: &str) -> Result<()> {
-    let io = |source| Error::Io {
-        path: path.to_path_buf(),
-        source,
-    };
-    let dir = match path.parent() {
-        Some(d) if !d.as_os_str().is_empty() => d,
-        _ => Path::new("."),
-    };
-    let mut tmp = tempfile::NamedTempFile::new_in(dir).map_err(io)?;
-    tmp.write_all(text.as_bytes()).map_err(io)?;
-    tmp.persist(path).map_err(|e| io(e.error))?;
+    flowhoi_hoi_repr::npy::atomic_write(path, |f| f.write_all(text.as_bytes())).map_err(|e| {
+        Error::Io {
+            path: path.to_path_buf(),
+            source: std::io::Error::other(e.to_string()),
+        }
+    })?;
     Ok(())
 }
