@@ -1,5 +1,7 @@
 #![doc = include_str!("../README.md")]
 
+pub mod mesh;
+
 #[doc(inline)]
 pub use flowhoi_data as data;
 #[doc(inline)]

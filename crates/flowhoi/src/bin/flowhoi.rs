@@ -1,0 +1,289 @@
+//! The `flowhoi` command line.
+//!
+//! ```text
+//! flowhoi synth --out target/synth --sequences 2000
+//! flowhoi preprocess-grab --grab <grab_root> --mano <mano_dir> --out <dataset> [--mirror]
+//! flowhoi render --dataset target/synth --index 0 --out target/render
+//! flowhoi render --motion seq.npy --object mug.obj --out target/render
+//! ```
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::{Context, bail};
+use clap::{Parser, Subcommand};
+use flowhoi::data::dataset::{
+    Dataset, DatasetWriter, SequenceMeta, SplitRule, StdMode, UNSEEN_SUBJECTS,
+};
+use flowhoi::data::mirror::{mirror_mesh, mirror_sequence};
+use flowhoi::data::preprocess::{BaseHands, PreprocessConfig, preprocess_dir};
+use flowhoi::data::synth::{SynthConfig, synthesize};
+use flowhoi::export::sheet::SheetConfig;
+use flowhoi::export::write_all;
+use flowhoi::hoi_repr::canonical::uncanonicalize;
+use flowhoi::hoi_repr::{FrameLayout, Hand, HoiSequence};
+use flowhoi::mano::HandModel;
+use flowhoi::mano::embedded::embedded_hand;
+use flowhoi::mano::load::LoadOptions;
+use flowhoi::mesh::load_object_mesh;
+
+#[derive(Parser)]
+#[command(
+    name = "flowhoi",
+    version,
+    about = "FlowHOI in Rust: data, synthesis and outputs of hand-object interaction"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Writes a procedural HOI dataset (117-D windows, splits, statistics, BPS, scenes).
+    Synth {
+        /// Output dataset directory.
+        #[arg(long)]
+        out: PathBuf,
+        /// Sequences.
+        #[arg(long, default_value_t = 2000)]
+        sequences: usize,
+        /// Seed.
+        #[arg(long, default_value_t = 2026)]
+        seed: u32,
+    },
+    /// Converts a GRAB download (grab/ and tools/) into a dataset directory.
+    PreprocessGrab {
+        /// The GRAB root (holds grab/s1.. and tools/).
+        #[arg(long)]
+        grab: PathBuf,
+        /// The folder with MANO_LEFT.pkl and MANO_RIGHT.pkl.
+        #[arg(long)]
+        mano: PathBuf,
+        /// Output dataset directory.
+        #[arg(long)]
+        out: PathBuf,
+        /// Also write mirrored copies (hands swapped, mirrored objects).
+        #[arg(long)]
+        mirror: bool,
+        /// Keep wrists in world coordinates.
+        #[arg(long)]
+        no_canonicalize: bool,
+    },
+    /// Writes the decoded .npz, an animated .glb and a PNG contact sheet of a sequence.
+    Render {
+        /// A dataset directory (with --index or --id).
+        #[arg(long, conflicts_with = "motion")]
+        dataset: Option<PathBuf>,
+        /// The sequence's position in the dataset.
+        #[arg(long)]
+        index: Option<usize>,
+        /// The sequence's id in the dataset.
+        #[arg(long)]
+        id: Option<String>,
+        /// A [T, 117] .npy sequence in world coordinates (with --object).
+        #[arg(long, requires = "object")]
+        motion: Option<PathBuf>,
+        /// The object mesh (.obj or .ply).
+        #[arg(long)]
+        object: Option<PathBuf>,
+        /// Output directory.
+        #[arg(long)]
+        out: PathBuf,
+        /// Frame rate of the sequence.
+        #[arg(long, default_value_t = 20.0)]
+        fps: f32,
+    },
+}
+
+fn main() -> ExitCode {
+    match run(Cli::parse()) {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn run(cli: Cli) -> anyhow::Result<ExitCode> {
+    let (left, right) = (embedded_hand(Hand::Left), embedded_hand(Hand::Right));
+    match cli.command {
+        Command::Synth {
+            out,
+            sequences,
+            seed,
+        } => {
+            let cfg = SynthConfig {
+                sequences,
+                seed,
+                ..SynthConfig::default()
+            };
+            let t = std::time::Instant::now();
+            let r = synthesize(&out, left, right, &cfg)?;
+            println!(
+                "{} sequences in {:.1} s to {} ({}/{} grasps meet the contact hypotheses)",
+                r.manifest.sequences.len(),
+                t.elapsed().as_secs_f64(),
+                out.display(),
+                r.grasps_ok.0,
+                r.grasps_ok.1
+            );
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::PreprocessGrab {
+            grab,
+            mano,
+            out,
+            mirror,
+            no_canonicalize,
+        } => preprocess(grab, mano, out, mirror, !no_canonicalize),
+        Command::Render {
+            dataset,
+            index,
+            id,
+            motion,
+            object,
+            out,
+            fps,
+        } => {
+            let (seq, mesh, stem) = match (dataset, motion) {
+                (Some(dir), None) => {
+                    let ds = Dataset::open(&dir)?;
+                    let all = ds.load(None)?;
+                    let s = match (index, id) {
+                        (Some(i), None) => all
+                            .get(i)
+                            .with_context(|| format!("index {i} of {} sequences", all.len()))?,
+                        (None, Some(id)) => all
+                            .iter()
+                            .find(|s| s.meta.id == id)
+                            .with_context(|| format!("no sequence {id:?} in {}", dir.display()))?,
+                        _ => bail!("give one of --index or --id with --dataset"),
+                    };
+                    let mesh = match &object {
+                        Some(p) => load_object_mesh(p)?,
+                        None => load_object_mesh(ds.object_mesh_path(&s.meta.object)?)?,
+                    };
+                    let world = uncanonicalize(&s.sequence, &s.meta.anchor.into());
+                    (world, mesh, s.meta.id.replace('/', "_"))
+                }
+                (None, Some(m)) => {
+                    let seq = HoiSequence::read_npy(&m, &FrameLayout::GRAB_117)?;
+                    let obj = object.context("--motion needs --object")?;
+                    let stem = m
+                        .file_stem()
+                        .map_or("sequence".into(), |s| s.to_string_lossy().into_owned());
+                    (seq, load_object_mesh(obj)?, stem)
+                }
+                _ => bail!("give --dataset or --motion"),
+            };
+            let o = write_all(
+                &out,
+                &stem,
+                &seq,
+                [left, right],
+                &mesh,
+                fps,
+                &SheetConfig::default(),
+            )?;
+            println!(
+                "{}\n{}\n{}",
+                o.npz.display(),
+                o.glb.display(),
+                o.png.display()
+            );
+            Ok(ExitCode::SUCCESS)
+        }
+    }
+}
+
+fn preprocess(
+    grab: PathBuf,
+    mano: PathBuf,
+    out: PathBuf,
+    mirror: bool,
+    canon: bool,
+) -> anyhow::Result<ExitCode> {
+    let config = PreprocessConfig {
+        canonicalize: canon,
+        ..PreprocessConfig::default()
+    };
+    let o = LoadOptions::default();
+    let hands = BaseHands {
+        left: HandModel::from_pkl(mano.join("MANO_LEFT.pkl"), Hand::Left, &o)?,
+        right: HandModel::from_pkl(mano.join("MANO_RIGHT.pkl"), Hand::Right, &o)?,
+    };
+    let report = preprocess_dir(&grab, &hands, &config)?;
+    let mut w = DatasetWriter::create(
+        &out,
+        "grab",
+        256,
+        config.frames,
+        config.grasp_frames,
+        config.target_fps,
+    )?;
+    for p in &report.processed {
+        if !w.has_object(&p.object) {
+            let seq = flowhoi::data::grab::GrabSequence::read(&p.path)?;
+            let rel = seq.object.mesh.clone().unwrap_or_default();
+            let mesh = load_object_mesh(grab.join(rel))?;
+            w.add_object(&p.object, &mesh)?;
+            if mirror {
+                w.add_object(&format!("{}_mirrored", p.object), &mirror_mesh(&mesh, 0)?)?;
+            }
+        }
+        let mut meta = SequenceMeta::new(&p.id, &p.object, &p.intent, &p.subject);
+        meta.source = p.path.display().to_string();
+        meta.length = p.window.length;
+        meta.start = p.window.start as i64;
+        meta.transition = p.transition;
+        meta.anchor = p.anchor;
+        meta.signed = p.signed;
+        let mirrored = if mirror {
+            let mut m = meta.clone();
+            m.id = format!("{}_mirrored", p.id);
+            m.object = format!("{}_mirrored", p.object);
+            m.mirrored = true;
+            m.anchor[0] = -m.anchor[0];
+            Some((
+                m,
+                mirror_sequence(&p.window.sequence, &hands.left, &hands.right, 0)?,
+            ))
+        } else {
+            None
+        };
+        w.push(meta, p.window.sequence.clone())?;
+        if let Some((m, s)) = mirrored {
+            w.push(m, s)?;
+        }
+    }
+    for (path, e) in &report.failures {
+        w.add_failure(path, e);
+    }
+    let subjects = UNSEEN_SUBJECTS.iter().map(|s| s.to_string()).collect();
+    let manifest = w.finish(
+        &[
+            ("objects_unseen", SplitRule::ObjectsUnseen),
+            ("grab_official", SplitRule::GrabOfficial),
+            ("subjects_unseen", SplitRule::SubjectsUnseen(subjects)),
+        ],
+        Some("objects_unseen"),
+        StdMode::Grouped,
+    )?;
+    println!(
+        "{} sequences written to {}",
+        manifest.sequences.len(),
+        out.display()
+    );
+    if report.failures.is_empty() {
+        return Ok(ExitCode::SUCCESS);
+    }
+    eprintln!(
+        "{} files failed (listed in manifest.json too):",
+        report.failures.len()
+    );
+    for (p, e) in &report.failures {
+        eprintln!("  {}: {e}", p.display());
+    }
+    Ok(ExitCode::from(2))
+}

@@ -1,0 +1,83 @@
+//! Object meshes from OBJ (tobj) or PLY files.
+
+use std::path::{Path, PathBuf};
+
+use flowhoi_hoi_repr::mesh::ObjectMesh;
+use nalgebra::Point3;
+
+/// A mesh file that could not be used.
+#[derive(Debug, thiserror::Error)]
+#[error("{}: {reason}", path.display())]
+pub struct MeshError {
+    /// The file.
+    pub path: PathBuf,
+    /// What is wrong.
+    pub reason: String,
+}
+
+/// Loads an object mesh from `.obj` (all models merged, triangulated) or `.ply`.
+///
+/// # Errors
+/// [`MeshError`] naming the file for a missing or unreadable file, another extension, no
+/// triangles, or invalid indices or values.
+///
+/// # Example
+/// ```
+/// let dir = tempfile::tempdir()?;
+/// let p = dir.path().join("tri.obj");
+/// std::fs::write(&p, "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")?;
+/// let m = flowhoi::mesh::load_object_mesh(&p)?;
+/// assert_eq!(m.faces().len(), 1);
+/// assert!(flowhoi::mesh::load_object_mesh(dir.path().join("none.obj")).is_err());
+/// # Ok::<(), Box<dyn std::error::Error>>(())
+/// ```
+pub fn load_object_mesh(path: impl AsRef<Path>) -> Result<ObjectMesh, MeshError> {
+    let path = path.as_ref();
+    let bad = |reason: String| MeshError {
+        path: path.to_path_buf(),
+        reason,
+    };
+    let ext = path
+        .extension()
+        .map(|e| e.to_string_lossy().to_ascii_lowercase())
+        .unwrap_or_default();
+    let (vertices, faces): (Vec<Point3<f32>>, Vec<[u32; 3]>) = match ext.as_str() {
+        "obj" => {
+            let opts = tobj::LoadOptions {
+                triangulate: true,
+                single_index: true,
+                ..Default::default()
+            };
+            let (models, _) = tobj::load_obj(path, &opts).map_err(|e| bad(e.to_string()))?;
+            let mut v = Vec::new();
+            let mut f = Vec::new();
+            for m in models {
+                let o = v.len() as u32;
+                v.extend(
+                    m.mesh
+                        .positions
+                        .chunks_exact(3)
+                        .map(|p| Point3::new(p[0], p[1], p[2])),
+                );
+                f.extend(
+                    m.mesh
+                        .indices
+                        .chunks_exact(3)
+                        .map(|t| [t[0] + o, t[1] + o, t[2] + o]),
+                );
+            }
+            (v, f)
+        }
+        "ply" => {
+            let m =
+                flowhoi_scene_tokens::ply::read_ply_mesh(path).map_err(|e| bad(e.to_string()))?;
+            (m.vertices.iter().map(|&p| p.into()).collect(), m.faces)
+        }
+        other => {
+            return Err(bad(format!(
+                "unsupported mesh format {other:?} (use .obj or .ply)"
+            )));
+        }
+    };
+    ObjectMesh::new(vertices, faces).map_err(|e| bad(e.to_string()))
+}
