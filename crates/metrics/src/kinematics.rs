@@ -215,7 +215,18 @@ pub(crate) fn rotvec(m: &Matrix3<f64>) -> Vector3<f64> {
         (Some(u), Some(v_t)) => u * v_t,
         _ => *m,
     };
-    nalgebra::Rotation3::from_matrix_unchecked(r).scaled_axis()
+    // Through the quaternion: `Rotation3::scaled_axis` takes `acos((tr − 1) / 2)`, which is
+    // NaN when rounding puts the trace of a near-identity rotation just above 3 (identical
+    // frames, e.g. a padded sequence); the quaternion's angle is clamped.
+    let q = nalgebra::UnitQuaternion::from_rotation_matrix(
+        &nalgebra::Rotation3::from_matrix_unchecked(r),
+    );
+    let v = q.scaled_axis();
+    if v.iter().all(|x| x.is_finite()) {
+        v
+    } else {
+        Vector3::zeros()
+    }
 }
 
 /// Mean angular acceleration (`‖dω/dt‖`, rad/s²) and mean angular jerk (`‖d²ω/dt²‖`, rad/s³)

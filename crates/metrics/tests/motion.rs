@@ -167,3 +167,23 @@ fn fde_and_ge_equal_numpy() {
         .collect();
     close(grasp_error(&hands, 0.01).unwrap(), want.data()[1], "GE");
 }
+
+#[test]
+fn identical_frames_decoded_from_6d_have_zero_angular_velocity_not_nan() {
+    // A padded sequence repeats its last frame; a Gram–Schmidt-decoded float32 rotation times
+    // its own transpose can have a trace just above 3, where acos((tr − 1) / 2) is NaN.
+    use flowhoi_hoi_repr::rotation::{Rot6d, rotmat_from_rot6d};
+    let r = rotmat_from_rot6d(&Rot6d([
+        0.7949191,
+        0.60106146,
+        -0.08263632,
+        -0.60658485,
+        0.7845152,
+        -0.12880503,
+    ]));
+    let w = flowhoi_metrics::kinematics::angular_velocity(&[r; 6], 20.0).unwrap();
+    assert!(w.iter().all(|v| v.norm() < 1e-12), "{w:?}");
+    let (acc, jerk) =
+        flowhoi_metrics::kinematics::angular_acceleration_and_jerk(&[r; 6], 20.0).unwrap();
+    assert!(acc.abs() < 1e-9 && jerk.abs() < 1e-6);
+}

@@ -5,6 +5,7 @@
 //! flowhoi preprocess-grab --grab <grab_root> --mano <mano_dir> --out <dataset> [--mirror]
 //! flowhoi render --dataset target/synth --index 0 --out target/render
 //! flowhoi render --motion seq.npy --object mug.obj --out target/render
+//! flowhoi eval --dataset target/synth --split random --part test --out report.json
 //! ```
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -12,11 +13,12 @@ use std::process::ExitCode;
 use anyhow::{Context, bail};
 use clap::{Parser, Subcommand};
 use flowhoi::data::dataset::{
-    Dataset, DatasetWriter, SequenceMeta, SplitRule, StdMode, UNSEEN_SUBJECTS,
+    Dataset, DatasetWriter, Part, SequenceMeta, SplitRule, StdMode, UNSEEN_SUBJECTS,
 };
 use flowhoi::data::mirror::{mirror_mesh, mirror_sequence};
 use flowhoi::data::preprocess::{BaseHands, PreprocessConfig, preprocess_dir};
 use flowhoi::data::synth::{SynthConfig, synthesize};
+use flowhoi::eval::evaluate_dataset;
 use flowhoi::export::sheet::SheetConfig;
 use flowhoi::export::write_all;
 use flowhoi::hoi_repr::canonical::uncanonicalize;
@@ -68,6 +70,27 @@ enum Command {
         /// Keep wrists in world coordinates.
         #[arg(long)]
         no_canonicalize: bool,
+    },
+    /// Runs the metrics over a dataset split, or generated sequences against it.
+    Eval {
+        /// The dataset directory.
+        #[arg(long)]
+        dataset: PathBuf,
+        /// Split name (e.g. random, objects_unseen); all sequences if absent.
+        #[arg(long)]
+        split: Option<String>,
+        /// Part of the split: train, val or test.
+        #[arg(long, default_value = "test")]
+        part: String,
+        /// A directory of generated [T, 117] .npy files named after the dataset ids.
+        #[arg(long)]
+        generated: Option<PathBuf>,
+        /// Evaluate at most this many sequences.
+        #[arg(long)]
+        limit: Option<usize>,
+        /// The report: .json or .csv.
+        #[arg(long)]
+        out: PathBuf,
     },
     /// Writes the decoded .npz, an animated .glb and a PNG contact sheet of a sequence.
     Render {
@@ -137,6 +160,31 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             mirror,
             no_canonicalize,
         } => preprocess(grab, mano, out, mirror, !no_canonicalize),
+        Command::Eval {
+            dataset,
+            split,
+            part,
+            generated,
+            limit,
+            out,
+        } => {
+            let part = match part.as_str() {
+                "train" => Part::Train,
+                "val" => Part::Val,
+                "test" => Part::Test,
+                other => bail!("--part {other:?}: use train, val or test"),
+            };
+            let report = evaluate_dataset(
+                &dataset,
+                split.as_deref().map(|s| (s, part)),
+                generated.as_deref(),
+                limit,
+                [left, right],
+            )?;
+            report.write(&out)?;
+            println!("{}", report.to_json()?);
+            Ok(ExitCode::SUCCESS)
+        }
         Command::Render {
             dataset,
             index,

@@ -1,0 +1,304 @@
+//! The metrics crate over 117-D sequences: decode both hands with MANO (closed meshes, 21
+//! joints, orientations, finger rotations), pose the object, and evaluate — a dataset split
+//! itself, or generated sequences against it.
+//!
+//! Generated sequences are `[T, 117]` `.npy` files in world coordinates named after the
+//! dataset ids (`/` replaced by `_`, e.g. `synth_00042.npy`); each is compared with the
+//! dataset sequence of that id (GE at the transition, FDE at the last real frame). The ground
+//! plane of each sequence (for Phy's lift test) is the lowest point of the object at frame 0,
+//! where it rests.
+
+use std::path::{Path, PathBuf};
+
+use flowhoi_data::dataset::{Dataset, Part, Sample};
+use flowhoi_hoi_repr::canonical::uncanonicalize;
+use flowhoi_hoi_repr::mesh::ObjectMesh;
+use flowhoi_hoi_repr::object_pose::ObjectPose;
+use flowhoi_hoi_repr::rotation::rotmat_from_axis_angle;
+use flowhoi_hoi_repr::sdf::{SignMode, joint_distances};
+use flowhoi_hoi_repr::{FrameLayout, Hand, HoiSequence};
+use flowhoi_mano::HandModel;
+use flowhoi_mano::joints::WRIST_RING;
+use flowhoi_metrics::evaluate::{
+    EvalConfig, HandTrack, Reference, SequenceInput, evaluate_sequence,
+};
+use flowhoi_metrics::report::EvalReport;
+use nalgebra::{Matrix3, Point3, Vector3};
+
+use crate::mesh::load_object_mesh;
+
+/// Why an evaluation could not run.
+#[derive(Debug, thiserror::Error)]
+#[error("{}: {reason}", path.display())]
+pub struct EvalError {
+    /// The file or directory concerned.
+    pub path: PathBuf,
+    /// What went wrong.
+    pub reason: String,
+}
+
+/// One hand, decoded for the metrics.
+#[derive(Debug, Clone)]
+struct Hands {
+    faces: Vec<[u32; 3]>,
+    area: f64,
+    vertices: Vec<Vec<Point3<f32>>>,
+    joints: Vec<Vec<Point3<f32>>>,
+    orientations: Vec<Matrix3<f32>>,
+    local: Vec<Vec<Matrix3<f32>>>,
+}
+
+/// A sequence ready for [`evaluate_sequence`].
+#[derive(Debug, Clone)]
+pub struct Prepared {
+    name: String,
+    hands: [Hands; 2],
+    poses: Vec<ObjectPose>,
+    ground: f32,
+    transition: usize,
+}
+
+fn closed_area(v: &[Point3<f32>], f: &[[u32; 3]]) -> f64 {
+    f.iter()
+        .map(|t| {
+            let [a, b, c] = t.map(|i| v[i as usize]);
+            f64::from((b - a).cross(&(c - a)).norm()) / 2.0
+        })
+        .sum()
+}
+
+/// Decodes `seq` (world coordinates) for the metrics.
+///
+/// # Errors
+/// [`EvalError`] (naming `name`) for a failed forward pass or a bad object pose.
+pub fn prepare(
+    name: &str,
+    seq: &HoiSequence,
+    [left, right]: [&HandModel; 2],
+    object: &ObjectMesh,
+    transition: usize,
+) -> Result<Prepared, EvalError> {
+    let bad = |reason: String| EvalError {
+        path: name.into(),
+        reason,
+    };
+    let mut hands = Vec::with_capacity(2);
+    for (hand, model) in [(Hand::Left, left), (Hand::Right, right)] {
+        let params: Vec<_> = seq
+            .iter_frames()
+            .map(|f| model.params_from_frame(&f, hand))
+            .collect();
+        let outs = model
+            .forward_batch(&params)
+            .map_err(|(t, e)| bad(format!("{} hand, frame {t}: {e}", hand.name())))?;
+        let mut faces = model.faces().to_vec();
+        faces.extend_from_slice(model.wrist_cap_faces());
+        let vertices: Vec<Vec<Point3<f32>>> = outs
+            .iter()
+            .map(|o| {
+                let c = WRIST_RING
+                    .iter()
+                    .fold(Vector3::zeros(), |a, &i| a + o.vertices[i].coords)
+                    / WRIST_RING.len() as f32;
+                let mut v = o.vertices.clone();
+                v.push(Point3::from(c));
+                v
+            })
+            .collect();
+        let area = vertices.first().map_or(0.0, |v| closed_area(v, &faces));
+        let mut local = Vec::with_capacity(params.len());
+        for p in &params {
+            let full = model.full_hand_pose(p).map_err(|e| bad(e.to_string()))?;
+            local.push(
+                full.chunks_exact(3)
+                    .map(|a| rotmat_from_axis_angle(&Vector3::new(a[0], a[1], a[2])))
+                    .collect(),
+            );
+        }
+        hands.push(Hands {
+            faces,
+            area,
+            vertices,
+            joints: outs.iter().map(|o| o.joints21.clone()).collect(),
+            orientations: seq.iter_frames().map(|f| f.orientation(hand)).collect(),
+            local,
+        });
+    }
+    let poses = seq
+        .iter_frames()
+        .map(|f| f.object_pose().map_err(|e| bad(e.to_string())))
+        .collect::<Result<Vec<_>, _>>()?;
+    let ground = poses.first().map_or(0.0, |p| {
+        object
+            .vertices()
+            .iter()
+            .map(|v| p.transform_point(v).z)
+            .fold(f32::INFINITY, f32::min)
+    });
+    let right_h = hands.pop();
+    let left_h = hands.pop();
+    match (left_h, right_h) {
+        (Some(l), Some(r)) => Ok(Prepared {
+            name: name.into(),
+            hands: [l, r],
+            poses,
+            ground,
+            transition,
+        }),
+        _ => Err(bad("decoding lost a hand".into())),
+    }
+}
+
+impl Prepared {
+    fn track(&self, k: usize) -> HandTrack<'_> {
+        let h = &self.hands[k];
+        HandTrack {
+            faces: &h.faces,
+            vertices: &h.vertices,
+            area: h.area,
+            joints: &h.joints,
+            orientations: &h.orientations,
+            local_rotations: Some(&h.local),
+        }
+    }
+}
+
+/// Evaluates one prepared sequence, against a reference when given (its joints at the
+/// transition and its object position at `reference_last`).
+///
+/// # Errors
+/// [`EvalError`] naming the sequence for a metric failure (an open mesh, NaN).
+pub fn evaluate_prepared(
+    p: &Prepared,
+    object: &ObjectMesh,
+    reference: Option<(&Prepared, usize)>,
+) -> Result<flowhoi_metrics::report::SequenceRow, EvalError> {
+    let bad = |reason: String| EvalError {
+        path: p.name.clone().into(),
+        reason,
+    };
+    let tg = p.transition.min(p.poses.len().saturating_sub(1));
+    let ref_dist: Option<[Vec<f32>; 2]> = match reference {
+        Some((r, _)) => {
+            let mode = if object.is_watertight() {
+                SignMode::Signed
+            } else {
+                SignMode::Unsigned
+            };
+            let d = |k: usize| joint_distances(object, &r.poses[tg], &r.hands[k].joints[tg], mode);
+            Some([
+                d(0).map_err(|e| bad(e.to_string()))?,
+                d(1).map_err(|e| bad(e.to_string()))?,
+            ])
+        }
+        None => None,
+    };
+    let reference = match (reference, &ref_dist) {
+        (Some((r, last)), Some(d)) => Some(Reference {
+            transition_joints: [&r.hands[0].joints[tg], &r.hands[1].joints[tg]],
+            transition_distances: [&d[0], &d[1]],
+            final_object_position: *r.poses[last.min(r.poses.len() - 1)].world_t_obj(),
+        }),
+        _ => None,
+    };
+    let input = SequenceInput {
+        name: &p.name,
+        hands: [p.track(0), p.track(1)],
+        object,
+        object_poses: &p.poses,
+        fps: 20.0,
+        transition_frame: p.transition,
+        reference,
+    };
+    let config = EvalConfig {
+        ground_height: p.ground,
+        ..EvalConfig::default()
+    };
+    evaluate_sequence(&input, &config).map_err(|e| bad(e.to_string()))
+}
+
+/// Evaluates the sequences of a dataset split (all for `None`), or the generated sequences in
+/// `generated` against them, at most `limit` of them, on all cores.
+///
+/// # Errors
+/// [`EvalError`] for an unreadable dataset, a missing generated file, a bad mesh or a metric
+/// failure, naming the file or sequence.
+pub fn evaluate_dataset(
+    dataset: &Path,
+    split: Option<(&str, Part)>,
+    generated: Option<&Path>,
+    limit: Option<usize>,
+    models: [&HandModel; 2],
+) -> Result<EvalReport, EvalError> {
+    let ds = Dataset::open(dataset).map_err(|e| EvalError {
+        path: dataset.into(),
+        reason: e.to_string(),
+    })?;
+    let mut samples = ds.load(split).map_err(|e| EvalError {
+        path: dataset.into(),
+        reason: e.to_string(),
+    })?;
+    if let Some(n) = limit {
+        samples.truncate(n);
+    }
+    let one = |s: &Sample| -> Result<flowhoi_metrics::report::SequenceRow, EvalError> {
+        let mesh_path = ds.object_mesh_path(&s.meta.object).map_err(|e| EvalError {
+            path: dataset.into(),
+            reason: e.to_string(),
+        })?;
+        let mesh = load_object_mesh(&mesh_path).map_err(|e| EvalError {
+            path: mesh_path.clone(),
+            reason: e.to_string(),
+        })?;
+        // Windows put the transition at N_g - 1.
+        let tg = ds.manifest.grasp_frames - 1;
+        let real = s
+            .sequence
+            .slice_frames(0..s.meta.length)
+            .map_err(|e| EvalError {
+                path: s.meta.id.clone().into(),
+                reason: e.to_string(),
+            })?;
+        let world = uncanonicalize(&real, &s.meta.anchor.into());
+        let reference = prepare(&s.meta.id, &world, models, &mesh, tg)?;
+        match generated {
+            None => evaluate_prepared(&reference, &mesh, None),
+            Some(dir) => {
+                let file = dir.join(format!("{}.npy", s.meta.id.replace('/', "_")));
+                let seq = HoiSequence::read_npy(&file, &FrameLayout::GRAB_117).map_err(|e| {
+                    EvalError {
+                        path: file.clone(),
+                        reason: e.to_string(),
+                    }
+                })?;
+                let p = prepare(&s.meta.id, &seq, models, &mesh, tg)?;
+                evaluate_prepared(&p, &mesh, Some((&reference, s.meta.length - 1)))
+            }
+        }
+    };
+    let threads = std::thread::available_parallelism()
+        .map_or(1, |n| n.get())
+        .max(1);
+    let chunk = samples.len().div_ceil(threads).max(1);
+    let parts: Vec<Result<Vec<_>, EvalError>> = std::thread::scope(|sc| {
+        let hs: Vec<_> = samples
+            .chunks(chunk)
+            .map(|c| sc.spawn(move || c.iter().map(one).collect::<Result<Vec<_>, _>>()))
+            .collect();
+        hs.into_iter()
+            .map(|h| {
+                h.join().unwrap_or_else(|_| {
+                    Err(EvalError {
+                        path: dataset.into(),
+                        reason: "an evaluation thread panicked".into(),
+                    })
+                })
+            })
+            .collect()
+    });
+    let mut rows = Vec::with_capacity(samples.len());
+    for p in parts {
+        rows.extend(p?);
+    }
+    Ok(EvalReport::new(rows))
+}
