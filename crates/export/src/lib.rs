@@ -8,6 +8,7 @@ pub mod decode;
 mod error;
 pub mod glb;
 pub mod npz;
+pub mod plot;
 pub mod sheet;
 mod write;
 

@@ -227,3 +227,41 @@ fn all_outputs_are_written_and_bad_input_writes_nothing() {
         .is_err()
     );
 }
+
+#[test]
+fn histograms_draw_titles_bars_and_labels() {
+    use flowhoi_export::plot::{Series, histograms, short_number};
+    assert_eq!(short_number(0.0123456), "0.0123");
+    assert_eq!(short_number(123.456), "123.46");
+    assert_eq!(short_number(1.5e-7), "1.5E-7");
+    let s = vec![
+        Series {
+            title: "IV CM3".into(),
+            values: (0..100).map(|i| f64::from(i % 17)).collect(),
+        },
+        Series {
+            title: "EMPTY".into(),
+            values: vec![f64::NAN],
+        },
+    ];
+    let img = histograms(&s).unwrap();
+    assert_eq!((img.width, img.height), (3 * 360, 220));
+    let px = |x: usize, y: usize| &img.rgb[(y * img.width + x) * 3..(y * img.width + x) * 3 + 3];
+    // Bars (blue) in the first panel, none in the second; dark text in both titles.
+    let blue = |x0: usize, x1: usize| {
+        (x0..x1)
+            .flat_map(|x| (40..180).map(move |y| (x, y)))
+            .filter(|&(x, y)| px(x, y) == [60, 110, 200])
+            .count()
+    };
+    assert!(blue(40, 340) > 1000);
+    assert_eq!(blue(400, 700), 0);
+    let dark = |x0: usize| {
+        (x0..x0 + 100)
+            .flat_map(|x| (10..24).map(move |y| (x, y)))
+            .filter(|&(x, y)| px(x, y) == [40, 40, 40])
+            .count()
+    };
+    assert!(dark(12) > 50 && dark(372) > 50);
+    assert!(histograms(&[]).is_err());
+}

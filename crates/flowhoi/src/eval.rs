@@ -302,3 +302,36 @@ pub fn evaluate_dataset(
     }
     Ok(EvalReport::new(rows))
 }
+
+/// The distributions of the per-sequence metrics as histograms (one panel per metric that any
+/// row has), for `flowhoi eval`'s PNG.
+///
+/// # Errors
+/// [`EvalError`] if the report has no rows.
+pub fn plot_distributions(report: &EvalReport) -> Result<flowhoi_export::sheet::Image, EvalError> {
+    type Get = fn(&flowhoi_metrics::report::SequenceRow) -> Option<f64>;
+    let metrics: [(&str, Get); 10] = [
+        ("IV CM3", |r| r.physical.as_ref().map(|p| p.iv_cm3)),
+        ("ID CM", |r| r.physical.as_ref().map(|p| p.id_cm)),
+        ("CR", |r| r.physical.as_ref().map(|p| p.cr)),
+        ("IVU CM", |r| r.physical.as_ref().map(|p| p.ivu_cm)),
+        ("GE M", |r| r.ge_m),
+        ("FDE M", |r| r.fde_m),
+        ("JERK M/S3", |r| r.jerk_m_s3),
+        ("ANG JERK RAD/S3", |r| r.angular_jerk_rad_s3),
+        ("ACC GLOBAL M/S2", |r| r.acc_global_m_s2),
+        ("ACC LOCAL M/S2", |r| r.acc_local_m_s2),
+    ];
+    let series: Vec<flowhoi_export::plot::Series> = metrics
+        .iter()
+        .map(|(title, get)| flowhoi_export::plot::Series {
+            title: (*title).into(),
+            values: report.rows.iter().filter_map(get).collect(),
+        })
+        .filter(|s| !s.values.is_empty())
+        .collect();
+    flowhoi_export::plot::histograms(&series).map_err(|e| EvalError {
+        path: "report".into(),
+        reason: e.to_string(),
+    })
+}

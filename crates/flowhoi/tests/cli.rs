@@ -138,6 +138,12 @@ fn eval_reports_a_dataset_and_a_copy_of_it_has_zero_grasp_and_final_errors() {
     assert_eq!(json["rows"].as_array().unwrap().len(), 2);
     assert!(json["rows"][0]["physical"]["iv_cm3"].as_f64().unwrap() >= 0.0);
     assert!(json["rows"][0]["ge_m"].is_null());
+    // The distributions plot next to the report.
+    let png = std::fs::read(dir.path().join("gt.png")).unwrap();
+    let info = png::Decoder::new(std::io::Cursor::new(&png))
+        .read_info()
+        .unwrap();
+    assert_eq!(info.info().width, 3 * 360);
     // "Generated" = the dataset's own sequences in world coordinates: GE and FDE are zero.
     let generated = dir.path().join("gen");
     std::fs::create_dir_all(&generated).unwrap();

@@ -54,7 +54,8 @@ pub enum Error {
         /// What went wrong.
         source: Box<Error>,
     },
-    /// A geometric query failed (an empty or open mesh where a closed one is needed).
+    /// A geometric query failed (an empty or open mesh where a closed one is needed), or a
+    /// file could not be written (the error names it).
     #[error(transparent)]
     Geometry(#[from] flowhoi_hoi_repr::Error),
 }

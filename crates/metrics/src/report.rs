@@ -211,7 +211,8 @@ impl EvalReport {
     /// anything else JSON) atomically.
     ///
     /// # Errors
-    /// [`Error::OutOfDomain`] naming the path if it cannot be written.
+    /// [`Error::Geometry`] holding the I/O error, which names the path, if it cannot be
+    /// written.
     pub fn write(&self, path: impl AsRef<Path>) -> Result<()> {
         let path = path.as_ref();
         let text = if path.extension().is_some_and(|e| e == "csv") {
@@ -219,13 +220,7 @@ impl EvalReport {
         } else {
             self.to_json()?
         };
-        let fail = |_| Error::OutOfDomain {
-            what: "report path (not writable)",
-            value: 0.0,
-            domain: "a writable directory",
-        };
-        flowhoi_hoi_repr::npy::atomic_write(path, |f| f.write_all(text.as_bytes()))
-            .map_err(fail)?;
+        flowhoi_hoi_repr::npy::atomic_write(path, |f| f.write_all(text.as_bytes()))?;
         Ok(())
     }
 }

@@ -18,7 +18,7 @@ use flowhoi::data::dataset::{
 use flowhoi::data::mirror::{mirror_mesh, mirror_sequence};
 use flowhoi::data::preprocess::{BaseHands, PreprocessConfig, preprocess_dir};
 use flowhoi::data::synth::{SynthConfig, synthesize};
-use flowhoi::eval::evaluate_dataset;
+use flowhoi::eval::{evaluate_dataset, plot_distributions};
 use flowhoi::export::sheet::SheetConfig;
 use flowhoi::export::write_all;
 use flowhoi::hoi_repr::canonical::uncanonicalize;
@@ -88,7 +88,7 @@ enum Command {
         /// Evaluate at most this many sequences.
         #[arg(long)]
         limit: Option<usize>,
-        /// The report: .json or .csv.
+        /// The report: .json or .csv (the histograms go next to it as .png).
         #[arg(long)]
         out: PathBuf,
     },
@@ -181,7 +181,18 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 limit,
                 [left, right],
             )?;
+            if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
+                std::fs::create_dir_all(dir)
+                    .with_context(|| format!("creating {}", dir.display()))?;
+            }
             report.write(&out)?;
+            let plot = out.with_extension("png");
+            flowhoi::export::sheet::write_png(&plot, &plot_distributions(&report)?)?;
+            eprintln!(
+                "report: {}; distributions: {}",
+                out.display(),
+                plot.display()
+            );
             println!("{}", report.to_json()?);
             Ok(ExitCode::SUCCESS)
         }
