@@ -37,6 +37,10 @@ use crate::align::{AlignConfig, PenetrationSet, align_grasp};
 use crate::dataset::{DatasetWriter, Manifest, SequenceMeta, SplitRule, StdMode};
 use crate::error::{Error, Result};
 
+/// Frames the action timelines take after the transition (the last keyframe is at
+/// `N_g − 1 + 130`; a release withdraws over 25 more).
+pub const MANIPULATION_FRAMES: usize = 150;
+
 /// The manipulation vocabulary.
 pub const ACTIONS: [&str; 8] = [
     "lift", "place", "pour", "drink", "tilt", "shake", "rotate", "pass",
@@ -949,13 +953,26 @@ pub struct SynthReport {
 /// Writes a synthetic dataset to `dir` with the given hand models (e.g. the embedded hands).
 ///
 /// # Errors
-/// [`Error::Process`] if generation fails; [`Error::Io`] / [`Error::Dataset`] on write.
+/// [`Error::Process`] for settings with no grasp frames or fewer than
+/// `grasp_frames + MANIPULATION_FRAMES` frames, or if generation fails; [`Error::Io`] /
+/// [`Error::Dataset`] on write.
 pub fn synthesize(
     dir: &Path,
     left: &HandModel,
     right: &HandModel,
     cfg: &SynthConfig,
 ) -> Result<SynthReport> {
+    if cfg.grasp_frames == 0 || cfg.frames < cfg.grasp_frames + MANIPULATION_FRAMES {
+        return Err(Error::Process {
+            path: dir.to_path_buf(),
+            stage: "synthesiser settings",
+            reason: format!(
+                "{} frames with {} grasp frames: the action timelines need at least \
+                 {MANIPULATION_FRAMES} frames after the grasp",
+                cfg.frames, cfg.grasp_frames
+            ),
+        });
+    }
     let mut rng = Rng(LegacyRandomState::new(cfg.seed));
     let mut objects = Vec::new();
     for kind in ObjectKind::ALL {

@@ -76,3 +76,21 @@ fn the_synthesiser_is_deterministic_and_writes_a_loadable_dataset() {
     assert_eq!(da.object_bps(&sa[0].meta.object).unwrap().len(), 3072);
     assert!(da.object_mesh_path(&sa[0].meta.object).unwrap().exists());
 }
+
+#[test]
+fn settings_too_short_for_the_actions_are_a_typed_error() {
+    let dir = tempfile::tempdir().unwrap();
+    let (l, r) = (embedded_hand(Hand::Left), embedded_hand(Hand::Right));
+    for (frames, grasp) in [(100, 50), (200, 0)] {
+        let cfg = SynthConfig {
+            frames,
+            grasp_frames: grasp,
+            ..small()
+        };
+        let e = synthesize(dir.path(), l, r, &cfg).unwrap_err();
+        assert!(
+            matches!(e, flowhoi_data::Error::Process { .. }) && e.to_string().contains("frames"),
+            "{e}"
+        );
+    }
+}
