@@ -16,7 +16,7 @@ use flowhoi_hoi_repr::mesh::ObjectMesh;
 use flowhoi_hoi_repr::object_pose::ObjectPose;
 use flowhoi_hoi_repr::rotation::rotmat_from_axis_angle;
 use flowhoi_hoi_repr::sdf::{SignMode, joint_distances};
-use flowhoi_hoi_repr::{FrameLayout, Hand, HoiSequence};
+use flowhoi_hoi_repr::{FrameLayout, HoiSequence};
 use flowhoi_mano::HandModel;
 use flowhoi_mano::joints::WRIST_RING;
 use flowhoi_metrics::evaluate::{
@@ -24,6 +24,8 @@ use flowhoi_metrics::evaluate::{
 };
 use flowhoi_metrics::report::EvalReport;
 use nalgebra::{Matrix3, Point3, Vector3};
+
+use flowhoi_export::decode::decode;
 
 use crate::mesh::load_object_mesh;
 
@@ -82,44 +84,40 @@ pub fn prepare(
         path: name.into(),
         reason,
     };
+    // The same decoding as the exported files (parameters, vertices, joints, full poses).
+    let decoded = decode(seq, left, right).map_err(|e| bad(e.to_string()))?;
     let mut hands = Vec::with_capacity(2);
-    for (hand, model) in [(Hand::Left, left), (Hand::Right, right)] {
-        let params: Vec<_> = seq
-            .iter_frames()
-            .map(|f| model.params_from_frame(&f, hand))
-            .collect();
-        let outs = model
-            .forward_batch(&params)
-            .map_err(|(t, e)| bad(format!("{} hand, frame {t}: {e}", hand.name())))?;
+    for (track, model) in decoded.hands.into_iter().zip([left, right]) {
         let mut faces = model.faces().to_vec();
         faces.extend_from_slice(model.wrist_cap_faces());
-        let vertices: Vec<Vec<Point3<f32>>> = outs
-            .iter()
-            .map(|o| {
+        let vertices: Vec<Vec<Point3<f32>>> = track
+            .vertices
+            .into_iter()
+            .map(|mut v| {
                 let c = WRIST_RING
                     .iter()
-                    .fold(Vector3::zeros(), |a, &i| a + o.vertices[i].coords)
+                    .fold(Vector3::zeros(), |a, &i| a + v[i].coords)
                     / WRIST_RING.len() as f32;
-                let mut v = o.vertices.clone();
                 v.push(Point3::from(c));
                 v
             })
             .collect();
         let area = vertices.first().map_or(0.0, |v| closed_area(v, &faces));
-        let mut local = Vec::with_capacity(params.len());
-        for p in &params {
-            let full = model.full_hand_pose(p).map_err(|e| bad(e.to_string()))?;
-            local.push(
+        let local = track
+            .fullpose
+            .iter()
+            .map(|full| {
                 full.chunks_exact(3)
                     .map(|a| rotmat_from_axis_angle(&Vector3::new(a[0], a[1], a[2])))
-                    .collect(),
-            );
-        }
+                    .collect()
+            })
+            .collect();
+        let hand = track.hand;
         hands.push(Hands {
             faces,
             area,
             vertices,
-            joints: outs.iter().map(|o| o.joints21.clone()).collect(),
+            joints: track.joints,
             orientations: seq.iter_frames().map(|f| f.orientation(hand)).collect(),
             local,
         });
