@@ -127,6 +127,31 @@ impl WeightMap {
         self.tensors.get(key)
     }
 
+    /// A tensor by key, to change in place (an optimizer step).
+    pub fn get_mut(&mut self, key: &str) -> Option<&mut RawTensor> {
+        self.tensors.get_mut(key)
+    }
+
+    /// Removes a tensor.
+    pub fn remove(&mut self, key: &str) -> Option<RawTensor> {
+        self.tensors.remove(key)
+    }
+
+    /// The tensors by key, sorted.
+    pub fn iter(&self) -> impl Iterator<Item = (&str, &RawTensor)> {
+        self.tensors.iter().map(|(k, v)| (k.as_str(), v))
+    }
+
+    /// The number of tensors.
+    pub fn len(&self) -> usize {
+        self.tensors.len()
+    }
+
+    /// True if the map holds no tensor.
+    pub fn is_empty(&self) -> bool {
+        self.tensors.is_empty()
+    }
+
     /// Reads every tensor of a `.safetensors` file (f32, f16, bf16 or f64 are converted to f32).
     ///
     /// # Errors

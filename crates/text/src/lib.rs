@@ -8,6 +8,7 @@ pub mod cache;
 pub mod config;
 pub mod encoder;
 mod error;
+pub mod hashed;
 pub mod t5;
 pub mod tokenizer;
 
@@ -15,5 +16,6 @@ pub use cache::{CachedOrOnline, FeatureCache};
 pub use config::T5Config;
 pub use encoder::T5TextEncoder;
 pub use error::{Error, Result};
+pub use hashed::{HASHED_ENCODER_NAME, HashedTextEncoder};
 pub use t5::T5Encoder;
 pub use tokenizer::{T5Tokenizer, Tokens};

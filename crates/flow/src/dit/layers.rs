@@ -62,8 +62,9 @@ fn pack_in_proj(
 }
 
 impl Linear {
-    /// Loads `{prefix}.weight` (`[out, in]`) and `{prefix}.bias`.
-    pub(crate) fn load(
+    /// Loads `{prefix}.weight` (`[out, in]`) and `{prefix}.bias` (missing or mis-shaped keys
+    /// are recorded in `w` and reported by [`WeightMap::finish`]).
+    pub fn load(
         w: &mut WeightMap,
         prefix: &str,
         d_in: usize,
@@ -98,7 +99,10 @@ impl Linear {
     }
 
     /// Writes the parameters back in the PyTorch layout.
-    pub(crate) fn save(&self, w: &mut WeightMap, prefix: &str) -> Result<()> {
+    ///
+    /// # Errors
+    /// [`Error::InvalidConfig`](crate::Error::InvalidConfig) if a value cannot be read back.
+    pub fn save(&self, w: &mut WeightMap, prefix: &str) -> Result<()> {
         w.insert(
             format!("{prefix}.weight"),
             raw(&self.weight.val())?.transposed(),
@@ -143,7 +147,7 @@ pub struct LayerNorm {
 
 impl LayerNorm {
     /// Loads `{prefix}.weight` and `{prefix}.bias`.
-    pub(crate) fn load(
+    pub fn load(
         w: &mut WeightMap,
         prefix: &str,
         d: usize,
@@ -166,7 +170,11 @@ impl LayerNorm {
         }
     }
 
-    pub(crate) fn save(&self, w: &mut WeightMap, prefix: &str) -> Result<()> {
+    /// Writes `{prefix}.weight` and `{prefix}.bias` (nothing for a parameter-free norm).
+    ///
+    /// # Errors
+    /// [`Error::InvalidConfig`](crate::Error::InvalidConfig) if a value cannot be read back.
+    pub fn save(&self, w: &mut WeightMap, prefix: &str) -> Result<()> {
         if let (Some(g), Some(b)) = (&self.weight, &self.bias) {
             w.insert(format!("{prefix}.weight"), raw(&g.val())?);
             w.insert(format!("{prefix}.bias"), raw(&b.val())?);
@@ -220,7 +228,9 @@ pub struct KeyValue {
 }
 
 impl MultiheadAttention {
-    pub(crate) fn load(
+    /// Loads `{prefix}.in_proj_weight` (`[3d, d]`), `{prefix}.in_proj_bias` and
+    /// `{prefix}.out_proj`.
+    pub fn load(
         w: &mut WeightMap,
         prefix: &str,
         d: usize,
@@ -258,7 +268,11 @@ impl MultiheadAttention {
         self.out_proj.set_packed(on)
     }
 
-    pub(crate) fn save(&self, w: &mut WeightMap, prefix: &str) -> Result<()> {
+    /// Writes the parameters back in PyTorch's layout.
+    ///
+    /// # Errors
+    /// [`Error::InvalidConfig`](crate::Error::InvalidConfig) if a value cannot be read back.
+    pub fn save(&self, w: &mut WeightMap, prefix: &str) -> Result<()> {
         w.insert(
             format!("{prefix}.in_proj_weight"),
             raw(&self.in_proj_weight.val())?.transposed(),

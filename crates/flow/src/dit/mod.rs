@@ -8,7 +8,9 @@ mod scene;
 
 pub use config::{BPS_ENCODER_HIDDEN, DitConfig, PoseCondType};
 pub use layers::{KeyValue, LayerNorm, Linear, MultiheadAttention};
-pub use model::{DitBlock, DitInput, EncodedText, HoiDit, positional_table, timestep_embedding};
+pub use model::{
+    DitBlock, DitInput, EncodedText, HoiDit, Prediction, positional_table, timestep_embedding,
+};
 pub use scene::{
     EncodedScene, FusionConfig, GatedSceneFusion, OccupancyVit, PerceiverLayer, SceneConfig,
     SceneEncoder, SceneHoiDit, SceneInputs, VitConfig, VitLayer,

@@ -332,6 +332,25 @@ pub struct HoiDit {
     /// The configuration.
     #[module(skip)]
     pub config: DitConfig,
+    /// What the network's output means ([`Prediction::X1`] for every released model).
+    #[module(skip)]
+    pub prediction: Prediction,
+}
+
+/// What the network predicts. [`HoiDit::forward`] always returns `x̂₁`; a velocity network's
+/// output `v̂` is turned into `x̂₁ = (1 − (1 − σ_min)·t)·v̂ + (1 − σ_min)·x_t` (the inverse of
+/// the paper's Eq. 3), so samplers and pipelines serve both. Training a velocity network
+/// against `x₁` through this map is v-prediction training with the path's weighting.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub enum Prediction {
+    /// The clean sample `x₁` (the paper's choice, Sec. IV-C; the released models).
+    #[default]
+    X1,
+    /// The velocity `v` (the supplementary Table B ablation).
+    Velocity {
+        /// `σ_min` of the path the network was trained on.
+        sigma_min: f64,
+    },
 }
 
 pub(crate) fn check_dims(what: &str, got: &[usize], expected: &[usize]) -> Result<()> {
@@ -437,6 +456,7 @@ impl HoiDit {
             final_linear: Linear::load(w, "output_process.poseFinal.linear", d, c.n_feats, device),
             pe: tensor(pe, device),
             config: c.clone(),
+            prediction: Prediction::X1,
         };
         Ok(model)
     }
@@ -574,7 +594,23 @@ impl HoiDit {
             let ctx = input.text.map(|tx| (&tx.kv[i], tx.key_padding.as_ref()));
             h = blk.forward(h, &c_act, ctx, None);
         }
-        Ok(self.head(h, c_act))
+        let out = self.head(h, c_act);
+        Ok(match self.prediction {
+            Prediction::X1 => out,
+            Prediction::Velocity { sigma_min } => {
+                let [b, _, _] = input.x.dims();
+                let k = (1.0 - sigma_min) as f32;
+                let a: Vec<f32> = input.t.iter().map(|&t| 1.0 - k * t).collect();
+                let a: Tensor<3> = Tensor::from_data(TensorData::new(a, [b, 1, 1]), &out.device());
+                out * a + input.x.clone() * k
+            }
+        })
+    }
+
+    /// Sets what the network's output means (see [`Prediction`]).
+    pub fn with_prediction(mut self, prediction: Prediction) -> Self {
+        self.prediction = prediction;
+        self
     }
 
     /// Everything before the blocks (spec §2.3 steps 1–6): `SiLU(c)` (with `c_extra`, the

@@ -1,0 +1,56 @@
+//! Times training steps on a synthetic dataset and prints JSON.
+//!
+//! `cargo run --release -p flowhoi-train --example bench_train -- <dataset> [stage] [d] [ff] [layers] [batch] [steps]`
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use burn::tensor::Device;
+use flowhoi_data::dataset::Part;
+use flowhoi_text::HashedTextEncoder;
+use flowhoi_train::data::TrainSet;
+use flowhoi_train::{TrainConfig, Trainer};
+
+fn main() -> anyhow::Result<()> {
+    let a: Vec<String> = std::env::args().skip(1).collect();
+    let arg = |i: usize, d: &str| a.get(i).cloned().unwrap_or_else(|| d.to_string());
+    let dir = arg(0, "target/synth");
+    let stage = arg(1, "interaction");
+    let (d, ff, layers, batch, steps) = (arg(2, "128"), arg(3, "256"), arg(4, "4"), arg(5, "32"), arg(6, "5"));
+    let c: TrainConfig = toml::from_str(&format!(
+        r#"
+        stage = "{stage}"
+        steps = {steps}
+        batch = {batch}
+        [data]
+        dir = "{dir}"
+        [model]
+        latent_dim = {d}
+        ff_size = {ff}
+        layers = {layers}
+        heads = 4
+        [text]
+        encoder = "hashed"
+        dim = 64
+        tokens = 12
+        "#
+    ))?;
+    let set = TrainSet::load(&c, Part::Train, &HashedTextEncoder::new(64, 12, 0))?;
+    let mut t = Trainer::new(c.clone(), set, &Device::default())?;
+    t.step()?; // warm-up
+    let start = std::time::Instant::now();
+    let n: usize = steps.parse()?;
+    let mut loss = 0.0;
+    for _ in 0..n {
+        loss = t.step()?.loss;
+    }
+    let s = start.elapsed().as_secs_f64() / n as f64;
+    let params: usize = t.weights.iter().filter(|(k, _)| !k.ends_with(".pe")).map(|(_, v)| v.data.len()).sum();
+    println!(
+        "{}",
+        serde_json::json!({
+            "stage": stage, "latent_dim": d, "ff_size": ff, "layers": layers, "batch": batch,
+            "parameters": params, "seconds_per_step": s, "sequences_per_second": c.batch as f64 / s,
+            "last_loss": loss,
+        })
+    );
+    Ok(())
+}

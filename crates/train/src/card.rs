@@ -1,0 +1,223 @@
+//! `model.json`: what a trained checkpoint needs beside its weights to be used for generation
+//! (the HOIDiT's sizes, the prediction target, the text encoder, the stage), with the dataset's
+//! normalisation statistics copied next to it (`mean.npy`, `std.npy`).
+
+use std::io::Write;
+use std::path::Path;
+
+use burn::tensor::Device;
+use flowhoi_data::dataset::Dataset;
+use flowhoi_flow::dit::{DitConfig, HoiDit, PoseCondType, Prediction};
+use flowhoi_flow::text::TextEncoder;
+use flowhoi_flow::weights::WeightMap;
+use flowhoi_hoi_repr::normalize::Normalizer;
+use flowhoi_hoi_repr::npy::atomic_write;
+use flowhoi_text::{HashedTextEncoder, T5TextEncoder};
+use serde::{Deserialize, Serialize};
+
+use crate::config::{PredictionKind, Stage, TextConfig, TrainConfig};
+use crate::data::TrainSet;
+use crate::error::{Result, ckpt_err};
+
+/// The format tag of `model.json`.
+pub const CARD_FORMAT: &str = "flowhoi-model";
+
+/// The HOIDiT sizes (serialisable [`DitConfig`]; the pose condition keeps frames 0 and the
+/// grasp frame).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct DitSpec {
+    /// Frame width.
+    pub n_feats: usize,
+    /// Width.
+    pub latent_dim: usize,
+    /// Feed-forward width.
+    pub ff_size: usize,
+    /// Blocks.
+    pub layers: usize,
+    /// Heads.
+    pub heads: usize,
+    /// Text feature width.
+    pub text_dim: usize,
+    /// Pose-condition branch.
+    pub use_pose_cond: bool,
+    /// Grasp frame.
+    pub grasp_frame: usize,
+    /// BPS branch.
+    pub use_bps: bool,
+    /// BPS width.
+    pub bps_dim: usize,
+    /// BPS embedding width.
+    pub bps_hidden: usize,
+}
+
+impl From<&DitConfig> for DitSpec {
+    fn from(c: &DitConfig) -> Self {
+        DitSpec {
+            n_feats: c.n_feats,
+            latent_dim: c.latent_dim,
+            ff_size: c.ff_size,
+            layers: c.layers,
+            heads: c.heads,
+            text_dim: c.text_dim,
+            use_pose_cond: c.use_pose_cond,
+            grasp_frame: c.grasp_frame,
+            use_bps: c.use_bps,
+            bps_dim: c.bps_dim,
+            bps_hidden: c.bps_hidden,
+        }
+    }
+}
+
+impl DitSpec {
+    /// As a [`DitConfig`].
+    pub fn config(&self) -> DitConfig {
+        DitConfig {
+            n_feats: self.n_feats,
+            latent_dim: self.latent_dim,
+            ff_size: self.ff_size,
+            layers: self.layers,
+            heads: self.heads,
+            text_dim: self.text_dim,
+            use_pose_cond: self.use_pose_cond,
+            pose_cond_type: PoseCondType::Full,
+            grasp_frame: self.grasp_frame,
+            use_bps: self.use_bps,
+            bps_dim: self.bps_dim,
+            bps_hidden: self.bps_hidden,
+        }
+    }
+}
+
+/// `model.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ModelCard {
+    /// [`CARD_FORMAT`].
+    pub format: String,
+    /// 1.
+    pub version: u32,
+    /// The stage.
+    pub stage: Stage,
+    /// Training steps behind the weights.
+    pub step: usize,
+    /// Sizes.
+    pub model: DitSpec,
+    /// Prediction target.
+    pub prediction: PredictionKind,
+    /// `σ_min` of the path.
+    pub sigma_min: f64,
+    /// The text encoder the model was trained with.
+    pub text: TextConfig,
+    /// Probability of text dropout in training (1: a text-free model).
+    pub cond_drop_prob: f64,
+}
+
+impl ModelCard {
+    /// The card of a run's current state.
+    pub fn new(config: &TrainConfig, dit: &DitConfig, step: usize) -> Self {
+        ModelCard {
+            format: CARD_FORMAT.into(),
+            version: 1,
+            stage: config.stage,
+            step,
+            model: dit.into(),
+            prediction: config.model.prediction,
+            sigma_min: config.sigma_min,
+            text: config.text.clone(),
+            cond_drop_prob: config.cond_drop_prob,
+        }
+    }
+
+    /// Writes `dir/model.json` and copies the set's statistics to `dir/mean.npy`,
+    /// `dir/std.npy` (atomically).
+    ///
+    /// # Errors
+    /// [`Error::Checkpoint`](crate::Error::Checkpoint) naming the file.
+    pub fn write(&self, dir: &Path, set: &TrainSet) -> Result<()> {
+        let ds = Dataset::open(set.dir())?;
+        let (mean, std) = ds.stats_paths(self.stage.stats_kind());
+        for (from, to) in [(mean, "mean.npy"), (std, "std.npy")] {
+            let bytes = std::fs::read(&from).map_err(|e| ckpt_err(&from, e))?;
+            let to = dir.join(to);
+            atomic_write(&to, |f| f.write_all(&bytes)).map_err(|e| ckpt_err(&to, e))?;
+        }
+        let path = dir.join("model.json");
+        let text = serde_json::to_string_pretty(self).map_err(|e| ckpt_err(&path, e))?;
+        atomic_write(&path, |f| f.write_all(text.as_bytes())).map_err(|e| ckpt_err(&path, e))
+    }
+
+    /// Reads `dir/model.json`.
+    ///
+    /// # Errors
+    /// [`Error::Checkpoint`](crate::Error::Checkpoint) if it is missing, malformed, or of
+    /// another format.
+    pub fn read(dir: &Path) -> Result<Self> {
+        let path = dir.join("model.json");
+        let text = std::fs::read_to_string(&path).map_err(|e| ckpt_err(&path, e))?;
+        let card: ModelCard = serde_json::from_str(&text).map_err(|e| ckpt_err(&path, e))?;
+        if card.format != CARD_FORMAT || card.version != 1 {
+            return Err(ckpt_err(
+                &path,
+                format!("format {:?} version {}", card.format, card.version),
+            ));
+        }
+        Ok(card)
+    }
+
+    /// What the network predicts.
+    pub fn prediction(&self) -> Prediction {
+        match self.prediction {
+            PredictionKind::X1 => Prediction::X1,
+            PredictionKind::Velocity => Prediction::Velocity {
+                sigma_min: self.sigma_min,
+            },
+        }
+    }
+
+    /// The text encoder the model expects (a flan-t5 directory is loaded from disk).
+    ///
+    /// # Errors
+    /// Text encoder loading errors.
+    pub fn text_encoder(&self, device: &Device) -> Result<Box<dyn TextEncoder>> {
+        Ok(match &self.text {
+            TextConfig::Hashed { dim, tokens, seed } => {
+                Box::new(HashedTextEncoder::new(*dim, *tokens, *seed))
+            }
+            TextConfig::T5 { dir, tokens } => {
+                Box::new(T5TextEncoder::from_dir_with_length(dir, *tokens, device)?)
+            }
+        })
+    }
+}
+
+/// A checkpoint loaded for generation.
+#[derive(Debug)]
+pub struct TrainedModel {
+    /// Its card.
+    pub card: ModelCard,
+    /// The network.
+    pub model: HoiDit,
+    /// The normalisation of its stage.
+    pub normalizer: Normalizer,
+}
+
+impl TrainedModel {
+    /// Loads `dir/model.json`, `dir/model.safetensors`, `dir/mean.npy` and `dir/std.npy`.
+    ///
+    /// # Errors
+    /// [`Error::Checkpoint`](crate::Error::Checkpoint) for missing or malformed files; key and
+    /// shape mismatches listed by the flow crate.
+    pub fn load(dir: &Path, device: &Device) -> Result<Self> {
+        let card = ModelCard::read(dir)?;
+        let wpath = dir.join("model.safetensors");
+        let w = WeightMap::from_safetensors(&wpath).map_err(|e| ckpt_err(&wpath, e))?;
+        let model = HoiDit::from_weights(&card.model.config(), w, device)
+            .map_err(|e| ckpt_err(&wpath, e))?
+            .with_prediction(card.prediction());
+        let normalizer = Normalizer::from_npy(dir.join("mean.npy"), dir.join("std.npy"), (1.0, 0.0))?;
+        Ok(TrainedModel {
+            card,
+            model,
+            normalizer,
+        })
+    }
+}

@@ -1,0 +1,526 @@
+//! The training loop: one step = a batch from `(seed, step)`, the forward on burn's autodiff
+//! device, backward, gradients collected by state-dict key, AdamW on the host copy.
+//!
+//! A run directory holds `config.toml`, `metrics.csv` (or `.jsonl`), `checkpoints/step-N/`
+//! (`model.safetensors` in the released key layout plus the alignment heads, `optim.safetensors`,
+//! `model.json`) and `state.json`, which names the last complete checkpoint and is written
+//! (atomically) only after that checkpoint's files are. A run killed at any moment therefore
+//! resumes from the previous complete checkpoint and, because every random draw of a step is
+//! derived from `(seed, step)`, continues exactly as the uninterrupted run would have.
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use burn::module::{Module, ModuleMapper, Param};
+use burn::tensor::{Device, Gradients, Tensor, TensorData};
+use flowhoi_flow::dit::{DitConfig, DitInput, HoiDit};
+use flowhoi_flow::weights::WeightMap;
+use flowhoi_hoi_repr::npy::atomic_write;
+use serde::{Deserialize, Serialize};
+
+use crate::card::ModelCard;
+use crate::config::{LogFormat, Stage, TrainConfig};
+use crate::data::{GRASP_FRAMES, TrainSet, draw};
+use crate::error::{Error, Result, ckpt_err};
+use crate::optim::AdamW;
+use crate::tmr::Tmr;
+
+/// The transition frame `t_g`.
+const TG: usize = GRASP_FRAMES - 1;
+/// Checkpoints kept besides the newest.
+const KEEP_OLD: usize = 1;
+
+/// What one step measured.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct StepStats {
+    /// The step just finished (1-based: the number of updates applied).
+    pub step: usize,
+    /// Total loss.
+    pub loss: f64,
+    /// The flow-matching term.
+    pub flow_loss: f64,
+    /// The alignment term (before `λ`; 0 without TMR).
+    pub align_loss: f64,
+    /// Learning rate used.
+    pub lr: f64,
+    /// Global gradient norm (before clipping).
+    pub grad_norm: f64,
+    /// The alignment temperature (0 without TMR).
+    pub temperature: f64,
+    /// Wall seconds of the step.
+    pub seconds: f64,
+}
+
+/// `state.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RunState {
+    /// Updates applied in the checkpoint.
+    pub step: usize,
+    /// The checkpoint directory, relative to the run directory.
+    pub checkpoint: String,
+}
+
+/// Replaces every parameter by its gradient (zeros where it has none).
+struct GradMapper<'a> {
+    grads: &'a Gradients,
+}
+
+impl ModuleMapper for GradMapper<'_> {
+    fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
+        let grads = self.grads;
+        param.map(|t| match t.grad(grads) {
+            Some(g) => g,
+            None => t.zeros_like().inner(),
+        })
+    }
+}
+
+/// A training run in progress.
+#[derive(Debug)]
+pub struct Trainer {
+    /// The configuration.
+    pub config: TrainConfig,
+    /// The data.
+    pub set: TrainSet,
+    /// The model's configuration.
+    pub dit_config: DitConfig,
+    /// The master weights (released keys, plus the alignment heads).
+    pub weights: WeightMap,
+    /// The optimizer.
+    pub optim: AdamW,
+    /// Updates applied.
+    pub step: usize,
+    device: Device,
+}
+
+/// Zeroes what upstream zero-initialises (adaLN-Zero): every block's and the final layer's
+/// modulation, and the final projection.
+fn zero_init(w: &mut WeightMap) {
+    let keys: Vec<String> = w
+        .keys()
+        .filter(|k| k.contains("adaLN_modulation") || k.starts_with("output_process.poseFinal.linear"))
+        .map(String::from)
+        .collect();
+    for k in keys {
+        if let Some(t) = w.get_mut(&k) {
+            t.data.iter_mut().for_each(|v| *v = 0.0);
+        }
+    }
+}
+
+fn is_buffer(key: &str) -> bool {
+    key.ends_with(".pe")
+}
+
+impl Trainer {
+    /// A fresh run: weights from `config.seed` (adaLN-Zero as upstream), no optimizer state.
+    /// `device` is the backend device (autodiff is added here).
+    ///
+    /// # Errors
+    /// [`Error::Config`] for a model that cannot be built on this data.
+    pub fn new(config: TrainConfig, set: TrainSet, device: &Device) -> Result<Self> {
+        let dit_config = config.dit_config(set.text_shape.1, set.bps_dim());
+        let host = Device::default();
+        let model = HoiDit::from_weights(&dit_config, WeightMap::random(config.seed), &host)?;
+        let mut weights = model.to_weights("training")?;
+        zero_init(&mut weights);
+        if let Some(tc) = &config.tmr {
+            let mut w = WeightMap::random(config.seed ^ 0x7a11);
+            let tmr = Tmr::load(
+                &mut w,
+                tc,
+                tc.width.unwrap_or(config.model.latent_dim),
+                set.width,
+                set.frames,
+                set.text_shape.1,
+                &host,
+            );
+            let mut tw = WeightMap::new("tmr");
+            tmr.save(&mut tw)?;
+            for (k, t) in tw.iter() {
+                weights.insert(k, t.clone());
+            }
+        }
+        Ok(Trainer {
+            config,
+            set,
+            dit_config,
+            weights,
+            optim: AdamW::new(),
+            step: 0,
+            device: device.clone().autodiff(),
+        })
+    }
+
+    /// The model with the current weights on `device` (for sampling).
+    ///
+    /// # Errors
+    /// Model construction errors.
+    pub fn model(&self, device: &Device) -> Result<HoiDit> {
+        Ok(
+            HoiDit::from_weights(&self.dit_config, self.weights.clone(), device)?
+                .with_prediction(self.config.prediction()),
+        )
+    }
+
+    fn tmr(&self, w: &mut WeightMap, device: &Device) -> Option<Tmr> {
+        self.config.tmr.as_ref().map(|tc| {
+            Tmr::load(
+                w,
+                tc,
+                tc.width.unwrap_or(self.config.model.latent_dim),
+                self.set.width,
+                self.set.frames,
+                self.set.text_shape.1,
+                device,
+            )
+        })
+    }
+
+    /// Runs one step and applies the update.
+    ///
+    /// # Errors
+    /// [`Error::NonFinite`] if the loss or the gradient norm is not finite (the weights are
+    /// left as they were); model errors.
+    pub fn step(&mut self) -> Result<StepStats> {
+        let start = Instant::now();
+        let cfg = &self.config;
+        let set = &self.set;
+        let dev = &self.device;
+        let d = draw(cfg, set, self.step);
+        let (b, t, f) = (cfg.batch, set.frames, set.width);
+        let sigma = cfg.sigma_min as f32;
+        let mut x1 = Vec::with_capacity(b * t * f);
+        for &i in &d.index {
+            x1.extend_from_slice(set.window(i));
+        }
+        let mut xt: Vec<f32> = x1
+            .iter()
+            .zip(&d.noise)
+            .enumerate()
+            .map(|(k, (&a, &z))| {
+                let tau = d.t[k / (t * f)];
+                (1.0 - (1.0 - sigma) * tau) * z + tau * a
+            })
+            .collect();
+        let mut mask = vec![1.0f32; b * t * f];
+        if cfg.stage == Stage::Interaction {
+            // The grasp prefix is known (clean-target inpainting, paper Eq. 11) and carries no
+            // loss (Eq. 13).
+            for s in 0..b {
+                let r = s * t * f..(s * t + TG + 1) * f;
+                xt[r.clone()].copy_from_slice(&x1[r.clone()]);
+                mask[r].iter_mut().for_each(|m| *m = 0.0);
+            }
+        }
+        let (tokens, e) = set.text_shape;
+        let mut feats = Vec::with_capacity(b * tokens * e);
+        let mut tmask = Vec::with_capacity(b * tokens);
+        let mut pooled_feats = Vec::with_capacity(b * tokens * e);
+        for (s, &i) in d.index.iter().enumerate() {
+            let (fe, m) = &set.text_features[i];
+            pooled_feats.extend_from_slice(fe);
+            if d.drop_text[s] {
+                feats.extend(std::iter::repeat_n(0.0, fe.len()));
+            } else {
+                feats.extend_from_slice(fe);
+            }
+            tmask.extend_from_slice(m);
+        }
+        let mut bps = Vec::with_capacity(b * set.bps_dim());
+        for &i in &d.index {
+            bps.extend_from_slice(&set.bps[set.object_of[i]]);
+        }
+
+        let mut w = self.weights.clone();
+        let tmr = self.tmr(&mut w, dev);
+        let model = HoiDit::from_weights(&self.dit_config, w, dev)?
+            .with_prediction(cfg.prediction());
+        let t3 = |v: Vec<f32>, s: [usize; 3]| Tensor::<3>::from_data(TensorData::new(v, s), dev);
+        let x1_t = t3(x1, [b, t, f]);
+        let text_t = t3(feats, [b, tokens, e]);
+        let tmask_t = Tensor::<2>::from_data(TensorData::new(tmask, [b, tokens]), dev);
+        let encoded = model.encode_text(text_t, Some(tmask_t.clone()), false)?;
+        let mut input = DitInput::new(t3(xt, [b, t, f]), d.t.clone()).text(&encoded);
+        if self.dit_config.use_bps {
+            input = input.bps(Tensor::from_data(
+                TensorData::new(bps, [b, set.bps_dim()]),
+                dev,
+            ));
+        }
+        if self.dit_config.use_pose_cond {
+            input = input.x_start(x1_t.clone());
+        }
+        let x_hat = model.forward(&input)?;
+        let count: f32 = mask.iter().sum::<f32>().max(1.0);
+        let mask_t = t3(mask, [b, t, f]);
+        let flow = ((x_hat.clone() - x1_t).powi_scalar(2) * mask_t).sum() / count;
+        let (loss, align, temp) = match (&tmr, &cfg.tmr) {
+            (Some(h), Some(tc)) => {
+                let motion = h.embed_motion(x_hat);
+                let text = h.embed_text(t3(pooled_feats, [b, tokens, e]), tmask_t);
+                let a = h.loss(motion, text);
+                let temp = scalar(&h.temperature())?;
+                (flow.clone() + a.clone() * tc.weight as f32, Some(a), temp)
+            }
+            _ => (flow.clone(), None, 0.0),
+        };
+        let loss_v = scalar(&loss)?;
+        if !loss_v.is_finite() {
+            return Err(Error::NonFinite {
+                step: self.step,
+                what: "loss".into(),
+                value: loss_v,
+            });
+        }
+        let flow_v = scalar(&flow)?;
+        let align_v = match &align {
+            Some(a) => scalar(a)?,
+            None => 0.0,
+        };
+        let grads = loss.backward();
+        let gm = model.map(&mut GradMapper { grads: &grads });
+        let mut g = gm.to_weights("gradients")?;
+        for k in g.keys().filter(|k| is_buffer(k)).map(String::from).collect::<Vec<_>>() {
+            g.remove(&k);
+        }
+        if let Some(h) = tmr {
+            h.map(&mut GradMapper { grads: &grads }).save(&mut g)?;
+        }
+        let norm = g
+            .iter()
+            .flat_map(|(_, t)| t.data.iter())
+            .map(|&v| f64::from(v) * f64::from(v))
+            .sum::<f64>()
+            .sqrt();
+        if !norm.is_finite() {
+            return Err(Error::NonFinite {
+                step: self.step,
+                what: "gradient norm".into(),
+                value: norm,
+            });
+        }
+        if let Some(c) = cfg.optim.grad_clip {
+            if norm > c {
+                let s = (c / norm) as f32;
+                let keys: Vec<String> = g.keys().map(String::from).collect();
+                for k in keys {
+                    if let Some(t) = g.get_mut(&k) {
+                        t.data.iter_mut().for_each(|v| *v *= s);
+                    }
+                }
+            }
+        }
+        let lr = cfg.lr_at(self.step);
+        let optim_cfg = cfg.optim.clone();
+        self.optim.update(&mut self.weights, &g, lr, &optim_cfg);
+        self.step += 1;
+        Ok(StepStats {
+            step: self.step,
+            loss: loss_v,
+            flow_loss: flow_v,
+            align_loss: align_v,
+            lr,
+            grad_norm: norm,
+            temperature: temp,
+            seconds: start.elapsed().as_secs_f64(),
+        })
+    }
+
+    /// Writes the checkpoint of the current step and then `state.json` pointing at it, and
+    /// removes older checkpoints (the previous one is kept).
+    ///
+    /// # Errors
+    /// [`Error::Checkpoint`] naming the file that could not be written.
+    pub fn save(&self, run_dir: &Path) -> Result<PathBuf> {
+        let rel = format!("checkpoints/step-{:08}", self.step);
+        let dir = run_dir.join(&rel);
+        std::fs::create_dir_all(&dir).map_err(|e| ckpt_err(&dir, e))?;
+        self.weights
+            .write_safetensors(dir.join("model.safetensors"))
+            .map_err(|e| ckpt_err(dir.join("model.safetensors"), e))?;
+        self.optim
+            .save(&dir.join("optim.safetensors"), &self.weights)?;
+        let card = ModelCard::new(&self.config, &self.dit_config, self.step);
+        card.write(&dir, &self.set)?;
+        let state = RunState {
+            step: self.step,
+            checkpoint: rel,
+        };
+        write_json(&run_dir.join("state.json"), &state)?;
+        prune(run_dir, self.step)?;
+        Ok(dir)
+    }
+
+    /// Continues the run in `run_dir` from its `state.json`, with its `config.toml`.
+    ///
+    /// # Errors
+    /// [`Error::Checkpoint`] if the state, configuration or checkpoint files are missing or
+    /// unreadable (the message names the file); data errors.
+    pub fn resume(run_dir: &Path, set: TrainSet, device: &Device) -> Result<Self> {
+        let state = read_state(run_dir)?;
+        let config = run_config(run_dir)?;
+        let dir = run_dir.join(&state.checkpoint);
+        let model_path = dir.join("model.safetensors");
+        let weights = WeightMap::from_safetensors(&model_path).map_err(|e| ckpt_err(&model_path, e))?;
+        let optim = AdamW::load(&dir.join("optim.safetensors"))?;
+        let mut t = Trainer::new(config, set, device)?;
+        let expected: Vec<String> = t.weights.keys().map(String::from).collect();
+        let got: Vec<String> = weights.keys().map(String::from).collect();
+        if expected != got {
+            return Err(ckpt_err(
+                &model_path,
+                "its tensors do not match the configured model",
+            ));
+        }
+        t.weights = weights;
+        t.optim = optim;
+        t.step = state.step;
+        Ok(t)
+    }
+
+    /// Trains to `config.steps`, checkpointing every `checkpoint_every` steps and at the end,
+    /// and logging every `log_every` steps to the run directory's metrics file. `on_step` sees
+    /// every step (a progress bar).
+    ///
+    /// # Errors
+    /// Step and checkpoint errors; [`Error::Checkpoint`] if the metrics file cannot be
+    /// written.
+    pub fn run(&mut self, run_dir: &Path, mut on_step: impl FnMut(&StepStats)) -> Result<()> {
+        std::fs::create_dir_all(run_dir).map_err(|e| ckpt_err(run_dir, e))?;
+        let cfg_path = run_dir.join("config.toml");
+        if !cfg_path.exists() {
+            let text = self.config.to_toml()?;
+            atomic_write(&cfg_path, |f| f.write_all(text.as_bytes()))
+                .map_err(|e| ckpt_err(&cfg_path, e))?;
+        }
+        let mut log = MetricsLog::open(run_dir, self.config.log, self.step)?;
+        while self.step < self.config.steps {
+            let s = self.step()?;
+            if s.step % self.config.log_every == 0 || s.step == self.config.steps {
+                log.write(&s)?;
+            }
+            on_step(&s);
+            if s.step % self.config.checkpoint_every == 0 || s.step == self.config.steps {
+                self.save(run_dir)?;
+            }
+        }
+        Ok(())
+    }
+}
+
+fn scalar(t: &Tensor<1>) -> Result<f64> {
+    let v = flowhoi_flow::weights::raw(&t.clone().inner())?;
+    Ok(v.data.first().copied().map_or(f64::NAN, f64::from))
+}
+
+fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<()> {
+    let text = serde_json::to_string_pretty(value).map_err(|e| ckpt_err(path, e))?;
+    atomic_write(path, |f| f.write_all(text.as_bytes())).map_err(|e| ckpt_err(path, e))
+}
+
+/// Reads `run_dir/state.json`.
+///
+/// # Errors
+/// [`Error::Checkpoint`] if it is missing or malformed.
+pub fn read_state(run_dir: &Path) -> Result<RunState> {
+    let path = run_dir.join("state.json");
+    let text = std::fs::read_to_string(&path).map_err(|e| ckpt_err(&path, e))?;
+    serde_json::from_str(&text).map_err(|e| ckpt_err(&path, e))
+}
+
+/// Reads `run_dir/config.toml`.
+///
+/// # Errors
+/// As [`TrainConfig::from_file`].
+pub fn run_config(run_dir: &Path) -> Result<TrainConfig> {
+    let path = run_dir.join("config.toml");
+    let text = std::fs::read_to_string(&path).map_err(|e| ckpt_err(&path, e))?;
+    let c: TrainConfig = toml::from_str(&text).map_err(|e| Error::Config {
+        path: path.clone(),
+        reason: e.to_string(),
+    })?;
+    c.validate()?;
+    Ok(c)
+}
+
+/// Removes checkpoints older than the newest `KEEP_OLD + 1`.
+fn prune(run_dir: &Path, newest: usize) -> Result<()> {
+    let dir = run_dir.join("checkpoints");
+    let Ok(entries) = std::fs::read_dir(&dir) else {
+        return Ok(());
+    };
+    let mut steps: Vec<usize> = entries
+        .filter_map(|e| e.ok())
+        .filter_map(|e| {
+            e.file_name()
+                .to_str()
+                .and_then(|n| n.strip_prefix("step-"))
+                .and_then(|n| n.parse().ok())
+        })
+        .filter(|&s| s <= newest)
+        .collect();
+    steps.sort_unstable();
+    let n = steps.len();
+    for s in steps.into_iter().take(n.saturating_sub(KEEP_OLD + 1)) {
+        let p = dir.join(format!("step-{s:08}"));
+        std::fs::remove_dir_all(&p).map_err(|e| ckpt_err(&p, e))?;
+    }
+    Ok(())
+}
+
+/// The metrics file, appended row by row. Rows after the resumed step are dropped on open,
+/// so a resumed run's file reads as the uninterrupted run's.
+struct MetricsLog {
+    path: PathBuf,
+    format: LogFormat,
+    file: std::fs::File,
+}
+
+const CSV_HEADER: &str = "step,loss,flow_loss,align_loss,lr,grad_norm,temperature,seconds";
+
+impl MetricsLog {
+    fn open(run_dir: &Path, format: LogFormat, step: usize) -> Result<Self> {
+        let path = run_dir.join(match format {
+            LogFormat::Csv => "metrics.csv",
+            LogFormat::Jsonl => "metrics.jsonl",
+        });
+        let mut text = String::new();
+        if format == LogFormat::Csv {
+            text.push_str(CSV_HEADER);
+            text.push('\n');
+        }
+        if let Ok(old) = std::fs::read_to_string(&path) {
+            for line in old.lines().filter(|l| !l.is_empty() && *l != CSV_HEADER) {
+                let s = match format {
+                    LogFormat::Csv => line.split(',').next().and_then(|v| v.parse::<usize>().ok()),
+                    LogFormat::Jsonl => serde_json::from_str::<StepStats>(line).ok().map(|s| s.step),
+                };
+                if s.is_some_and(|s| s <= step) {
+                    text.push_str(line);
+                    text.push('\n');
+                }
+            }
+        }
+        atomic_write(&path, |f| f.write_all(text.as_bytes())).map_err(|e| ckpt_err(&path, e))?;
+        let file = std::fs::OpenOptions::new()
+            .append(true)
+            .open(&path)
+            .map_err(|e| ckpt_err(&path, e))?;
+        Ok(MetricsLog { path, format, file })
+    }
+
+    fn write(&mut self, s: &StepStats) -> Result<()> {
+        let row = match self.format {
+            LogFormat::Csv => format!(
+                "{},{},{},{},{},{},{},{}",
+                s.step, s.loss, s.flow_loss, s.align_loss, s.lr, s.grad_norm, s.temperature, s.seconds
+            ),
+            LogFormat::Jsonl => serde_json::to_string(s).map_err(|e| ckpt_err(&self.path, e))?,
+        };
+        writeln!(self.file, "{row}")
+            .and_then(|()| self.file.flush())
+            .map_err(|e| ckpt_err(&self.path, e))
+    }
+}

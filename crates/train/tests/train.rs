@@ -1,0 +1,51 @@
+use burn::tensor::Device;
+use flowhoi_data::dataset::Part;
+use flowhoi_text::HashedTextEncoder;
+use flowhoi_train::config::TmrConfig;
+use flowhoi_train::data::TrainSet;
+use flowhoi_train::Trainer;
+
+use crate::common::tiny;
+
+fn set(c: &flowhoi_train::TrainConfig) -> TrainSet {
+    TrainSet::load(c, Part::Train, &HashedTextEncoder::new(16, 8, 0)).unwrap()
+}
+
+#[test]
+fn both_stages_learn_on_a_fixed_batch_stream() {
+    for stage in ["grasp", "interaction"] {
+        let mut c = tiny(stage, 30);
+        c.tmr = Some(TmrConfig {
+            dim: 32,
+            width: None,
+            layers: 1,
+            heads: 4,
+            temperature: 0.7,
+            weight: 0.1,
+        });
+        let s = set(&c);
+        let mut t = Trainer::new(c, s, &Device::default()).unwrap();
+        let mut first = Vec::new();
+        let mut last = Vec::new();
+        for k in 0..30 {
+            let st = t.step().unwrap();
+            assert!(st.loss.is_finite() && st.grad_norm > 0.0, "{st:?}");
+            assert!(st.temperature > 0.0);
+            if k < 5 {
+                first.push(st.flow_loss);
+            }
+            if k >= 25 {
+                last.push(st.flow_loss);
+            }
+            if k == 0 {
+                eprintln!("{stage}: first step {st:?}");
+            }
+        }
+        let (a, b) = (
+            first.iter().sum::<f64>() / 5.0,
+            last.iter().sum::<f64>() / 5.0,
+        );
+        eprintln!("{stage}: flow loss {a:.4} -> {b:.4}");
+        assert!(b < 0.8 * a, "{stage}: {a} -> {b}");
+    }
+}
