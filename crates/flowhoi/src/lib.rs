@@ -21,3 +21,5 @@ pub use flowhoi_retarget as retarget;
 pub use flowhoi_scene_tokens as scene_tokens;
 #[doc(inline)]
 pub use flowhoi_text as text;
+#[doc(inline)]
+pub use flowhoi_train as train;

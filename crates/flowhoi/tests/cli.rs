@@ -189,3 +189,149 @@ fn eval_reports_a_dataset_and_a_copy_of_it_has_zero_grasp_and_final_errors() {
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("s1_ellipsoid_pass_1.npy"));
 }
+
+fn tiny_config(dir: &std::path::Path, data: &std::path::Path, steps: usize) -> PathBuf {
+    let path = dir.join("tiny.toml");
+    std::fs::write(
+        &path,
+        format!(
+            r#"
+stage = "interaction"
+steps = {steps}
+batch = 4
+seed = 3
+checkpoint_every = 5
+log_every = 1
+[data]
+dir = "{}"
+split = "objects_unseen"
+[model]
+latent_dim = 16
+ff_size = 32
+layers = 1
+heads = 2
+bps_hidden = 8
+[text]
+encoder = "hashed"
+dim = 8
+tokens = 6
+[optim]
+lr = 1e-3
+[tmr]
+dim = 8
+width = 8
+layers = 1
+heads = 2
+"#,
+            data.display()
+        ),
+    )
+    .unwrap();
+    path
+}
+
+/// A run killed mid-way and resumed ends with the same weights, optimizer state and metrics
+/// as the run that was never interrupted.
+#[test]
+fn training_killed_and_resumed_matches_the_uninterrupted_run() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("ds");
+    let out = flowhoi(&[
+        "preprocess-grab",
+        "--grab",
+        fixtures().to_str().unwrap(),
+        "--mano",
+        mano().to_str().unwrap(),
+        "--out",
+        data.to_str().unwrap(),
+    ]);
+    assert_eq!(out.status.code(), Some(2));
+    let steps = 60;
+    let cfg = tiny_config(dir.path(), &data, steps);
+    let (a, b) = (dir.path().join("a"), dir.path().join("b"));
+    let run = |out: &std::path::Path, extra: &[&str]| {
+        let mut args = vec!["train", "--quiet", "--out", out.to_str().unwrap()];
+        args.extend_from_slice(extra);
+        flowhoi(&args)
+    };
+    let o = run(&a, &["--config", cfg.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+
+    // Start b, kill it (SIGKILL) once its first checkpoint is complete.
+    let mut child = Command::new(env!("CARGO_BIN_EXE_flowhoi"))
+        .args([
+            "train",
+            "--quiet",
+            "--config",
+            cfg.to_str().unwrap(),
+            "--out",
+        ])
+        .arg(&b)
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let t0 = std::time::Instant::now();
+    loop {
+        if let Ok(s) = flowhoi::train::trainer::read_state(&b) {
+            if s.step >= 5 {
+                break;
+            }
+        }
+        assert!(
+            t0.elapsed().as_secs() < 300,
+            "no checkpoint within 5 minutes"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    child.kill().unwrap();
+    child.wait().unwrap();
+    let killed_at = flowhoi::train::trainer::read_state(&b).unwrap().step;
+    assert!(killed_at < steps, "the run finished before it was killed");
+
+    // Without --resume the directory is refused; with it the run completes.
+    let o = run(&b, &["--config", cfg.to_str().unwrap()]);
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("resume"));
+    let o = run(&b, &["--resume"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+
+    let last = format!("checkpoints/step-{steps:08}");
+    for f in ["model.safetensors", "optim.safetensors", "model.json"] {
+        let (x, y) = (
+            std::fs::read(a.join(&last).join(f)).unwrap(),
+            std::fs::read(b.join(&last).join(f)).unwrap(),
+        );
+        assert!(x == y, "{f} differs after resuming from step {killed_at}");
+    }
+    // The metrics agree row for row (bar the wall time).
+    let rows = |p: PathBuf| -> Vec<String> {
+        std::fs::read_to_string(p)
+            .unwrap()
+            .lines()
+            .map(|l| l.rsplit_once(',').map_or(l, |(a, _)| a).to_string())
+            .collect()
+    };
+    let (ra, rb) = (rows(a.join("metrics.csv")), rows(b.join("metrics.csv")));
+    assert_eq!(ra.len(), steps + 1);
+    assert_eq!(ra, rb);
+    // Only the newest two checkpoints are kept.
+    assert_eq!(std::fs::read_dir(a.join("checkpoints")).unwrap().count(), 2);
+}
+
+#[test]
+fn a_bad_training_config_names_the_file_and_the_key() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = dir.path().join("bad.toml");
+    std::fs::write(&cfg, "stage = \"grasp\"\nsteps = 10\nbatchsize = 3\n").unwrap();
+    let o = flowhoi(&[
+        "train",
+        "--config",
+        cfg.to_str().unwrap(),
+        "--out",
+        dir.path().join("run").to_str().unwrap(),
+    ]);
+    assert!(!o.status.success());
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(e.contains("bad.toml") && e.contains("batchsize"), "{e}");
+    assert!(!dir.path().join("run").exists());
+}

@@ -14,7 +14,13 @@ fn main() -> anyhow::Result<()> {
     let arg = |i: usize, d: &str| a.get(i).cloned().unwrap_or_else(|| d.to_string());
     let dir = arg(0, "target/synth");
     let stage = arg(1, "interaction");
-    let (d, ff, layers, batch, steps) = (arg(2, "128"), arg(3, "256"), arg(4, "4"), arg(5, "32"), arg(6, "5"));
+    let (d, ff, layers, batch, steps) = (
+        arg(2, "128"),
+        arg(3, "256"),
+        arg(4, "4"),
+        arg(5, "32"),
+        arg(6, "5"),
+    );
     let c: TrainConfig = toml::from_str(&format!(
         r#"
         stage = "{stage}"
@@ -43,7 +49,12 @@ fn main() -> anyhow::Result<()> {
         loss = t.step()?.loss;
     }
     let s = start.elapsed().as_secs_f64() / n as f64;
-    let params: usize = t.weights.iter().filter(|(k, _)| !k.ends_with(".pe")).map(|(_, v)| v.data.len()).sum();
+    let params: usize = t
+        .weights
+        .iter()
+        .filter(|(k, _)| !k.ends_with(".pe"))
+        .map(|(_, v)| v.data.len())
+        .sum();
     println!(
         "{}",
         serde_json::json!({

@@ -12,7 +12,6 @@ use flowhoi_flow::text::TextEncoder;
 use flowhoi_flow::weights::WeightMap;
 use flowhoi_hoi_repr::normalize::Normalizer;
 use flowhoi_hoi_repr::npy::atomic_write;
-use flowhoi_text::{HashedTextEncoder, T5TextEncoder};
 use serde::{Deserialize, Serialize};
 
 use crate::config::{PredictionKind, Stage, TextConfig, TrainConfig};
@@ -178,14 +177,7 @@ impl ModelCard {
     /// # Errors
     /// Text encoder loading errors.
     pub fn text_encoder(&self, device: &Device) -> Result<Box<dyn TextEncoder>> {
-        Ok(match &self.text {
-            TextConfig::Hashed { dim, tokens, seed } => {
-                Box::new(HashedTextEncoder::new(*dim, *tokens, *seed))
-            }
-            TextConfig::T5 { dir, tokens } => {
-                Box::new(T5TextEncoder::from_dir_with_length(dir, *tokens, device)?)
-            }
-        })
+        self.text.encoder(device)
     }
 }
 
@@ -213,7 +205,8 @@ impl TrainedModel {
         let model = HoiDit::from_weights(&card.model.config(), w, device)
             .map_err(|e| ckpt_err(&wpath, e))?
             .with_prediction(card.prediction());
-        let normalizer = Normalizer::from_npy(dir.join("mean.npy"), dir.join("std.npy"), (1.0, 0.0))?;
+        let normalizer =
+            Normalizer::from_npy(dir.join("mean.npy"), dir.join("std.npy"), (1.0, 0.0))?;
         Ok(TrainedModel {
             card,
             model,

@@ -133,6 +133,26 @@ fn default_t5_tokens() -> usize {
     77
 }
 
+impl TextConfig {
+    /// The encoder (a flan-t5 directory is loaded from disk onto `device`).
+    ///
+    /// # Errors
+    /// Text encoder loading errors.
+    pub fn encoder(
+        &self,
+        device: &burn::tensor::Device,
+    ) -> Result<Box<dyn flowhoi_flow::text::TextEncoder>> {
+        Ok(match self {
+            TextConfig::Hashed { dim, tokens, seed } => {
+                Box::new(flowhoi_text::HashedTextEncoder::new(*dim, *tokens, *seed))
+            }
+            TextConfig::T5 { dir, tokens } => Box::new(
+                flowhoi_text::T5TextEncoder::from_dir_with_length(dir, *tokens, device)?,
+            ),
+        })
+    }
+}
+
 /// AdamW and the learning-rate schedule.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -426,8 +446,7 @@ impl TrainConfig {
                 reason,
             })
         };
-        if self.steps == 0 || self.batch == 0 || self.checkpoint_every == 0 || self.log_every == 0
-        {
+        if self.steps == 0 || self.batch == 0 || self.checkpoint_every == 0 || self.log_every == 0 {
             return bad("steps, batch, checkpoint_every and log_every must be positive".into());
         }
         if !(0.0..=1.0).contains(&self.cond_drop_prob) {
@@ -466,16 +485,18 @@ impl TrainConfig {
         }
         if let Some(t) = &self.tmr {
             let w = t.width.unwrap_or(self.model.latent_dim);
-            if t.dim == 0 || t.layers == 0 || t.heads == 0 || w == 0 || !w.is_multiple_of(t.heads)
-            {
+            if t.dim == 0 || t.layers == 0 || t.heads == 0 || w == 0 || !w.is_multiple_of(t.heads) {
                 return bad(format!("tmr: sizes must be positive and heads divide {w}"));
             }
-            if !(0.01..=100.0).contains(&t.temperature) || !(t.weight.is_finite() && t.weight >= 0.0)
+            if !(0.01..=100.0).contains(&t.temperature)
+                || !(t.weight.is_finite() && t.weight >= 0.0)
             {
                 return bad("tmr: temperature in [0.01, 100], weight >= 0".into());
             }
         }
-        self.dit_config(1024, 3072).validate().or_else(|e| bad(e.to_string()))
+        self.dit_config(1024, 3072)
+            .validate()
+            .or_else(|e| bad(e.to_string()))
     }
 
     /// The HOIDiT configuration for text features of width `text_dim` and BPS of `bps_dim`.
@@ -566,7 +587,12 @@ mod tests {
     fn bad_values_and_unknown_keys_are_errors() {
         let mut c = base();
         c.cond_drop_prob = 1.5;
-        assert!(c.validate().unwrap_err().to_string().contains("cond_drop_prob"));
+        assert!(
+            c.validate()
+                .unwrap_err()
+                .to_string()
+                .contains("cond_drop_prob")
+        );
         let mut c = base();
         c.model.heads = 5;
         assert!(c.validate().unwrap_err().to_string().contains("heads"));

@@ -27,4 +27,4 @@ pub mod trainer;
 pub use card::{ModelCard, TrainedModel};
 pub use config::{Stage, TrainConfig};
 pub use error::{Error, Result};
-pub use trainer::{StepStats, Trainer};
+pub use trainer::{StepStats, Trainer, train};

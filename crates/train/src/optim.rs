@@ -179,7 +179,10 @@ mod tests {
             }
         }
         let got = &p.get("p").unwrap().data;
-        assert!((f64::from(got[0]) - expect[0]).abs() < 1e-6, "{got:?} {expect:?}");
+        assert!(
+            (f64::from(got[0]) - expect[0]).abs() < 1e-6,
+            "{got:?} {expect:?}"
+        );
         assert!((f64::from(got[1]) - expect[1]).abs() < 1e-6);
     }
 
@@ -194,6 +197,11 @@ mod tests {
         opt.save(&path, &p).unwrap();
         assert_eq!(AdamW::load(&path).unwrap(), opt);
         std::fs::write(&path, b"garbage").unwrap();
-        assert!(AdamW::load(&path).unwrap_err().to_string().contains("optim.safetensors"));
+        assert!(
+            AdamW::load(&path)
+                .unwrap_err()
+                .to_string()
+                .contains("optim.safetensors")
+        );
     }
 }

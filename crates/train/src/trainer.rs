@@ -99,7 +99,9 @@ pub struct Trainer {
 fn zero_init(w: &mut WeightMap) {
     let keys: Vec<String> = w
         .keys()
-        .filter(|k| k.contains("adaLN_modulation") || k.starts_with("output_process.poseFinal.linear"))
+        .filter(|k| {
+            k.contains("adaLN_modulation") || k.starts_with("output_process.poseFinal.linear")
+        })
         .map(String::from)
         .collect();
     for k in keys {
@@ -235,8 +237,8 @@ impl Trainer {
 
         let mut w = self.weights.clone();
         let tmr = self.tmr(&mut w, dev);
-        let model = HoiDit::from_weights(&self.dit_config, w, dev)?
-            .with_prediction(cfg.prediction());
+        let model =
+            HoiDit::from_weights(&self.dit_config, w, dev)?.with_prediction(cfg.prediction());
         let t3 = |v: Vec<f32>, s: [usize; 3]| Tensor::<3>::from_data(TensorData::new(v, s), dev);
         let x1_t = t3(x1, [b, t, f]);
         let text_t = t3(feats, [b, tokens, e]);
@@ -282,7 +284,12 @@ impl Trainer {
         let grads = loss.backward();
         let gm = model.map(&mut GradMapper { grads: &grads });
         let mut g = gm.to_weights("gradients")?;
-        for k in g.keys().filter(|k| is_buffer(k)).map(String::from).collect::<Vec<_>>() {
+        for k in g
+            .keys()
+            .filter(|k| is_buffer(k))
+            .map(String::from)
+            .collect::<Vec<_>>()
+        {
             g.remove(&k);
         }
         if let Some(h) = tmr {
@@ -363,7 +370,8 @@ impl Trainer {
         let config = run_config(run_dir)?;
         let dir = run_dir.join(&state.checkpoint);
         let model_path = dir.join("model.safetensors");
-        let weights = WeightMap::from_safetensors(&model_path).map_err(|e| ckpt_err(&model_path, e))?;
+        let weights =
+            WeightMap::from_safetensors(&model_path).map_err(|e| ckpt_err(&model_path, e))?;
         let optim = AdamW::load(&dir.join("optim.safetensors"))?;
         let mut t = Trainer::new(config, set, device)?;
         let expected: Vec<String> = t.weights.keys().map(String::from).collect();
@@ -495,7 +503,9 @@ impl MetricsLog {
             for line in old.lines().filter(|l| !l.is_empty() && *l != CSV_HEADER) {
                 let s = match format {
                     LogFormat::Csv => line.split(',').next().and_then(|v| v.parse::<usize>().ok()),
-                    LogFormat::Jsonl => serde_json::from_str::<StepStats>(line).ok().map(|s| s.step),
+                    LogFormat::Jsonl => {
+                        serde_json::from_str::<StepStats>(line).ok().map(|s| s.step)
+                    }
                 };
                 if s.is_some_and(|s| s <= step) {
                     text.push_str(line);
@@ -515,7 +525,14 @@ impl MetricsLog {
         let row = match self.format {
             LogFormat::Csv => format!(
                 "{},{},{},{},{},{},{},{}",
-                s.step, s.loss, s.flow_loss, s.align_loss, s.lr, s.grad_norm, s.temperature, s.seconds
+                s.step,
+                s.loss,
+                s.flow_loss,
+                s.align_loss,
+                s.lr,
+                s.grad_norm,
+                s.temperature,
+                s.seconds
             ),
             LogFormat::Jsonl => serde_json::to_string(s).map_err(|e| ckpt_err(&self.path, e))?,
         };
@@ -523,4 +540,52 @@ impl MetricsLog {
             .and_then(|()| self.file.flush())
             .map_err(|e| ckpt_err(&self.path, e))
     }
+}
+
+/// Trains `config` into `run_dir` (a new run), or, with `resume`, continues the run already
+/// there (with its own `config.toml`; a `config` given too must match it).
+///
+/// # Errors
+/// [`Error::Config`] for a new run in a directory that already holds one, or a `config` that
+/// differs from the resumed run's; data, step and checkpoint errors.
+pub fn train(
+    config: Option<TrainConfig>,
+    run_dir: &Path,
+    resume: bool,
+    on_step: impl FnMut(&StepStats),
+) -> Result<Trainer> {
+    let host = Device::default();
+    let existing = run_dir.join("state.json").exists();
+    let mut trainer = if resume && existing {
+        let c = run_config(run_dir)?;
+        if let Some(given) = &config {
+            if *given != c {
+                return Err(Error::Config {
+                    path: run_dir.join("config.toml"),
+                    reason: "the run was started with another configuration".into(),
+                });
+            }
+        }
+        let enc = c.text.encoder(&host)?;
+        let set = TrainSet::load(&c, flowhoi_data::dataset::Part::Train, enc.as_ref())?;
+        Trainer::resume(run_dir, set, &host)?
+    } else {
+        let Some(c) = config.or_else(|| run_config(run_dir).ok()) else {
+            return Err(Error::Config {
+                path: run_dir.join("config.toml"),
+                reason: "no configuration given and none in the run directory".into(),
+            });
+        };
+        if existing {
+            return Err(Error::Config {
+                path: run_dir.join("state.json"),
+                reason: "the directory already holds a run: resume it or choose another".into(),
+            });
+        }
+        let enc = c.text.encoder(&host)?;
+        let set = TrainSet::load(&c, flowhoi_data::dataset::Part::Train, enc.as_ref())?;
+        Trainer::new(c, set, &host)?
+    };
+    trainer.run(run_dir, on_step)?;
+    Ok(trainer)
 }

@@ -1,9 +1,9 @@
 use burn::tensor::Device;
 use flowhoi_data::dataset::Part;
 use flowhoi_text::HashedTextEncoder;
+use flowhoi_train::Trainer;
 use flowhoi_train::config::TmrConfig;
 use flowhoi_train::data::TrainSet;
-use flowhoi_train::Trainer;
 
 use crate::common::tiny;
 

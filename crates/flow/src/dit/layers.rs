@@ -147,13 +147,7 @@ pub struct LayerNorm {
 
 impl LayerNorm {
     /// Loads `{prefix}.weight` and `{prefix}.bias`.
-    pub fn load(
-        w: &mut WeightMap,
-        prefix: &str,
-        d: usize,
-        eps: f32,
-        device: &Device,
-    ) -> Self {
+    pub fn load(w: &mut WeightMap, prefix: &str, d: usize, eps: f32, device: &Device) -> Self {
         LayerNorm {
             weight: Some(param(w.take(&format!("{prefix}.weight"), &[d]), device)),
             bias: Some(param(w.take(&format!("{prefix}.bias"), &[d]), device)),
@@ -230,13 +224,7 @@ pub struct KeyValue {
 impl MultiheadAttention {
     /// Loads `{prefix}.in_proj_weight` (`[3d, d]`), `{prefix}.in_proj_bias` and
     /// `{prefix}.out_proj`.
-    pub fn load(
-        w: &mut WeightMap,
-        prefix: &str,
-        d: usize,
-        heads: usize,
-        device: &Device,
-    ) -> Self {
+    pub fn load(w: &mut WeightMap, prefix: &str, d: usize, heads: usize, device: &Device) -> Self {
         let weight = w
             .take(&format!("{prefix}.in_proj_weight"), &[3 * d, d])
             .transposed();

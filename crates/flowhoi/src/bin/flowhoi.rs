@@ -6,6 +6,8 @@
 //! flowhoi render --dataset target/synth --index 0 --out target/render
 //! flowhoi render --motion seq.npy --object mug.obj --out target/render
 //! flowhoi eval --dataset target/synth --split random --part test --out report.json
+//! flowhoi train --config configs/demo_interaction.toml --out target/runs/interaction
+//! flowhoi train --resume --out target/runs/interaction
 //! ```
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -91,6 +93,21 @@ enum Command {
         /// The report: .json or .csv (the histograms go next to it as .png).
         #[arg(long)]
         out: PathBuf,
+    },
+    /// Trains a grasp or interaction model from a TOML configuration.
+    Train {
+        /// The configuration (optional with --resume: the run's own is used).
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// The run directory (checkpoints, metrics, state.json).
+        #[arg(long)]
+        out: PathBuf,
+        /// Continue the run in --out from its last complete checkpoint.
+        #[arg(long)]
+        resume: bool,
+        /// No progress bar (one line per logged step on stderr instead).
+        #[arg(long)]
+        quiet: bool,
     },
     /// Writes the decoded .npz, an animated .glb and a PNG contact sheet of a sequence.
     Render {
@@ -196,6 +213,12 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             println!("{}", report.to_json()?);
             Ok(ExitCode::SUCCESS)
         }
+        Command::Train {
+            config,
+            out,
+            resume,
+            quiet,
+        } => train(config, out, resume, quiet),
         Command::Render {
             dataset,
             index,
@@ -254,6 +277,48 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             Ok(ExitCode::SUCCESS)
         }
     }
+}
+
+fn train(
+    config: Option<PathBuf>,
+    out: PathBuf,
+    resume: bool,
+    quiet: bool,
+) -> anyhow::Result<ExitCode> {
+    use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+    let config = config
+        .map(flowhoi::train::TrainConfig::from_file)
+        .transpose()?;
+    let total = match &config {
+        Some(c) => c.steps,
+        None => flowhoi::train::trainer::run_config(&out)?.steps,
+    };
+    let bar = ProgressBar::new(total as u64);
+    if quiet {
+        bar.set_draw_target(ProgressDrawTarget::hidden());
+    }
+    bar.set_style(
+        ProgressStyle::with_template(
+            "{bar:32} {pos}/{len} steps  loss {msg}  {per_sec}  eta {eta}",
+        )
+        .map_err(|e| anyhow::anyhow!("progress template: {e}"))?,
+    );
+    let t0 = std::time::Instant::now();
+    let trainer = flowhoi::train::train(config, &out, resume, |s| {
+        bar.set_position(s.step as u64);
+        bar.set_message(format!("{:.4}", s.loss));
+        if quiet {
+            eprintln!("step {} loss {:.5} lr {:.3e}", s.step, s.loss, s.lr);
+        }
+    })?;
+    bar.finish();
+    println!(
+        "{} steps in {:.1} s; checkpoints in {}",
+        trainer.step,
+        t0.elapsed().as_secs_f64(),
+        out.join("checkpoints").display()
+    );
+    Ok(ExitCode::SUCCESS)
 }
 
 fn preprocess(
