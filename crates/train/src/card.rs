@@ -9,7 +9,7 @@ use burn::tensor::Device;
 use flowhoi_data::dataset::Dataset;
 use flowhoi_flow::dit::{DitConfig, HoiDit, PoseCondType, Prediction};
 use flowhoi_flow::text::TextEncoder;
-use flowhoi_flow::weights::WeightMap;
+use flowhoi_flow::weights::{IGNORED_PREFIXES, WeightMap};
 use flowhoi_hoi_repr::normalize::Normalizer;
 use flowhoi_hoi_repr::npy::atomic_write;
 use serde::{Deserialize, Serialize};
@@ -108,6 +108,12 @@ pub struct ModelCard {
     pub text: TextConfig,
     /// Probability of text dropout in training (1: a text-free model).
     pub cond_drop_prob: f64,
+    /// The normalisation mean, inline (compact exports; otherwise `mean.npy` beside it).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub mean: Option<Vec<f64>>,
+    /// The normalisation standard deviation, inline.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub std: Option<Vec<f64>>,
 }
 
 impl ModelCard {
@@ -123,6 +129,8 @@ impl ModelCard {
             sigma_min: config.sigma_min,
             text: config.text.clone(),
             cond_drop_prob: config.cond_drop_prob,
+            mean: None,
+            std: None,
         }
     }
 
@@ -152,11 +160,19 @@ impl ModelCard {
     pub fn read(dir: &Path) -> Result<Self> {
         let path = dir.join("model.json");
         let text = std::fs::read_to_string(&path).map_err(|e| ckpt_err(&path, e))?;
-        let card: ModelCard = serde_json::from_str(&text).map_err(|e| ckpt_err(&path, e))?;
+        Self::from_json(&text).map_err(|e| ckpt_err(&path, e))
+    }
+
+    /// Parses `model.json` text.
+    ///
+    /// # Errors
+    /// A message for malformed JSON or another format.
+    pub fn from_json(text: &str) -> std::result::Result<Self, String> {
+        let card: ModelCard = serde_json::from_str(text).map_err(|e| e.to_string())?;
         if card.format != CARD_FORMAT || card.version != 1 {
-            return Err(ckpt_err(
-                &path,
-                format!("format {:?} version {}", card.format, card.version),
+            return Err(format!(
+                "format {:?} version {}, expected {CARD_FORMAT:?} version 1",
+                card.format, card.version
             ));
         }
         Ok(card)
@@ -193,7 +209,8 @@ pub struct TrainedModel {
 }
 
 impl TrainedModel {
-    /// Loads `dir/model.json`, `dir/model.safetensors`, `dir/mean.npy` and `dir/std.npy`.
+    /// Loads `dir/model.json`, `dir/model.safetensors` and the statistics (inline in the card,
+    /// or `dir/mean.npy` and `dir/std.npy`).
     ///
     /// # Errors
     /// [`Error::Checkpoint`](crate::Error::Checkpoint) for missing or malformed files; key and
@@ -202,15 +219,84 @@ impl TrainedModel {
         let card = ModelCard::read(dir)?;
         let wpath = dir.join("model.safetensors");
         let w = WeightMap::from_safetensors(&wpath).map_err(|e| ckpt_err(&wpath, e))?;
-        let model = HoiDit::from_weights(&card.model.config(), w, device)
-            .map_err(|e| ckpt_err(&wpath, e))?
+        let normalizer = match (&card.mean, &card.std) {
+            (Some(m), Some(s)) => Normalizer::new(m, s, (1.0, 0.0))?,
+            _ => Normalizer::from_npy(dir.join("mean.npy"), dir.join("std.npy"), (1.0, 0.0))?,
+        };
+        Self::build(card, w, normalizer, device).map_err(|e| ckpt_err(&wpath, e))
+    }
+
+    /// From a `model.json` with inline statistics and the bytes of its `.safetensors` (an
+    /// embedded model); `name` names it in errors.
+    ///
+    /// # Errors
+    /// [`Error::Checkpoint`](crate::Error::Checkpoint) for a malformed card, a card without
+    /// statistics, or weights that do not match it.
+    pub fn from_bytes(name: &str, card: &str, weights: &[u8], device: &Device) -> Result<Self> {
+        let card = ModelCard::from_json(card).map_err(|e| ckpt_err(name, e))?;
+        let (Some(m), Some(s)) = (&card.mean, &card.std) else {
+            return Err(ckpt_err(name, "the card carries no statistics"));
+        };
+        let normalizer = Normalizer::new(m, s, (1.0, 0.0))?;
+        let w = WeightMap::from_safetensors_bytes(name, weights).map_err(|e| ckpt_err(name, e))?;
+        Self::build(card, w, normalizer, device).map_err(|e| ckpt_err(name, e))
+    }
+
+    fn build(
+        card: ModelCard,
+        w: WeightMap,
+        normalizer: Normalizer,
+        device: &Device,
+    ) -> std::result::Result<Self, flowhoi_flow::Error> {
+        let model = HoiDit::from_weights(&card.model.config(), w, device)?
             .with_prediction(card.prediction());
-        let normalizer =
-            Normalizer::from_npy(dir.join("mean.npy"), dir.join("std.npy"), (1.0, 0.0))?;
         Ok(TrainedModel {
             card,
             model,
             normalizer,
         })
+    }
+
+    /// Writes a compact copy for inference to `dir`: the alignment heads and the positional
+    /// buffers (regenerated on load) dropped, weights stored as IEEE half floats, the
+    /// statistics inline in `model.json`. The loaded copy computes with these rounded weights.
+    ///
+    /// # Errors
+    /// [`Error::Checkpoint`](crate::Error::Checkpoint) naming the file that failed.
+    pub fn write_compact(&self, dir: &Path) -> Result<()> {
+        std::fs::create_dir_all(dir).map_err(|e| ckpt_err(dir, e))?;
+        let w = self.model.to_weights("compact")?;
+        let mut names = Vec::new();
+        let mut bytes = Vec::new();
+        for (k, t) in w.iter() {
+            if k.ends_with(".pe") || IGNORED_PREFIXES.iter().any(|p| k.starts_with(p)) {
+                continue;
+            }
+            let b: Vec<u8> = t
+                .data
+                .iter()
+                .flat_map(|&v| half::f16::from_f32(v).to_le_bytes())
+                .collect();
+            names.push((k.to_string(), t.shape.clone()));
+            bytes.push(b);
+        }
+        let path = dir.join("model.safetensors");
+        let views = names
+            .iter()
+            .zip(&bytes)
+            .map(|((k, s), b)| {
+                safetensors::tensor::TensorView::new(safetensors::Dtype::F16, s.clone(), b)
+                    .map(|v| (k.clone(), v))
+            })
+            .collect::<std::result::Result<Vec<_>, _>>()
+            .map_err(|e| ckpt_err(&path, e))?;
+        let out = safetensors::tensor::serialize(views, None).map_err(|e| ckpt_err(&path, e))?;
+        atomic_write(&path, |f| f.write_all(&out)).map_err(|e| ckpt_err(&path, e))?;
+        let mut card = self.card.clone();
+        card.mean = Some(self.normalizer.mean().iter().map(|&v| f64::from(v)).collect());
+        card.std = Some(self.normalizer.std().iter().map(|&v| f64::from(v)).collect());
+        let path = dir.join("model.json");
+        let text = serde_json::to_string_pretty(&card).map_err(|e| ckpt_err(&path, e))?;
+        atomic_write(&path, |f| f.write_all(text.as_bytes())).map_err(|e| ckpt_err(&path, e))
     }
 }
