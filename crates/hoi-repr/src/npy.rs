@@ -378,10 +378,14 @@ pub fn write_npz<T: NpyElement>(
     let path = path.as_ref();
     atomic_write(path, |file| {
         let mut npz = npyz::npz::NpzWriter::new(BufWriter::new(file));
+        // A fixed entry time (the zip epoch, 1980-01-01) instead of the clock: the same arrays
+        // always give the same bytes.
+        let options = zip::write::FileOptions::default()
+            .last_modified_time(zip::DateTime::default());
         for (name, array) in arrays {
             let shape: Vec<u64> = array.shape.iter().map(|&d| d as u64).collect();
             let mut w = npz
-                .array::<T>(name, Default::default())?
+                .array::<T>(name, options)?
                 .default_dtype()
                 .shape(&shape)
                 .begin_nd()?;
@@ -608,5 +612,25 @@ mod f16_tests {
         std::fs::write(&p, bytes).unwrap();
         let a: NpyArray<f32> = read_npy(&p).unwrap();
         assert_eq!(a.data(), &[1.5, -2.0, 65504.0]);
+    }
+}
+
+#[cfg(test)]
+mod npz_time_tests {
+    use super::*;
+
+    /// Entries carry the zip epoch, not the clock, so equal arrays give equal files.
+    #[test]
+    fn npz_entries_have_a_fixed_time() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("a.npz");
+        let a = NpyArray::new(vec![2], vec![1.0f32, 2.0]).unwrap();
+        write_npz(&p, &[("a", &a)]).unwrap();
+        let mut z = zip::ZipArchive::new(std::fs::File::open(&p).unwrap()).unwrap();
+        let t = z.by_index(0).unwrap().last_modified();
+        assert_eq!(
+            (t.year(), t.month(), t.day(), t.hour(), t.minute()),
+            (1980, 1, 1, 0, 0)
+        );
     }
 }
