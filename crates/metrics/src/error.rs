@@ -58,6 +58,12 @@ pub enum Error {
     /// file could not be written (the error names it).
     #[error(transparent)]
     Geometry(#[from] flowhoi_hoi_repr::Error),
+    /// An action classifier could not label a sequence.
+    #[error("action classifier: {reason}")]
+    Classifier {
+        /// Why.
+        reason: String,
+    },
 }
 
 impl Error {

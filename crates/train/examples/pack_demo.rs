@@ -14,7 +14,10 @@ use flowhoi_train::TrainedModel;
 
 fn main() -> anyhow::Result<()> {
     let a: Vec<String> = std::env::args().skip(1).collect();
-    anyhow::ensure!(a.len() >= 4, "usage: pack_demo <grasp> <interaction> <dataset> <out> [id]");
+    anyhow::ensure!(
+        a.len() >= 4,
+        "usage: pack_demo <grasp> <interaction> <dataset> <out> [id]"
+    );
     let (g, i, data, out) = (
         PathBuf::from(&a[0]),
         PathBuf::from(&a[1]),
@@ -44,7 +47,11 @@ fn main() -> anyhow::Result<()> {
         "source": format!("{} (random split, test part) of `flowhoi synth`", pick.meta.id),
     });
     std::fs::write(out.join("inputs.json"), serde_json::to_string(&inputs)?)?;
-    println!("packed {} / {} with {:?}", g.display(), i.display(), pick.meta.id);
+    println!(
+        "packed {} / {} with {:?}",
+        g.display(),
+        i.display(),
+        pick.meta.id
+    );
     Ok(())
 }
-

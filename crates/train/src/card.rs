@@ -293,8 +293,20 @@ impl TrainedModel {
         let out = safetensors::tensor::serialize(views, None).map_err(|e| ckpt_err(&path, e))?;
         atomic_write(&path, |f| f.write_all(&out)).map_err(|e| ckpt_err(&path, e))?;
         let mut card = self.card.clone();
-        card.mean = Some(self.normalizer.mean().iter().map(|&v| f64::from(v)).collect());
-        card.std = Some(self.normalizer.std().iter().map(|&v| f64::from(v)).collect());
+        card.mean = Some(
+            self.normalizer
+                .mean()
+                .iter()
+                .map(|&v| f64::from(v))
+                .collect(),
+        );
+        card.std = Some(
+            self.normalizer
+                .std()
+                .iter()
+                .map(|&v| f64::from(v))
+                .collect(),
+        );
         let path = dir.join("model.json");
         let text = serde_json::to_string_pretty(&card).map_err(|e| ckpt_err(&path, e))?;
         atomic_write(&path, |f| f.write_all(text.as_bytes())).map_err(|e| ckpt_err(&path, e))

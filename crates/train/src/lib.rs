@@ -17,6 +17,7 @@
 )]
 
 pub mod card;
+pub mod classifier;
 pub mod config;
 pub mod data;
 mod error;

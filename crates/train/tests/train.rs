@@ -49,3 +49,38 @@ fn both_stages_learn_on_a_fixed_batch_stream() {
         assert!(b < 0.8 * a, "{stage}: {a} -> {b}");
     }
 }
+
+#[test]
+fn the_action_classifier_fits_saves_and_loads() {
+    use flowhoi_data::dataset::Dataset;
+    use flowhoi_metrics::diversity::{ActionClassifier, action_recognition_accuracy};
+    use flowhoi_train::classifier::{ClassifierConfig, LogisticActionClassifier, train_classifier};
+    let dir = crate::common::dataset();
+    let c = train_classifier(dir, "random", Part::Train, &ClassifierConfig::default()).unwrap();
+    let ds = Dataset::open(dir).unwrap();
+    let train = ds.load(Some(("random", Part::Train))).unwrap();
+    let seqs: Vec<_> = train.iter().map(|s| s.sequence.clone()).collect();
+    let labels: Vec<usize> = train
+        .iter()
+        .map(|s| c.label_index(&s.meta.intent).unwrap())
+        .collect();
+    let pairs: Vec<_> = seqs.iter().zip(labels.iter().copied()).collect();
+    let ar = action_recognition_accuracy(&c, &pairs).unwrap();
+    assert!(ar >= 0.9, "training accuracy {ar}");
+    let f = tempfile::tempdir().unwrap();
+    let p = f.path().join("classifier.json");
+    c.save(&p).unwrap();
+    let back = LogisticActionClassifier::load(&p).unwrap();
+    assert_eq!(back, c);
+    assert_eq!(
+        back.classify(&seqs[0]).unwrap(),
+        c.classify(&seqs[0]).unwrap()
+    );
+    std::fs::write(&p, "{\"labels\": []}").unwrap();
+    assert!(
+        LogisticActionClassifier::load(&p)
+            .unwrap_err()
+            .to_string()
+            .contains("classifier.json")
+    );
+}

@@ -1,0 +1,308 @@
+//! The action classifier behind the AR metric: multinomial logistic regression on motion
+//! features of the manipulation part, trained on the same data as the generators.
+//!
+//! Features (all relative to the transition frame `t_g`, so the absolute placement does not
+//! matter): over six equal segments of the frames after `t_g`, the mean object translation
+//! change (3), the mean change of the object's 6D rotation (6), the mean wrist displacement of
+//! each hand (6) and the mean object speed (1); then the object's largest height gain, total
+//! path length and largest rotation change. Features are standardised with the training set's
+//! mean and deviation; the weights are fitted by full-batch gradient descent on the softmax
+//! cross-entropy with an L2 penalty (deterministic: no sampling).
+
+use std::io::Write;
+use std::path::Path;
+
+use flowhoi_hoi_repr::{FrameLayout, Hand, HoiSequence};
+use flowhoi_metrics::diversity::ActionClassifier;
+use serde::{Deserialize, Serialize};
+
+use crate::error::{Result, ckpt_err};
+
+const SEGMENTS: usize = 6;
+const PER_SEGMENT: usize = 3 + 6 + 6 + 1;
+/// The feature width.
+pub const FEATURES: usize = SEGMENTS * PER_SEGMENT + 3;
+/// The transition frame.
+const TG: usize = crate::data::GRASP_FRAMES - 1;
+
+/// The classifier's motion features of a 117-D sequence (`length` real frames).
+///
+/// # Errors
+/// [`flowhoi_metrics::Error`]-compatible message for a sequence of another layout or shorter
+/// than the transition frame plus one segment per feature block.
+pub fn features(seq: &HoiSequence, length: usize) -> std::result::Result<Vec<f64>, String> {
+    if seq.layout() != &FrameLayout::GRAB_117 {
+        return Err(format!(
+            "layout {}, expected GRAB 117-D",
+            seq.layout().name()
+        ));
+    }
+    let n = length.min(seq.frames());
+    if n < TG + 1 + SEGMENTS {
+        return Err(format!(
+            "{n} frames; the classifier needs at least {}",
+            TG + 1 + SEGMENTS
+        ));
+    }
+    let row = |t: usize| &seq.as_slice()[t * 117..(t + 1) * 117];
+    let base = row(TG);
+    let wrist = |r: &[f32], h: Hand| -> [f64; 3] {
+        let o = if h == Hand::Left { 0 } else { 3 };
+        [f64::from(r[o]), f64::from(r[o + 1]), f64::from(r[o + 2])]
+    };
+    let mut f = Vec::with_capacity(FEATURES);
+    let span = n - (TG + 1);
+    let (mut max_up, mut path, mut max_rot) = (0.0f64, 0.0f64, 0.0f64);
+    for s in 0..SEGMENTS {
+        let a = TG + 1 + s * span / SEGMENTS;
+        let b = (TG + 1 + (s + 1) * span / SEGMENTS).max(a + 1);
+        let mut acc = [0.0f64; PER_SEGMENT];
+        for t in a..b {
+            let r = row(t);
+            for k in 0..3 {
+                acc[k] += f64::from(r[108 + k] - base[108 + k]);
+            }
+            for k in 0..6 {
+                acc[3 + k] += f64::from(r[111 + k] - base[111 + k]);
+            }
+            for (h, o) in [(Hand::Left, 9), (Hand::Right, 12)] {
+                let (w, w0) = (wrist(r, h), wrist(base, h));
+                for k in 0..3 {
+                    acc[o + k] += w[k] - w0[k];
+                }
+            }
+            let p = row(t - 1);
+            let step = (0..3)
+                .map(|k| f64::from(r[108 + k] - p[108 + k]).powi(2))
+                .sum::<f64>()
+                .sqrt();
+            acc[15] += step;
+            path += step;
+            max_up = max_up.max(f64::from(r[110] - base[110]));
+            let rot = (0..6)
+                .map(|k| f64::from(r[111 + k] - base[111 + k]).powi(2))
+                .sum::<f64>()
+                .sqrt();
+            max_rot = max_rot.max(rot);
+        }
+        f.extend(acc.iter().map(|v| v / (b - a) as f64));
+    }
+    f.extend([max_up, path, max_rot]);
+    Ok(f)
+}
+
+/// Training settings.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ClassifierConfig {
+    /// Gradient-descent iterations (2000).
+    pub iterations: usize,
+    /// Step size (0.5).
+    pub step: f64,
+    /// L2 penalty on the weights (1e-3).
+    pub l2: f64,
+}
+
+impl Default for ClassifierConfig {
+    fn default() -> Self {
+        ClassifierConfig {
+            iterations: 2000,
+            step: 0.5,
+            l2: 1e-3,
+        }
+    }
+}
+
+/// A trained classifier (saved as JSON).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct LogisticActionClassifier {
+    /// Class names, in label order.
+    pub labels: Vec<String>,
+    /// Feature means.
+    pub mean: Vec<f64>,
+    /// Feature deviations.
+    pub std: Vec<f64>,
+    /// `[classes][FEATURES + 1]` (bias last).
+    pub weights: Vec<Vec<f64>>,
+}
+
+impl LogisticActionClassifier {
+    /// Fits the classifier to feature rows and labels (indices into `labels`).
+    ///
+    /// # Errors
+    /// A message for no rows, rows of the wrong width, labels out of range or non-finite
+    /// features.
+    pub fn fit(
+        rows: &[Vec<f64>],
+        targets: &[usize],
+        labels: Vec<String>,
+        cfg: &ClassifierConfig,
+    ) -> std::result::Result<Self, String> {
+        let (n, k) = (rows.len(), labels.len());
+        if n == 0 || n != targets.len() || k == 0 {
+            return Err(format!("{n} rows, {} targets, {k} labels", targets.len()));
+        }
+        if let Some(r) = rows.iter().position(|r| r.len() != FEATURES) {
+            return Err(format!(
+                "row {r} has {} features, expected {FEATURES}",
+                rows[r].len()
+            ));
+        }
+        if let Some(t) = targets.iter().find(|&&t| t >= k) {
+            return Err(format!("label {t} out of range ({k} classes)"));
+        }
+        if rows.iter().flatten().any(|v| !v.is_finite()) {
+            return Err("non-finite feature".into());
+        }
+        let mean: Vec<f64> = (0..FEATURES)
+            .map(|j| rows.iter().map(|r| r[j]).sum::<f64>() / n as f64)
+            .collect();
+        let std: Vec<f64> = (0..FEATURES)
+            .map(|j| {
+                let v = rows.iter().map(|r| (r[j] - mean[j]).powi(2)).sum::<f64>() / n as f64;
+                v.sqrt().max(1e-9)
+            })
+            .collect();
+        let x: Vec<Vec<f64>> = rows
+            .iter()
+            .map(|r| {
+                let mut z: Vec<f64> = (0..FEATURES).map(|j| (r[j] - mean[j]) / std[j]).collect();
+                z.push(1.0);
+                z
+            })
+            .collect();
+        let d = FEATURES + 1;
+        let mut w = vec![vec![0.0; d]; k];
+        for _ in 0..cfg.iterations {
+            let mut g = vec![vec![0.0; d]; k];
+            for (xi, &yi) in x.iter().zip(targets) {
+                let p = softmax(&w, xi);
+                for c in 0..k {
+                    let e = p[c] - if c == yi { 1.0 } else { 0.0 };
+                    for j in 0..d {
+                        g[c][j] += e * xi[j];
+                    }
+                }
+            }
+            for c in 0..k {
+                for j in 0..d {
+                    let reg = if j + 1 < d { cfg.l2 * w[c][j] } else { 0.0 };
+                    w[c][j] -= cfg.step * (g[c][j] / n as f64 + reg);
+                }
+            }
+        }
+        Ok(LogisticActionClassifier {
+            labels,
+            mean,
+            std,
+            weights: w,
+        })
+    }
+
+    /// Class probabilities of a feature row.
+    pub fn probabilities(&self, row: &[f64]) -> Vec<f64> {
+        let mut z: Vec<f64> = row
+            .iter()
+            .zip(self.mean.iter().zip(&self.std))
+            .map(|(v, (m, s))| (v - m) / s)
+            .collect();
+        z.push(1.0);
+        softmax(&self.weights, &z)
+    }
+
+    /// The label index of a sequence with `length` real frames.
+    ///
+    /// # Errors
+    /// As [`features`].
+    pub fn predict(&self, seq: &HoiSequence, length: usize) -> std::result::Result<usize, String> {
+        let p = self.probabilities(&features(seq, length)?);
+        Ok(p.iter()
+            .enumerate()
+            .fold((0, f64::NEG_INFINITY), |best, (i, &v)| {
+                if v > best.1 { (i, v) } else { best }
+            })
+            .0)
+    }
+
+    /// The index of a label name.
+    pub fn label_index(&self, name: &str) -> Option<usize> {
+        self.labels.iter().position(|l| l == name)
+    }
+
+    /// Writes the classifier as JSON, atomically.
+    ///
+    /// # Errors
+    /// [`Error::Checkpoint`](crate::Error::Checkpoint) naming the file.
+    pub fn save(&self, path: &Path) -> Result<()> {
+        let text = serde_json::to_string(self).map_err(|e| ckpt_err(path, e))?;
+        flowhoi_hoi_repr::npy::atomic_write(path, |f| f.write_all(text.as_bytes()))
+            .map_err(|e| ckpt_err(path, e))
+    }
+
+    /// Reads what [`LogisticActionClassifier::save`] wrote.
+    ///
+    /// # Errors
+    /// [`Error::Checkpoint`](crate::Error::Checkpoint) for an unreadable file or inconsistent
+    /// sizes.
+    pub fn load(path: &Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path).map_err(|e| ckpt_err(path, e))?;
+        let c: LogisticActionClassifier =
+            serde_json::from_str(&text).map_err(|e| ckpt_err(path, e))?;
+        let ok = c.mean.len() == FEATURES
+            && c.std.len() == FEATURES
+            && c.weights.len() == c.labels.len()
+            && c.weights.iter().all(|w| w.len() == FEATURES + 1);
+        if !ok {
+            return Err(ckpt_err(path, "sizes do not match the feature layout"));
+        }
+        Ok(c)
+    }
+}
+
+fn softmax(w: &[Vec<f64>], x: &[f64]) -> Vec<f64> {
+    let z: Vec<f64> = w
+        .iter()
+        .map(|wc| wc.iter().zip(x).map(|(a, b)| a * b).sum())
+        .collect();
+    let m = z.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    let e: Vec<f64> = z.iter().map(|v| (v - m).exp()).collect();
+    let s: f64 = e.iter().sum();
+    e.iter().map(|v| v / s).collect()
+}
+
+impl ActionClassifier for LogisticActionClassifier {
+    fn classify(&self, sequence: &HoiSequence) -> flowhoi_metrics::Result<usize> {
+        self.predict(sequence, sequence.frames())
+            .map_err(|reason| flowhoi_metrics::Error::Classifier { reason })
+    }
+}
+
+/// Trains the classifier on `part` of `split` of a dataset (labels: the sequences' intents).
+///
+/// # Errors
+/// Dataset errors; [`Error::Dataset`](crate::Error::Dataset) for sequences the features cannot
+/// be computed on.
+pub fn train_classifier(
+    dir: &Path,
+    split: &str,
+    part: flowhoi_data::dataset::Part,
+    cfg: &ClassifierConfig,
+) -> Result<LogisticActionClassifier> {
+    let ds = flowhoi_data::dataset::Dataset::open(dir)?;
+    let samples = ds.load(Some((split, part)))?;
+    let mut labels: Vec<String> = samples.iter().map(|s| s.meta.intent.clone()).collect();
+    labels.sort();
+    labels.dedup();
+    let bad = |reason: String| crate::Error::Dataset {
+        path: dir.to_path_buf(),
+        reason,
+    };
+    let mut rows = Vec::with_capacity(samples.len());
+    let mut targets = Vec::with_capacity(samples.len());
+    for s in &samples {
+        rows.push(
+            features(&s.sequence, s.meta.length).map_err(|e| bad(format!("{}: {e}", s.meta.id)))?,
+        );
+        targets.push(labels.iter().position(|l| *l == s.meta.intent).unwrap_or(0));
+    }
+    LogisticActionClassifier::fit(&rows, &targets, labels, cfg).map_err(bad)
+}
