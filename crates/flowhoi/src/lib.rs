@@ -1,6 +1,7 @@
 #![doc = include_str!("../README.md")]
 
 pub mod eval;
+pub mod generate;
 pub mod mesh;
 
 #[doc(inline)]

@@ -272,10 +272,10 @@ fn training_killed_and_resumed_matches_the_uninterrupted_run() {
         .unwrap();
     let t0 = std::time::Instant::now();
     loop {
-        if let Ok(s) = flowhoi::train::trainer::read_state(&b) {
-            if s.step >= 5 {
-                break;
-            }
+        if let Ok(s) = flowhoi::train::trainer::read_state(&b)
+            && s.step >= 5
+        {
+            break;
         }
         assert!(
             t0.elapsed().as_secs() < 300,
@@ -334,4 +334,76 @@ fn a_bad_training_config_names_the_file_and_the_key() {
     let e = String::from_utf8_lossy(&o.stderr);
     assert!(e.contains("bad.toml") && e.contains("batchsize"), "{e}");
     assert!(!dir.path().join("run").exists());
+}
+
+/// The main job with no model arguments: the embedded demo writes the three outputs (and the
+/// retargeted trajectories), deterministically per seed.
+#[test]
+fn generate_writes_the_three_outputs_and_retargets() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("gen");
+    let o = flowhoi(&[
+        "generate",
+        "--steps",
+        "6",
+        "--seed",
+        "3",
+        "--retarget",
+        "allegro",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    for f in [
+        "sequence_0.npz",
+        "sequence_0.glb",
+        "sequence_0_sheet.png",
+        "sequence_0_allegro_left.npz",
+        "sequence_0_allegro_right.npz",
+    ] {
+        assert!(std::fs::metadata(out.join(f)).unwrap().len() > 1000, "{f}");
+    }
+    let again = dir.path().join("again");
+    let o = flowhoi(&[
+        "generate",
+        "--steps",
+        "6",
+        "--seed",
+        "3",
+        "--out",
+        again.to_str().unwrap(),
+    ]);
+    assert!(o.status.success());
+    assert_eq!(
+        std::fs::read(out.join("sequence_0.npz")).unwrap(),
+        std::fs::read(again.join("sequence_0.npz")).unwrap()
+    );
+}
+
+#[test]
+fn generate_rejects_bad_inputs_before_writing_anything() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("gen");
+    let bad_state = dir.path().join("state.json");
+    std::fs::write(&bad_state, r#"{"frame0": [0.0, 1.0], "grasp": []}"#).unwrap();
+    let not_a_mesh = dir.path().join("mug.obj");
+    std::fs::write(&not_a_mesh, "this is not an obj file\n").unwrap();
+    for (args, needle) in [
+        (vec!["--object", "/nonexistent/mug.obj"], "mug.obj"),
+        (vec!["--object", not_a_mesh.to_str().unwrap()], "mug.obj"),
+        (vec!["--init", bad_state.to_str().unwrap()], "117"),
+        (
+            vec!["--checkpoint", dir.path().to_str().unwrap()],
+            "model.json",
+        ),
+        (vec!["--retarget", "shadow"], "allegro"),
+        (vec!["--text", "  "], "empty"),
+    ] {
+        let mut a = vec!["generate", "--steps", "2", "--out", out.to_str().unwrap()];
+        a.extend(args.iter().copied());
+        let o = flowhoi(&a);
+        let e = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success() && e.contains(needle), "{args:?}: {e}");
+        assert!(!out.exists(), "{args:?} wrote {}", out.display());
+    }
 }

@@ -380,8 +380,8 @@ pub fn write_npz<T: NpyElement>(
         let mut npz = npyz::npz::NpzWriter::new(BufWriter::new(file));
         // A fixed entry time (the zip epoch, 1980-01-01) instead of the clock: the same arrays
         // always give the same bytes.
-        let options = zip::write::FileOptions::default()
-            .last_modified_time(zip::DateTime::default());
+        let options =
+            zip::write::FileOptions::default().last_modified_time(zip::DateTime::default());
         for (name, array) in arrays {
             let shape: Vec<u64> = array.shape.iter().map(|&d| d as u64).collect();
             let mut w = npz

@@ -407,10 +407,10 @@ impl TrainConfig {
             if c.data.dir.is_relative() {
                 c.data.dir = base.join(&c.data.dir);
             }
-            if let TextConfig::T5 { dir, .. } = &mut c.text {
-                if dir.is_relative() {
-                    *dir = base.join(&*dir);
-                }
+            if let TextConfig::T5 { dir, .. } = &mut c.text
+                && dir.is_relative()
+            {
+                *dir = base.join(&*dir);
             }
         }
         c.validate().map_err(|e| match e {
@@ -466,15 +466,15 @@ impl TrainConfig {
         if !((0.0..1.0).contains(&o.beta1) && (0.0..1.0).contains(&o.beta2)) {
             return bad("optim: betas must lie in [0, 1)".into());
         }
-        if let Some(c) = o.grad_clip {
-            if !(c > 0.0 && c.is_finite()) {
-                return bad(format!("optim.grad_clip {c} must be positive"));
-            }
+        if let Some(c) = o.grad_clip
+            && !(c > 0.0 && c.is_finite())
+        {
+            return bad(format!("optim.grad_clip {c} must be positive"));
         }
-        if let TimeConfig::LogitNormal { mean, std } = self.time {
-            if !(mean.is_finite() && std > 0.0 && std.is_finite()) {
-                return bad(format!("time: logit-normal mean {mean}, std {std}"));
-            }
+        if let TimeConfig::LogitNormal { mean, std } = self.time
+            && !(mean.is_finite() && std > 0.0 && std.is_finite())
+        {
+            return bad(format!("time: logit-normal mean {mean}, std {std}"));
         }
         match &self.text {
             TextConfig::Hashed { dim, tokens, .. } if *dim == 0 || *tokens == 0 => {
@@ -488,8 +488,7 @@ impl TrainConfig {
             if t.dim == 0 || t.layers == 0 || t.heads == 0 || w == 0 || !w.is_multiple_of(t.heads) {
                 return bad(format!("tmr: sizes must be positive and heads divide {w}"));
             }
-            if !(0.01..=100.0).contains(&t.temperature)
-                || !(t.weight.is_finite() && t.weight >= 0.0)
+            if !((0.01..=100.0).contains(&t.temperature) && t.weight.is_finite() && t.weight >= 0.0)
             {
                 return bad("tmr: temperature in [0.01, 100], weight >= 0".into());
             }

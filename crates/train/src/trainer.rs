@@ -308,14 +308,14 @@ impl Trainer {
                 value: norm,
             });
         }
-        if let Some(c) = cfg.optim.grad_clip {
-            if norm > c {
-                let s = (c / norm) as f32;
-                let keys: Vec<String> = g.keys().map(String::from).collect();
-                for k in keys {
-                    if let Some(t) = g.get_mut(&k) {
-                        t.data.iter_mut().for_each(|v| *v *= s);
-                    }
+        if let Some(c) = cfg.optim.grad_clip
+            && norm > c
+        {
+            let s = (c / norm) as f32;
+            let keys: Vec<String> = g.keys().map(String::from).collect();
+            for k in keys {
+                if let Some(t) = g.get_mut(&k) {
+                    t.data.iter_mut().for_each(|v| *v *= s);
                 }
             }
         }
@@ -558,13 +558,13 @@ pub fn train(
     let existing = run_dir.join("state.json").exists();
     let mut trainer = if resume && existing {
         let c = run_config(run_dir)?;
-        if let Some(given) = &config {
-            if *given != c {
-                return Err(Error::Config {
-                    path: run_dir.join("config.toml"),
-                    reason: "the run was started with another configuration".into(),
-                });
-            }
+        if let Some(given) = &config
+            && *given != c
+        {
+            return Err(Error::Config {
+                path: run_dir.join("config.toml"),
+                reason: "the run was started with another configuration".into(),
+            });
         }
         let enc = c.text.encoder(&host)?;
         let set = TrainSet::load(&c, flowhoi_data::dataset::Part::Train, enc.as_ref())?;

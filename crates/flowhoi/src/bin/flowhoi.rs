@@ -1,6 +1,8 @@
 //! The `flowhoi` command line.
 //!
 //! ```text
+//! flowhoi generate                      # the embedded demo: instruction, object, state, models
+//! flowhoi generate --text "lift the mug" --object mug.obj --init state.json --seed 3
 //! flowhoi synth --out target/synth --sequences 2000
 //! flowhoi preprocess-grab --grab <grab_root> --mano <mano_dir> --out <dataset> [--mirror]
 //! flowhoi render --dataset target/synth --index 0 --out target/render
@@ -43,6 +45,55 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// Generates hand-object motion (the embedded demo with no arguments) and writes the
+    /// sequence (.npz), an animated .glb and a PNG contact sheet per sample.
+    Generate {
+        /// The instruction (default: the demo's).
+        #[arg(long)]
+        text: Option<String>,
+        /// The object mesh, .obj or .ply (default: the demo's mug).
+        #[arg(long)]
+        object: Option<PathBuf>,
+        /// A scene point cloud (.ply; scene-conditioned models only).
+        #[arg(long)]
+        scene: Option<PathBuf>,
+        /// Initial state JSON: {"frame0": [117 numbers], "grasp": [117 numbers]}.
+        #[arg(long)]
+        init: Option<PathBuf>,
+        /// A model pair directory with grasp/ and interaction/ (flowhoi train checkpoints, or
+        /// released args.json + .pt + Mean.npy + Std.npy). Default: the embedded demo.
+        #[arg(long)]
+        checkpoint: Option<PathBuf>,
+        /// A flan-t5 directory (config.json, tokenizer.json, weights).
+        #[arg(long)]
+        text_encoder: Option<PathBuf>,
+        /// Euler steps per stage.
+        #[arg(long, default_value_t = 50)]
+        steps: usize,
+        /// Classifier-free guidance scale of both stages.
+        #[arg(long, default_value_t = 2.5)]
+        cfg: f32,
+        /// Sampler configuration: paper (inpainting + clamped transition) or released
+        /// (keyframe guidance).
+        #[arg(long, default_value = "paper")]
+        mode: String,
+        /// Inpaint the grasp prefix of stage 2 while the flow time is at most this (paper:
+        /// 0.9; models trained by `flowhoi train` need 1, the default).
+        #[arg(long, default_value_t = 1.0)]
+        impute_until: f64,
+        /// Seed of the noises.
+        #[arg(long, default_value_t = 0)]
+        seed: u32,
+        /// Sequences to draw.
+        #[arg(long, default_value_t = 1)]
+        batch: usize,
+        /// Also write robot joint trajectories (allegro).
+        #[arg(long)]
+        retarget: Option<String>,
+        /// Output directory.
+        #[arg(long, default_value = "target/generate")]
+        out: PathBuf,
+    },
     /// Writes a procedural HOI dataset (117-D windows, splits, statistics, BPS, scenes).
     Synth {
         /// Output dataset directory.
@@ -219,6 +270,72 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             resume,
             quiet,
         } => train(config, out, resume, quiet),
+        Command::Generate {
+            text,
+            object,
+            scene,
+            init,
+            checkpoint,
+            text_encoder,
+            steps,
+            cfg,
+            mode,
+            impute_until,
+            seed,
+            batch,
+            retarget,
+            out,
+        } => {
+            use flowhoi::flow::pipeline::GenerationConfig;
+            use flowhoi::generate::{JobOptions, RetargetTarget, run_job};
+            let mut config = match mode.as_str() {
+                "paper" => GenerationConfig::paper(),
+                "released" => GenerationConfig::released(),
+                other => bail!("--mode {other:?}: use paper or released"),
+            };
+            config.steps = steps;
+            (config.grasp_cfg, config.interaction_cfg) = (cfg, cfg);
+            if !(0.0..=1.0).contains(&impute_until) {
+                bail!("--impute-until {impute_until}: use a flow time in [0, 1]");
+            }
+            config.impute_until_interaction = impute_until;
+            let retarget = match retarget.as_deref() {
+                None => None,
+                Some("allegro") => Some(RetargetTarget::Allegro),
+                Some(other) => bail!("--retarget {other:?}: only allegro is known"),
+            };
+            let o = run_job(&JobOptions {
+                text,
+                object,
+                scene,
+                init,
+                checkpoint,
+                text_encoder,
+                config,
+                seed,
+                batch,
+                retarget,
+                out,
+            })?;
+            eprintln!(
+                "{:?}: {} sequence(s) sampled in {:.2} s",
+                o.text,
+                o.files.len(),
+                o.sampling_seconds
+            );
+            for f in &o.files {
+                println!(
+                    "{}\n{}\n{}",
+                    f.npz.display(),
+                    f.glb.display(),
+                    f.png.display()
+                );
+            }
+            for [l, r] in &o.retargeted {
+                println!("{}\n{}", l.display(), r.display());
+            }
+            Ok(ExitCode::SUCCESS)
+        }
         Command::Render {
             dataset,
             index,

@@ -1,0 +1,164 @@
+//! The embedded demo's quality on the held-out synthetic test part, against a
+//! nearest-neighbour retrieval baseline and the ground truth, printed as JSON (the numbers in
+//! `docs/demo.md`).
+//!
+//! ```sh
+//! cargo run --release -p flowhoi --example demo_metrics -- target/synth [limit] [model dir]
+//! ```
+//! For each held-out sequence the generator gets its instruction, object and keyframes
+//! (frame 0 and the grasp keyframe); the retrieval baseline returns the training window with
+//! the same instruction whose keyframes are nearest (any training window if no instruction
+//! matches). AR uses the action classifier trained on the training part.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use std::path::PathBuf;
+
+use flowhoi::data::dataset::{Dataset, Part, Sample};
+use flowhoi::eval::{evaluate_prepared, prepare};
+use flowhoi::generate::{Generator, InitialState, Request, trained_config};
+use flowhoi::hoi_repr::canonical::uncanonicalize;
+use flowhoi::hoi_repr::{Hand, HoiSequence};
+use flowhoi::mano::embedded::embedded_hand;
+use flowhoi::metrics::diversity::ActionClassifier;
+use flowhoi::train::classifier::{ClassifierConfig, train_classifier};
+use serde_json::json;
+
+fn keyframes(s: &Sample) -> InitialState {
+    let row = |t: usize| s.sequence.as_slice()[t * 117..(t + 1) * 117].to_vec();
+    InitialState {
+        frame0: row(0),
+        grasp: row(49),
+    }
+}
+
+fn dist(a: &InitialState, b: &InitialState) -> f64 {
+    a.frame0
+        .iter()
+        .zip(&b.frame0)
+        .chain(a.grasp.iter().zip(&b.grasp))
+        .map(|(x, y)| f64::from(x - y).powi(2))
+        .sum()
+}
+
+#[derive(Default)]
+struct Agg {
+    n: usize,
+    correct: usize,
+    fde: f64,
+    iv: f64,
+    phy: usize,
+    jerk: f64,
+    ang_jerk: f64,
+    acc_local: f64,
+}
+
+impl Agg {
+    fn json(&self) -> serde_json::Value {
+        let n = self.n.max(1) as f64;
+        json!({
+            "sequences": self.n,
+            "ar": self.correct as f64 / n,
+            "fde_cm": 100.0 * self.fde / n,
+            "iv_cm3": self.iv / n,
+            "phy": self.phy as f64 / n,
+            "jerk_m_s3": self.jerk / n,
+            "angular_jerk_rad_s3": self.ang_jerk / n,
+            "acc_local_m_s2": self.acc_local / n,
+        })
+    }
+}
+
+fn main() -> anyhow::Result<()> {
+    let a: Vec<String> = std::env::args().skip(1).collect();
+    let dir = PathBuf::from(a.first().map_or("target/synth", String::as_str));
+    let limit: usize = a.get(1).map_or(Ok(usize::MAX), |s| s.parse())?;
+    let generator = match a.get(2) {
+        Some(d) => Generator::from_dir(std::path::Path::new(d), None)?,
+        None => Generator::demo()?,
+    };
+    let ds = Dataset::open(&dir)?;
+    let train = ds.load(Some(("random", Part::Train)))?;
+    let mut test = ds.load(Some(("random", Part::Test)))?;
+    test.truncate(limit);
+    let t0 = std::time::Instant::now();
+    let classifier = train_classifier(&dir, "random", Part::Train, &ClassifierConfig::default())?;
+    let classifier_s = t0.elapsed().as_secs_f64();
+    let hands = [embedded_hand(Hand::Left), embedded_hand(Hand::Right)];
+    let config = trained_config();
+    let train_keys: Vec<InitialState> = train.iter().map(keyframes).collect();
+    let (mut gt, mut model, mut nn) = (Agg::default(), Agg::default(), Agg::default());
+    let mut sampling = 0.0;
+    for (k, s) in test.iter().enumerate() {
+        let mesh = flowhoi::mesh::load_object_mesh(ds.object_mesh_path(&s.meta.object)?)?;
+        let label = classifier.label_index(&s.meta.intent).unwrap_or(usize::MAX);
+        let len = s.meta.length;
+        let state = keyframes(s);
+        let t = std::time::Instant::now();
+        let generated = generator
+            .generate(
+                &Request {
+                    text: &s.meta.text,
+                    object: &mesh,
+                    state: &state,
+                    batch: 1,
+                    seed: k as u32,
+                },
+                &config,
+            )?
+            .remove(0)
+            .slice_frames(0..len)?;
+        sampling += t.elapsed().as_secs_f64();
+        let same_text: Vec<usize> = (0..train.len())
+            .filter(|&i| train[i].meta.text == s.meta.text)
+            .collect();
+        let pool: Vec<usize> = if same_text.is_empty() {
+            (0..train.len()).collect()
+        } else {
+            same_text
+        };
+        let best = pool
+            .iter()
+            .copied()
+            .min_by(|&i, &j| dist(&train_keys[i], &state).total_cmp(&dist(&train_keys[j], &state)))
+            .expect("a training set");
+        let retrieved = train[best]
+            .sequence
+            .slice_frames(0..len.min(train[best].meta.length))?;
+        let real = s.sequence.slice_frames(0..len)?;
+        let anchor = s.meta.anchor.into();
+        let world = |q: &HoiSequence| uncanonicalize(q, &anchor);
+        let reference = prepare(&s.meta.id, &world(&real), hands, &mesh, 49)?;
+        for (agg, seq) in [
+            (&mut gt, &real),
+            (&mut model, &generated),
+            (&mut nn, &retrieved),
+        ] {
+            let p = prepare(&s.meta.id, &world(seq), hands, &mesh, 49)?;
+            let row = evaluate_prepared(&p, &mesh, Some((&reference, len - 1)))?;
+            agg.n += 1;
+            agg.correct += usize::from(classifier.classify(seq)? == label);
+            agg.fde += row.fde_m.unwrap_or(0.0);
+            agg.iv += row.physical.as_ref().map_or(0.0, |p| p.iv_cm3);
+            agg.phy += usize::from(row.phy == Some(true));
+            agg.jerk += row.jerk_m_s3.unwrap_or(0.0);
+            agg.ang_jerk += row.angular_jerk_rad_s3.unwrap_or(0.0);
+            agg.acc_local += row.acc_local_m_s2.unwrap_or(0.0);
+        }
+        eprint!("\r{}/{}", k + 1, test.len());
+    }
+    eprintln!();
+    println!(
+        "{}",
+        serde_json::to_string_pretty(&json!({
+            "dataset": dir.display().to_string(),
+            "split": "random/test",
+            "sampler": "paper: 50 Euler steps, CFG 2.5, clamped transition; grasp prefix inpainted to t = 1 (trained_config)",
+            "seconds_per_generated_sequence": sampling / test.len().max(1) as f64,
+            "classifier_training_seconds": classifier_s,
+            "ground_truth": gt.json(),
+            "flowhoi_demo": model.json(),
+            "nearest_neighbour_retrieval": nn.json(),
+        }))?
+    );
+    Ok(())
+}

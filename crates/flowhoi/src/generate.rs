@@ -1,0 +1,623 @@
+//! The main job: an instruction, an object and an initial state in; a two-stage hand–object
+//! motion out (grasp, then manipulation), through [`flowhoi_flow::pipeline::generate`].
+//!
+//! [`Generator::demo`] is the embedded demo (small grasp and interaction models trained on the
+//! procedural synthesiser's data, with the word-hash text encoder; see `docs/demo.md`);
+//! [`Generator::from_dir`] loads a trained pair (`grasp/`, `interaction/`, each a directory
+//! written by `flowhoi train` or the released `args.json` + `.pt` with its `Mean.npy` and
+//! `Std.npy`). Outputs are in the canonical frame of the training data (the transition frame's
+//! wrist centroid at the origin).
+
+use std::path::{Path, PathBuf};
+
+use burn::tensor::{Device, Tensor, TensorData};
+use flowhoi_flow::dit::{DitConfig, HoiDit};
+use flowhoi_flow::pipeline::{
+    GenerationConfig, GenerationNoise, GenerationRequest, TRANSITION_FRAME,
+};
+use flowhoi_flow::text::TextEncoder;
+use flowhoi_flow::weights::WeightMap;
+use flowhoi_hoi_repr::bps::BpsBasis;
+use flowhoi_hoi_repr::mesh::ObjectMesh;
+use flowhoi_hoi_repr::normalize::Normalizer;
+use flowhoi_hoi_repr::{FrameLayout, HoiSequence};
+use flowhoi_train::TrainedModel;
+use nalgebra::Point3;
+use serde::{Deserialize, Serialize};
+
+/// Errors of generation, naming the input at fault.
+#[derive(Debug, thiserror::Error)]
+pub enum GenerateError {
+    /// An input file or value is wrong.
+    #[error("{what}: {reason}")]
+    Input {
+        /// The file or option.
+        what: String,
+        /// What is wrong.
+        reason: String,
+    },
+    /// A checkpoint cannot be used.
+    #[error(transparent)]
+    Train(#[from] flowhoi_train::Error),
+    /// The sampler failed.
+    #[error(transparent)]
+    Flow(#[from] flowhoi_flow::Error),
+    /// A representation error.
+    #[error(transparent)]
+    Repr(#[from] flowhoi_hoi_repr::Error),
+}
+
+fn input(what: impl Into<String>, reason: impl std::fmt::Display) -> GenerateError {
+    GenerateError::Input {
+        what: what.into(),
+        reason: reason.to_string(),
+    }
+}
+
+/// One stage's network and normalisation.
+#[derive(Debug)]
+pub struct StageModel {
+    /// The network.
+    pub model: HoiDit,
+    /// The dataset normalisation of its width.
+    pub normalizer: Normalizer,
+    /// Where it came from.
+    pub source: String,
+}
+
+/// A grasp model, an interaction model and the text encoder they were trained with.
+pub struct Generator {
+    /// Stage 1.
+    pub grasp: StageModel,
+    /// Stage 2.
+    pub interaction: StageModel,
+    text: Box<dyn TextEncoder>,
+    device: Device,
+}
+
+impl std::fmt::Debug for Generator {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Generator")
+            .field("grasp", &self.grasp.source)
+            .field("interaction", &self.interaction.source)
+            .field("text_dim", &self.text.dim())
+            .finish()
+    }
+}
+
+const DEMO_GRASP_CARD: &str = include_str!("../assets/demo/grasp/model.json");
+const DEMO_GRASP_WEIGHTS: &[u8] = include_bytes!("../assets/demo/grasp/model.safetensors");
+const DEMO_INTER_CARD: &str = include_str!("../assets/demo/interaction/model.json");
+const DEMO_INTER_WEIGHTS: &[u8] = include_bytes!("../assets/demo/interaction/model.safetensors");
+const DEMO_INPUTS: &str = include_str!("../assets/demo/inputs.json");
+
+fn from_trained(t: TrainedModel, source: String) -> StageModel {
+    StageModel {
+        model: t.model,
+        normalizer: t.normalizer,
+        source,
+    }
+}
+
+/// Loads one stage directory: ours (`model.json`) or the released layout (`args.json`, one
+/// `.pt`, `Mean.npy`, `Std.npy`).
+fn load_stage(
+    dir: &Path,
+    device: &Device,
+) -> Result<(StageModel, Option<Box<dyn TextEncoder>>), GenerateError> {
+    if dir.join("model.json").exists() {
+        let t = TrainedModel::load(dir, device)?;
+        let enc = t.card.text_encoder(device)?;
+        return Ok((from_trained(t, dir.display().to_string()), Some(enc)));
+    }
+    let args = dir.join("args.json");
+    if !args.exists() {
+        return Err(input(
+            dir.display().to_string(),
+            "neither model.json (flowhoi train) nor args.json + .pt (released) found",
+        ));
+    }
+    let pt = std::fs::read_dir(dir)
+        .map_err(|e| input(dir.display().to_string(), e))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|x| x == "pt"))
+        .min()
+        .ok_or_else(|| {
+            input(
+                dir.display().to_string(),
+                "no .pt checkpoint beside args.json",
+            )
+        })?;
+    let weights = WeightMap::from_pt(&pt)?;
+    let config = DitConfig::from_args_json(&args)?;
+    let model = HoiDit::from_weights(&config, weights, device)?;
+    let normalizer = Normalizer::from_npy(dir.join("Mean.npy"), dir.join("Std.npy"), (1.0, 0.0))?;
+    Ok((
+        StageModel {
+            model,
+            normalizer,
+            source: pt.display().to_string(),
+        },
+        None,
+    ))
+}
+
+impl Generator {
+    /// The embedded demo models (CPU).
+    ///
+    /// # Errors
+    /// Only if the embedded files were damaged at build time.
+    pub fn demo() -> Result<Self, GenerateError> {
+        let device = Device::default();
+        let g =
+            TrainedModel::from_bytes("demo grasp", DEMO_GRASP_CARD, DEMO_GRASP_WEIGHTS, &device)?;
+        let i = TrainedModel::from_bytes(
+            "demo interaction",
+            DEMO_INTER_CARD,
+            DEMO_INTER_WEIGHTS,
+            &device,
+        )?;
+        let text = i.card.text_encoder(&device)?;
+        Ok(Generator {
+            grasp: from_trained(g, "embedded demo grasp".into()),
+            interaction: from_trained(i, "embedded demo interaction".into()),
+            text,
+            device,
+        })
+    }
+
+    /// Loads `dir/grasp` and `dir/interaction`. `text_encoder` is a flan-t5 directory; it is
+    /// required for released checkpoints and replaces a trained model's own encoder.
+    ///
+    /// # Errors
+    /// [`GenerateError::Input`] naming the directory for a missing model or a text encoder
+    /// whose width does not match the models; checkpoint errors.
+    pub fn from_dir(dir: &Path, text_encoder: Option<&Path>) -> Result<Self, GenerateError> {
+        let device = Device::default();
+        let (grasp, _) = load_stage(&dir.join("grasp"), &device)?;
+        let (interaction, own) = load_stage(&dir.join("interaction"), &device)?;
+        let text: Box<dyn TextEncoder> = match (text_encoder, own) {
+            (Some(p), _) => Box::new(
+                flowhoi_text::T5TextEncoder::from_dir(p, &device)
+                    .map_err(|e| input(p.display().to_string(), e))?,
+            ),
+            (None, Some(e)) => e,
+            (None, None) => {
+                return Err(input(
+                    dir.display().to_string(),
+                    "released checkpoints need --text-encoder <flan-t5 directory>",
+                ));
+            }
+        };
+        let g = Generator {
+            grasp,
+            interaction,
+            text,
+            device,
+        };
+        g.check_text()?;
+        Ok(g)
+    }
+
+    fn check_text(&self) -> Result<(), GenerateError> {
+        for (name, m) in [("grasp", &self.grasp), ("interaction", &self.interaction)] {
+            if m.model.config.text_dim != self.text.dim() {
+                return Err(input(
+                    "text encoder",
+                    format!(
+                        "gives {}-D features, the {name} model takes {}-D",
+                        self.text.dim(),
+                        m.model.config.text_dim
+                    ),
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    /// Generates `request.batch` sequences, in the canonical frame of the training data
+    /// (wrists relative to the transition-frame object position; see
+    /// [`InitialState::to_world`]).
+    ///
+    /// # Errors
+    /// [`GenerateError::Input`] for keyframes that are not 117-D and finite, an empty prompt, or
+    /// an object BPS the models do not take; sampler errors.
+    pub fn generate(
+        &self,
+        request: &Request<'_>,
+        config: &GenerationConfig,
+    ) -> Result<Vec<HoiSequence>, GenerateError> {
+        let b = request.batch.max(1);
+        if request.text.trim().is_empty() {
+            return Err(input("--text", "the instruction is empty"));
+        }
+        request.state.check("initial state")?;
+        let dev = &self.device;
+        let bps = BpsBasis::flowhoi()
+            .encode_mesh(request.object)
+            .deltas_flat();
+        for m in [&self.grasp.model, &self.interaction.model] {
+            if m.config.use_bps && m.config.bps_dim != bps.len() {
+                return Err(input(
+                    "object",
+                    format!(
+                        "BPS of {} values; the model takes {}",
+                        bps.len(),
+                        m.config.bps_dim
+                    ),
+                ));
+            }
+        }
+        let prompts: Vec<&str> = vec![request.text; b];
+        let feats = self.text.encode(&prompts, dev)?;
+        let gt = self.grasp.model.encode_features(&feats)?;
+        let it = self.interaction.model.encode_features(&feats)?;
+        let mut kf = Vec::with_capacity(b * 2 * 117);
+        for _ in 0..b {
+            kf.extend_from_slice(&request.state.frame0);
+            kf.extend_from_slice(&request.state.grasp);
+        }
+        let keyframes = Tensor::<3>::from_data(TensorData::new(kf, [b, 2, 117]), dev);
+        let bps_t = Tensor::<2>::from_data(
+            TensorData::new(
+                bps.iter()
+                    .copied()
+                    .cycle()
+                    .take(b * bps.len())
+                    .collect::<Vec<_>>(),
+                [b, bps.len()],
+            ),
+            dev,
+        );
+        let req = GenerationRequest {
+            keyframes,
+            grasp_text: (&gt.0, &gt.1),
+            interaction_text: (&it.0, &it.1),
+            bps: bps_t,
+        };
+        let noise = GenerationNoise::from_seed(request.seed, b, config.interaction_frames, dev);
+        let out = flowhoi_flow::pipeline::generate(
+            &self.grasp.model,
+            &self.interaction.model,
+            &self.grasp.normalizer,
+            &self.interaction.normalizer,
+            config,
+            &req,
+            &noise,
+        )?;
+        Ok(out.interaction)
+    }
+}
+
+/// What the sampler starts from: the first frame (both hands and the object, 117-D) and the
+/// grasp keyframe at the transition frame (its hand part is what stage 1 reaches; the released
+/// demo takes it from the dataset), in the canonical frame.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct InitialState {
+    /// Frame 0, 117 values (GRAB layout).
+    pub frame0: Vec<f32>,
+    /// The grasp keyframe (frame 49), 117 values.
+    pub grasp: Vec<f32>,
+}
+
+impl InitialState {
+    /// The canonicalisation anchor of sequences generated from this state: the object
+    /// position at the transition frame (paper Eq. 5 moves only the wrists, so the grasp
+    /// keyframe still holds it).
+    pub fn anchor(&self) -> nalgebra::Vector3<f32> {
+        nalgebra::Vector3::new(self.grasp[108], self.grasp[109], self.grasp[110])
+    }
+
+    /// A generated (canonical) sequence in world coordinates: the wrists moved back by
+    /// [`InitialState::anchor`].
+    pub fn to_world(&self, seq: &HoiSequence) -> HoiSequence {
+        flowhoi_hoi_repr::canonical::uncanonicalize(seq, &self.anchor())
+    }
+
+    /// Reads `{"frame0": [117 numbers], "grasp": [117 numbers]}`.
+    ///
+    /// # Errors
+    /// [`GenerateError::Input`] naming the file for unreadable JSON, a missing field, a wrong
+    /// length or a non-finite value.
+    pub fn from_json(path: &Path) -> Result<Self, GenerateError> {
+        let what = path.display().to_string();
+        let text = std::fs::read_to_string(path).map_err(|e| input(&what, e))?;
+        let s: InitialState = serde_json::from_str(&text).map_err(|e| input(&what, e))?;
+        s.check(&what)?;
+        Ok(s)
+    }
+
+    fn check(&self, what: &str) -> Result<(), GenerateError> {
+        for (name, v) in [("frame0", &self.frame0), ("grasp", &self.grasp)] {
+            if v.len() != FrameLayout::GRAB_117.dim() {
+                return Err(input(
+                    what,
+                    format!("`{name}` has {} values, expected 117", v.len()),
+                ));
+            }
+            if let Some(i) = v.iter().position(|x| !x.is_finite()) {
+                return Err(input(what, format!("`{name}`[{i}] is not finite")));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// A generation request.
+#[derive(Debug, Clone, Copy)]
+pub struct Request<'a> {
+    /// The instruction.
+    pub text: &'a str,
+    /// The object (object frame).
+    pub object: &'a ObjectMesh,
+    /// The initial state.
+    pub state: &'a InitialState,
+    /// Sequences to draw.
+    pub batch: usize,
+    /// Seed of the noises.
+    pub seed: u32,
+}
+
+/// The embedded demo's inputs: a held-out synthetic sequence's instruction, object and
+/// keyframes.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct DemoInputs {
+    /// The instruction.
+    pub text: String,
+    /// The object's name in the synthetic dataset.
+    pub object_name: String,
+    /// The object's vertices (object frame, metres).
+    pub vertices: Vec<[f32; 3]>,
+    /// Its triangles.
+    pub faces: Vec<[u32; 3]>,
+    /// The initial state.
+    pub state: InitialState,
+    /// The held-out sequence these come from.
+    pub source: String,
+}
+
+impl DemoInputs {
+    /// The embedded inputs.
+    ///
+    /// # Errors
+    /// Only if the embedded file was damaged at build time.
+    pub fn embedded() -> Result<Self, GenerateError> {
+        serde_json::from_str(DEMO_INPUTS).map_err(|e| input("embedded demo inputs", e))
+    }
+
+    /// The object mesh.
+    ///
+    /// # Errors
+    /// [`GenerateError::Repr`] for a degenerate mesh.
+    pub fn object(&self) -> Result<ObjectMesh, GenerateError> {
+        let v = self
+            .vertices
+            .iter()
+            .map(|p| Point3::new(p[0], p[1], p[2]))
+            .collect();
+        Ok(ObjectMesh::new(v, self.faces.clone())?)
+    }
+}
+
+/// Where the embedded demo's assets live in a checkout (`crates/flowhoi/assets/demo`).
+pub fn demo_asset_dir() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("assets/demo")
+}
+
+/// The transition frame of the two-stage layout.
+pub const TRANSITION: usize = TRANSITION_FRAME;
+
+/// The sampler configuration for models trained by `flowhoi train` (the embedded demo
+/// included): [`GenerationConfig::paper`] with the grasp prefix inpainted through the last
+/// step (`impute_until_interaction = 1`). The trainer always shows the interaction model a
+/// clean prefix and puts no loss on it (paper Eq. 13), so its own prefix predictions are
+/// untrained; the paper's `τ < 0.9` cut-off would let them replace the generated grasp in the
+/// final steps. Released checkpoints keep [`GenerationConfig::paper`] or
+/// [`GenerationConfig::released`].
+pub fn trained_config() -> GenerationConfig {
+    GenerationConfig {
+        impute_until_interaction: 1.0,
+        ..GenerationConfig::paper()
+    }
+}
+
+/// Robot hands `--retarget` can target.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RetargetTarget {
+    /// The Allegro hand (left and right URDFs of `flowhoi-retarget`).
+    Allegro,
+}
+
+/// The main job's options; [`JobOptions::default`] is the embedded demo.
+#[derive(Debug, Clone, PartialEq)]
+pub struct JobOptions {
+    /// The instruction (the demo's if absent).
+    pub text: Option<String>,
+    /// An object mesh (`.obj` or `.ply`; the demo's if absent).
+    pub object: Option<PathBuf>,
+    /// A scene point cloud (only scene-conditioned models take one).
+    pub scene: Option<PathBuf>,
+    /// An initial state JSON ([`InitialState`]; the demo's if absent).
+    pub init: Option<PathBuf>,
+    /// A model pair directory ([`Generator::from_dir`]; the embedded demo if absent).
+    pub checkpoint: Option<PathBuf>,
+    /// A flan-t5 directory.
+    pub text_encoder: Option<PathBuf>,
+    /// The sampler configuration ([`trained_config`] by default).
+    pub config: GenerationConfig,
+    /// Seed.
+    pub seed: u32,
+    /// Sequences.
+    pub batch: usize,
+    /// Also retarget both hands.
+    pub retarget: Option<RetargetTarget>,
+    /// Output directory.
+    pub out: PathBuf,
+}
+
+impl Default for JobOptions {
+    fn default() -> Self {
+        JobOptions {
+            text: None,
+            object: None,
+            scene: None,
+            init: None,
+            checkpoint: None,
+            text_encoder: None,
+            config: trained_config(),
+            seed: 0,
+            batch: 1,
+            retarget: None,
+            out: PathBuf::from("target/generate"),
+        }
+    }
+}
+
+/// The files one job wrote, per sequence.
+#[derive(Debug, Clone, PartialEq)]
+pub struct JobOutput {
+    /// `.npz` (117-D sequence and decoded MANO parameters), `.glb`, contact-sheet `.png`.
+    pub files: Vec<flowhoi_export::Outputs>,
+    /// Retargeted joint trajectories (`_allegro_left.npz`, `_allegro_right.npz`) per sequence.
+    pub retargeted: Vec<[PathBuf; 2]>,
+    /// The instruction used.
+    pub text: String,
+    /// Seconds spent sampling.
+    pub sampling_seconds: f64,
+}
+
+/// Runs the main job: loads the models and inputs (everything is checked before any file is
+/// written), generates, and writes per sequence, in world coordinates,
+/// `<out>/sequence_<k>.npz`, `.glb` and `_sheet.png` (and the retargeted trajectories).
+///
+/// # Errors
+/// [`GenerateError::Input`] naming the file or option at fault; model and sampler errors;
+/// export errors as [`GenerateError::Input`] naming the output.
+pub fn run_job(opts: &JobOptions) -> Result<JobOutput, GenerateError> {
+    let demo = DemoInputs::embedded()?;
+    let generator = match &opts.checkpoint {
+        Some(dir) => Generator::from_dir(dir, opts.text_encoder.as_deref())?,
+        None => {
+            if opts.text_encoder.is_some() {
+                return Err(input(
+                    "--text-encoder",
+                    "the embedded demo uses its own word-hash encoder; give --checkpoint too",
+                ));
+            }
+            Generator::demo()?
+        }
+    };
+    if let Some(scene) = &opts.scene {
+        return Err(input(
+            scene.display().to_string(),
+            "the loaded interaction model is not scene-conditioned (a base HOIDiT); \
+             scene inputs are for the HOT3D scene model",
+        ));
+    }
+    let object = match &opts.object {
+        Some(p) => crate::mesh::load_object_mesh(p).map_err(|e| input("--object", e))?,
+        None => demo.object()?,
+    };
+    let state = match &opts.init {
+        Some(p) => InitialState::from_json(p)?,
+        None => demo.state.clone(),
+    };
+    let text = opts.text.clone().unwrap_or_else(|| demo.text.clone());
+    if opts.batch == 0 {
+        return Err(input("--batch", "must be at least 1"));
+    }
+    let hands = [
+        flowhoi_mano::embedded::embedded_hand(flowhoi_hoi_repr::Hand::Left),
+        flowhoi_mano::embedded::embedded_hand(flowhoi_hoi_repr::Hand::Right),
+    ];
+    let robots = match opts.retarget {
+        Some(RetargetTarget::Allegro) => {
+            let mk = |side| {
+                flowhoi_retarget::allegro::hand(side)
+                    .and_then(|h| {
+                        flowhoi_retarget::HandRetargeter::new(
+                            h,
+                            flowhoi_retarget::RetargetConfig::default(),
+                        )
+                    })
+                    .map_err(|e| input("--retarget allegro", e))
+            };
+            Some([
+                mk(flowhoi_hoi_repr::Hand::Left)?,
+                mk(flowhoi_hoi_repr::Hand::Right)?,
+            ])
+        }
+        None => None,
+    };
+    let t0 = std::time::Instant::now();
+    let seqs = generator.generate(
+        &Request {
+            text: &text,
+            object: &object,
+            state: &state,
+            batch: opts.batch,
+            seed: opts.seed,
+        },
+        &opts.config,
+    )?;
+    let sampling_seconds = t0.elapsed().as_secs_f64();
+    let out_err = |e: &dyn std::fmt::Display| input(opts.out.display().to_string(), e);
+    let mut files = Vec::new();
+    let mut retargeted = Vec::new();
+    for (k, seq) in seqs.iter().enumerate() {
+        let seq = &state.to_world(seq);
+        let stem = format!("sequence_{k}");
+        let o = flowhoi_export::write_all(
+            &opts.out,
+            &stem,
+            seq,
+            hands,
+            &object,
+            20.0,
+            &flowhoi_export::sheet::SheetConfig::default(),
+        )
+        .map_err(|e| out_err(&e))?;
+        if let Some(robots) = &robots {
+            let decoded =
+                flowhoi_export::decode::decode(seq, hands[0], hands[1]).map_err(|e| out_err(&e))?;
+            let mut paths = [PathBuf::new(), PathBuf::new()];
+            for (h, (track, solver)) in decoded.hands.iter().zip(robots).enumerate() {
+                let targets = hand_targets(track).map_err(|e| out_err(&e))?;
+                let r = solver.solve_trajectory(&targets).map_err(|e| out_err(&e))?;
+                let side = if h == 0 { "left" } else { "right" };
+                let p = opts.out.join(format!("{stem}_allegro_{side}.npz"));
+                r.write_npz(&p).map_err(|e| out_err(&e))?;
+                paths[h] = p;
+            }
+            retargeted.push(paths);
+        }
+        files.push(o);
+    }
+    Ok(JobOutput {
+        files,
+        retargeted,
+        text,
+        sampling_seconds,
+    })
+}
+
+/// A decoded hand's 21 joints per frame (OpenPose order) as retargeting targets.
+///
+/// # Errors
+/// The retarget crate's error for an empty track or non-finite joints.
+pub fn hand_targets(
+    track: &flowhoi_export::decode::HandTrack,
+) -> flowhoi_retarget::Result<flowhoi_retarget::HandTargets> {
+    let frames: Vec<[[f64; 3]; 21]> = track
+        .joints
+        .iter()
+        .map(|j| {
+            let mut f = [[0.0; 3]; 21];
+            for (d, p) in f.iter_mut().zip(j) {
+                *d = [f64::from(p.x), f64::from(p.y), f64::from(p.z)];
+            }
+            f
+        })
+        .collect();
+    flowhoi_retarget::HandTargets::new(frames)
+}
