@@ -3,23 +3,32 @@
 //! `docs/demo.md`).
 //!
 //! ```sh
-//! cargo run --release -p flowhoi --example demo_metrics -- target/synth [limit] [model dir]
+//! cargo run --release -p flowhoi --example demo_metrics -- target/synth [limit] [model dir|demo] [ablation grasp dir]
 //! ```
 //! For each held-out sequence the generator gets its instruction, object and keyframes
 //! (frame 0 and the grasp keyframe); the retrieval baseline returns the training window with
 //! the same instruction whose keyframes are nearest (any training window if no instruction
-//! matches). AR uses the action classifier trained on the training part.
+//! matches). The text-free baseline is the same model sampled with the null condition only
+//! (CFG scale 0 in both stages: the unconditional branch that the 10% condition dropout
+//! trains). AR uses the action classifier trained on the training part.
+//!
+//! With an ablation grasp model (e.g. `[model] prediction = "velocity"`, otherwise trained as
+//! the demo's grasp model), the grasp stage (frames 0..=49) of both grasp models is compared
+//! under the same noise: jerk, accelerations and the grasp error at the transition frame
+//! (supp. Table B).
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use std::path::PathBuf;
 
 use flowhoi::data::dataset::{Dataset, Part, Sample};
 use flowhoi::eval::{evaluate_prepared, prepare};
-use flowhoi::generate::{Generator, InitialState, Request, trained_config};
+use flowhoi::flow::pipeline::GenerationConfig;
+use flowhoi::generate::{Generator, InitialState, Request, StageModel, trained_config};
 use flowhoi::hoi_repr::canonical::uncanonicalize;
 use flowhoi::hoi_repr::{Hand, HoiSequence};
 use flowhoi::mano::embedded::embedded_hand;
-use flowhoi::metrics::diversity::ActionClassifier;
+use flowhoi::metrics::report::SequenceRow;
+use flowhoi::train::card::TrainedModel;
 use flowhoi::train::classifier::{ClassifierConfig, train_classifier};
 use serde_json::json;
 
@@ -45,25 +54,44 @@ struct Agg {
     n: usize,
     correct: usize,
     fde: f64,
+    ge: f64,
     iv: f64,
     phy: usize,
     jerk: f64,
     ang_jerk: f64,
     acc_local: f64,
+    predicted: std::collections::BTreeMap<String, usize>,
 }
 
 impl Agg {
+    fn add(&mut self, row: &SequenceRow, predicted: Option<(&str, bool)>) {
+        self.n += 1;
+        if let Some((name, correct)) = predicted {
+            self.correct += usize::from(correct);
+            *self.predicted.entry(name.to_string()).or_default() += 1;
+        }
+        self.fde += row.fde_m.unwrap_or(0.0);
+        self.ge += row.ge_m.unwrap_or(0.0);
+        self.iv += row.physical.as_ref().map_or(0.0, |p| p.iv_cm3);
+        self.phy += usize::from(row.phy == Some(true));
+        self.jerk += row.jerk_m_s3.unwrap_or(0.0);
+        self.ang_jerk += row.angular_jerk_rad_s3.unwrap_or(0.0);
+        self.acc_local += row.acc_local_m_s2.unwrap_or(0.0);
+    }
+
     fn json(&self) -> serde_json::Value {
         let n = self.n.max(1) as f64;
         json!({
             "sequences": self.n,
             "ar": self.correct as f64 / n,
             "fde_cm": 100.0 * self.fde / n,
+            "ge_cm": 100.0 * self.ge / n,
             "iv_cm3": self.iv / n,
             "phy": self.phy as f64 / n,
             "jerk_m_s3": self.jerk / n,
             "angular_jerk_rad_s3": self.ang_jerk / n,
             "acc_local_m_s2": self.acc_local / n,
+            "predicted_actions": self.predicted,
         })
     }
 }
@@ -72,9 +100,22 @@ fn main() -> anyhow::Result<()> {
     let a: Vec<String> = std::env::args().skip(1).collect();
     let dir = PathBuf::from(a.first().map_or("target/synth", String::as_str));
     let limit: usize = a.get(1).map_or(Ok(usize::MAX), |s| s.parse())?;
-    let generator = match a.get(2) {
-        Some(d) => Generator::from_dir(std::path::Path::new(d), None)?,
-        None => Generator::demo()?,
+    let generator = match a.get(2).map(String::as_str) {
+        Some(d) if d != "demo" => Generator::from_dir(std::path::Path::new(d), None)?,
+        _ => Generator::demo()?,
+    };
+    let ablation = match a.get(3) {
+        Some(d) => {
+            let mut g = Generator::demo()?;
+            let t = TrainedModel::load(std::path::Path::new(d), &Default::default())?;
+            g.grasp = StageModel {
+                model: t.model,
+                normalizer: t.normalizer,
+                source: d.clone(),
+            };
+            Some(g)
+        }
+        None => None,
     };
     let ds = Dataset::open(&dir)?;
     let train = ds.load(Some(("random", Part::Train)))?;
@@ -85,8 +126,14 @@ fn main() -> anyhow::Result<()> {
     let classifier_s = t0.elapsed().as_secs_f64();
     let hands = [embedded_hand(Hand::Left), embedded_hand(Hand::Right)];
     let config = trained_config();
+    let text_free = GenerationConfig {
+        grasp_cfg: 0.0,
+        interaction_cfg: 0.0,
+        ..trained_config()
+    };
     let train_keys: Vec<InitialState> = train.iter().map(keyframes).collect();
-    let (mut gt, mut model, mut nn) = (Agg::default(), Agg::default(), Agg::default());
+    let [mut gt, mut model, mut nn, mut free] = <[Agg; 4]>::default();
+    let [mut grasp_gt, mut grasp_x1, mut grasp_ablation] = <[Agg; 3]>::default();
     let mut sampling = 0.0;
     for (k, s) in test.iter().enumerate() {
         let mesh = flowhoi::mesh::load_object_mesh(ds.object_mesh_path(&s.meta.object)?)?;
@@ -94,20 +141,22 @@ fn main() -> anyhow::Result<()> {
         let len = s.meta.length;
         let state = keyframes(s);
         let t = std::time::Instant::now();
+        let request = Request {
+            text: &s.meta.text,
+            object: &mesh,
+            state: &state,
+            batch: 1,
+            seed: k as u32,
+        };
         let generated = generator
-            .generate(
-                &Request {
-                    text: &s.meta.text,
-                    object: &mesh,
-                    state: &state,
-                    batch: 1,
-                    seed: k as u32,
-                },
-                &config,
-            )?
+            .generate(&request, &config)?
             .remove(0)
             .slice_frames(0..len)?;
         sampling += t.elapsed().as_secs_f64();
+        let unconditional = generator
+            .generate(&request, &text_free)?
+            .remove(0)
+            .slice_frames(0..len)?;
         let same_text: Vec<usize> = (0..train.len())
             .filter(|&i| train[i].meta.text == s.meta.text)
             .collect();
@@ -128,21 +177,44 @@ fn main() -> anyhow::Result<()> {
         let anchor = s.meta.anchor.into();
         let world = |q: &HoiSequence| uncanonicalize(q, &anchor);
         let reference = prepare(&s.meta.id, &world(&real), hands, &mesh, 49)?;
+        if let Some(g) = &ablation {
+            let other = g.generate(&request, &config)?.remove(0);
+            let grasp_ref = prepare(
+                &s.meta.id,
+                &world(&real.slice_frames(0..50)?),
+                hands,
+                &mesh,
+                49,
+            )?;
+            for (agg, seq) in [
+                (&mut grasp_gt, &real),
+                (&mut grasp_x1, &generated),
+                (&mut grasp_ablation, &other),
+            ] {
+                let p = prepare(
+                    &s.meta.id,
+                    &world(&seq.slice_frames(0..50)?),
+                    hands,
+                    &mesh,
+                    49,
+                )?;
+                let row = evaluate_prepared(&p, &mesh, Some((&grasp_ref, 49)))?;
+                agg.add(&row, None);
+            }
+        }
         for (agg, seq) in [
             (&mut gt, &real),
             (&mut model, &generated),
             (&mut nn, &retrieved),
+            (&mut free, &unconditional),
         ] {
             let p = prepare(&s.meta.id, &world(seq), hands, &mesh, 49)?;
             let row = evaluate_prepared(&p, &mesh, Some((&reference, len - 1)))?;
-            agg.n += 1;
-            agg.correct += usize::from(classifier.classify(seq)? == label);
-            agg.fde += row.fde_m.unwrap_or(0.0);
-            agg.iv += row.physical.as_ref().map_or(0.0, |p| p.iv_cm3);
-            agg.phy += usize::from(row.phy == Some(true));
-            agg.jerk += row.jerk_m_s3.unwrap_or(0.0);
-            agg.ang_jerk += row.angular_jerk_rad_s3.unwrap_or(0.0);
-            agg.acc_local += row.acc_local_m_s2.unwrap_or(0.0);
+            let predicted = classifier.predict(seq, len).map_err(anyhow::Error::msg)?;
+            agg.add(
+                &row,
+                Some((&classifier.labels[predicted], predicted == label)),
+            );
         }
         eprint!("\r{}/{}", k + 1, test.len());
     }
@@ -158,6 +230,14 @@ fn main() -> anyhow::Result<()> {
             "ground_truth": gt.json(),
             "flowhoi_demo": model.json(),
             "nearest_neighbour_retrieval": nn.json(),
+            "text_free": free.json(),
+            "grasp_stage_ablation": ablation.as_ref().map(|g| json!({
+                "frames": "0..=49 (stage 1), same noise per sequence",
+                "ablation_grasp_model": g.grasp.source,
+                "ground_truth": grasp_gt.json(),
+                "x1_prediction": grasp_x1.json(),
+                "ablation": grasp_ablation.json(),
+            })),
         }))?
     );
     Ok(())

@@ -100,7 +100,7 @@ fn from_trained(t: TrainedModel, source: String) -> StageModel {
 }
 
 /// Loads one stage directory: ours (`model.json`) or the released layout (`args.json`, one
-/// `.pt`, `Mean.npy`, `Std.npy`).
+/// `.pt`, the latest step if several, `Mean.npy`, `Std.npy`).
 fn load_stage(
     dir: &Path,
     device: &Device,
@@ -117,11 +117,27 @@ fn load_stage(
             "neither model.json (flowhoi train) nor args.json + .pt (released) found",
         ));
     }
+    // Released runs save `model{step:09}.pt`; with several, the latest step serves.
+    let step = |p: &Path| -> u64 {
+        let stem = p
+            .file_stem()
+            .map(|s| s.to_string_lossy())
+            .unwrap_or_default();
+        let digits: String = stem
+            .chars()
+            .rev()
+            .take_while(char::is_ascii_digit)
+            .collect::<Vec<_>>()
+            .into_iter()
+            .rev()
+            .collect();
+        digits.parse().unwrap_or(0)
+    };
     let pt = std::fs::read_dir(dir)
         .map_err(|e| input(dir.display().to_string(), e))?
         .filter_map(|e| e.ok().map(|e| e.path()))
         .filter(|p| p.extension().is_some_and(|x| x == "pt"))
-        .min()
+        .max_by(|a, b| step(a).cmp(&step(b)).then_with(|| a.cmp(b)))
         .ok_or_else(|| {
             input(
                 dir.display().to_string(),
@@ -129,7 +145,14 @@ fn load_stage(
             )
         })?;
     let weights = WeightMap::from_pt(&pt)?;
-    let config = DitConfig::from_args_json(&args)?;
+    let mut config = DitConfig::from_args_json(&args)?;
+    // The released rule reads the text width off `t5_model_name`; a model trained with another
+    // encoder carries its width in the text projection, which is what it can take.
+    if let Some(w) = weights.get("text_proj.0.weight")
+        && let [_, width] = w.shape[..]
+    {
+        config.text_dim = width;
+    }
     let model = HoiDit::from_weights(&config, weights, device)?;
     let normalizer = Normalizer::from_npy(dir.join("Mean.npy"), dir.join("Std.npy"), (1.0, 0.0))?;
     Ok((
@@ -620,4 +643,98 @@ pub fn hand_targets(
         })
         .collect();
     flowhoi_retarget::HandTargets::new(frames)
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+
+    fn released_pair() -> PathBuf {
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/released_pair")
+    }
+
+    fn tiny_t5() -> PathBuf {
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../text/tests/fixtures/tiny-t5")
+    }
+
+    /// The released layout (args.json, `model*.pt`, Mean/Std, a flan-t5 directory) end to end:
+    /// the weights arrive unchanged, both configurations generate, and the same seed repeats.
+    #[test]
+    fn a_released_checkpoint_pair_loads_and_generates() {
+        let err = Generator::from_dir(&released_pair(), None).unwrap_err();
+        assert!(err.to_string().contains("--text-encoder"), "{err}");
+
+        let g = Generator::from_dir(&released_pair(), Some(&tiny_t5())).unwrap();
+        assert!(
+            g.grasp.source.ends_with("model000000300.pt"),
+            "{}",
+            g.grasp.source
+        );
+        let (gc, ic) = (&g.grasp.model.config, &g.interaction.model.config);
+        assert_eq!(
+            (gc.n_feats, gc.use_pose_cond, gc.use_bps),
+            (108, false, false)
+        );
+        assert_eq!(
+            (ic.n_feats, ic.use_pose_cond, ic.grasp_frame),
+            (117, true, 49)
+        );
+        assert_eq!((gc.text_dim, ic.text_dim), (64, 64));
+        // A tensor the fixture script copied from the official interaction fixture.
+        let official = WeightMap::from_safetensors(
+            Path::new(env!("CARGO_MANIFEST_DIR"))
+                .join("../../tests/fixtures/flowhoi-official/A_base_dit/weights.safetensors"),
+        )
+        .unwrap();
+        let key = "seqTransEncoder.layers.1.adaLN_modulation.1.weight";
+        let loaded = g.interaction.model.to_weights("loaded").unwrap();
+        assert_eq!(loaded.get(key).unwrap(), official.get(key).unwrap());
+
+        let inputs = DemoInputs::embedded().unwrap();
+        let mesh = inputs.object().unwrap();
+        let request = Request {
+            text: "lift the mug",
+            object: &mesh,
+            state: &inputs.state,
+            batch: 2,
+            seed: 3,
+        };
+        for base in [GenerationConfig::released(), GenerationConfig::paper()] {
+            let config = GenerationConfig { steps: 3, ..base };
+            let a = g.generate(&request, &config).unwrap();
+            assert_eq!(a.len(), 2);
+            for s in &a {
+                assert_eq!((s.frames(), s.layout().dim()), (200, 117));
+                assert!(s.as_slice().iter().all(|v| v.is_finite()));
+            }
+            assert_ne!(
+                a[0].as_slice(),
+                a[1].as_slice(),
+                "two samples of a batch differ"
+            );
+            assert_eq!(a, g.generate(&request, &config).unwrap());
+        }
+    }
+
+    /// With several `.pt` files beside args.json, the latest step is loaded.
+    #[test]
+    fn the_latest_released_checkpoint_is_loaded() {
+        let dir = tempfile::tempdir().unwrap();
+        for stage in ["grasp", "interaction"] {
+            let (from, to) = (released_pair().join(stage), dir.path().join(stage));
+            std::fs::create_dir_all(&to).unwrap();
+            for e in std::fs::read_dir(&from).unwrap() {
+                let e = e.unwrap();
+                std::fs::copy(e.path(), to.join(e.file_name())).unwrap();
+            }
+        }
+        let grasp = dir.path().join("grasp");
+        std::fs::write(grasp.join("model000000100.pt"), b"an older, damaged file").unwrap();
+        let g = Generator::from_dir(dir.path(), Some(&tiny_t5())).unwrap();
+        assert!(g.grasp.source.ends_with("model000000300.pt"));
+        std::fs::write(grasp.join("model000001000.pt"), b"a newer, damaged file").unwrap();
+        let err = Generator::from_dir(dir.path(), Some(&tiny_t5())).unwrap_err();
+        assert!(err.to_string().contains("model000001000.pt"), "{err}");
+    }
 }

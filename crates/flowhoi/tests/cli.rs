@@ -19,11 +19,9 @@ fn flowhoi(args: &[&str]) -> std::process::Output {
         .unwrap()
 }
 
-#[test]
-fn preprocess_then_render_and_bad_files_are_reported() {
-    let dir = tempfile::tempdir().unwrap();
-    let data = dir.path().join("grab_ds");
-    let out = flowhoi(&[
+/// Preprocesses the GRAB fixtures (two good files, four bad ones) into `data`.
+fn grab_dataset(data: &std::path::Path) -> std::process::Output {
+    flowhoi(&[
         "preprocess-grab",
         "--grab",
         fixtures().to_str().unwrap(),
@@ -31,7 +29,14 @@ fn preprocess_then_render_and_bad_files_are_reported() {
         mano().to_str().unwrap(),
         "--out",
         data.to_str().unwrap(),
-    ]);
+    ])
+}
+
+#[test]
+fn preprocess_then_render_and_bad_files_are_reported() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("grab_ds");
+    let out = grab_dataset(&data);
     // Two good files written, four bad ones listed, exit code 2.
     assert_eq!(
         out.status.code(),
@@ -111,15 +116,7 @@ fn eval_reports_a_dataset_and_a_copy_of_it_has_zero_grasp_and_final_errors() {
     use flowhoi::hoi_repr::canonical::uncanonicalize;
     let dir = tempfile::tempdir().unwrap();
     let data = dir.path().join("ds");
-    let out = flowhoi(&[
-        "preprocess-grab",
-        "--grab",
-        fixtures().to_str().unwrap(),
-        "--mano",
-        mano().to_str().unwrap(),
-        "--out",
-        data.to_str().unwrap(),
-    ]);
+    let out = grab_dataset(&data);
     assert_eq!(out.status.code(), Some(2));
     let report = dir.path().join("gt.json");
     let out = flowhoi(&[
@@ -236,15 +233,7 @@ heads = 2
 fn training_killed_and_resumed_matches_the_uninterrupted_run() {
     let dir = tempfile::tempdir().unwrap();
     let data = dir.path().join("ds");
-    let out = flowhoi(&[
-        "preprocess-grab",
-        "--grab",
-        fixtures().to_str().unwrap(),
-        "--mano",
-        mano().to_str().unwrap(),
-        "--out",
-        data.to_str().unwrap(),
-    ]);
+    let out = grab_dataset(&data);
     assert_eq!(out.status.code(), Some(2));
     let steps = 60;
     let cfg = tiny_config(dir.path(), &data, steps);

@@ -7,7 +7,7 @@ use std::path::Path;
 
 use burn::tensor::Device;
 use flowhoi_data::dataset::Dataset;
-use flowhoi_flow::dit::{DitConfig, HoiDit, PoseCondType, Prediction};
+use flowhoi_flow::dit::{DitConfig, HoiDit, Prediction};
 use flowhoi_flow::text::TextEncoder;
 use flowhoi_flow::weights::{IGNORED_PREFIXES, WeightMap};
 use flowhoi_hoi_repr::normalize::Normalizer;
@@ -21,72 +21,6 @@ use crate::error::{Result, ckpt_err};
 /// The format tag of `model.json`.
 pub const CARD_FORMAT: &str = "flowhoi-model";
 
-/// The HOIDiT sizes (serialisable [`DitConfig`]; the pose condition keeps frames 0 and the
-/// grasp frame).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct DitSpec {
-    /// Frame width.
-    pub n_feats: usize,
-    /// Width.
-    pub latent_dim: usize,
-    /// Feed-forward width.
-    pub ff_size: usize,
-    /// Blocks.
-    pub layers: usize,
-    /// Heads.
-    pub heads: usize,
-    /// Text feature width.
-    pub text_dim: usize,
-    /// Pose-condition branch.
-    pub use_pose_cond: bool,
-    /// Grasp frame.
-    pub grasp_frame: usize,
-    /// BPS branch.
-    pub use_bps: bool,
-    /// BPS width.
-    pub bps_dim: usize,
-    /// BPS embedding width.
-    pub bps_hidden: usize,
-}
-
-impl From<&DitConfig> for DitSpec {
-    fn from(c: &DitConfig) -> Self {
-        DitSpec {
-            n_feats: c.n_feats,
-            latent_dim: c.latent_dim,
-            ff_size: c.ff_size,
-            layers: c.layers,
-            heads: c.heads,
-            text_dim: c.text_dim,
-            use_pose_cond: c.use_pose_cond,
-            grasp_frame: c.grasp_frame,
-            use_bps: c.use_bps,
-            bps_dim: c.bps_dim,
-            bps_hidden: c.bps_hidden,
-        }
-    }
-}
-
-impl DitSpec {
-    /// As a [`DitConfig`].
-    pub fn config(&self) -> DitConfig {
-        DitConfig {
-            n_feats: self.n_feats,
-            latent_dim: self.latent_dim,
-            ff_size: self.ff_size,
-            layers: self.layers,
-            heads: self.heads,
-            text_dim: self.text_dim,
-            use_pose_cond: self.use_pose_cond,
-            pose_cond_type: PoseCondType::Full,
-            grasp_frame: self.grasp_frame,
-            use_bps: self.use_bps,
-            bps_dim: self.bps_dim,
-            bps_hidden: self.bps_hidden,
-        }
-    }
-}
-
 /// `model.json`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ModelCard {
@@ -99,7 +33,7 @@ pub struct ModelCard {
     /// Training steps behind the weights.
     pub step: usize,
     /// Sizes.
-    pub model: DitSpec,
+    pub model: DitConfig,
     /// Prediction target.
     pub prediction: PredictionKind,
     /// `σ_min` of the path.
@@ -124,7 +58,7 @@ impl ModelCard {
             version: 1,
             stage: config.stage,
             step,
-            model: dit.into(),
+            model: dit.clone(),
             prediction: config.model.prediction,
             sigma_min: config.sigma_min,
             text: config.text.clone(),
@@ -248,8 +182,8 @@ impl TrainedModel {
         normalizer: Normalizer,
         device: &Device,
     ) -> std::result::Result<Self, flowhoi_flow::Error> {
-        let model = HoiDit::from_weights(&card.model.config(), w, device)?
-            .with_prediction(card.prediction());
+        let model =
+            HoiDit::from_weights(&card.model, w, device)?.with_prediction(card.prediction());
         Ok(TrainedModel {
             card,
             model,

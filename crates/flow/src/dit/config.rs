@@ -1,11 +1,15 @@
 //! `DitConfig`: the HOIDiT's construction parameters (spec §2.1), with the paper's presets.
 
+use serde::{Deserialize, Serialize};
+
 use crate::error::{Error, Result};
 
 /// Which frames of `x_start` the pose condition keeps (spec §2.3 step 3).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
 pub enum PoseCondType {
     /// Frame 0 and the grasp (transition) frame.
+    #[default]
     Full,
     /// Frame 0 only.
     Grasp,
@@ -22,7 +26,10 @@ pub enum PoseCondType {
 /// c.validate()?;
 /// # Ok::<(), flowhoi_flow::Error>(())
 /// ```
-#[derive(Debug, Clone, PartialEq)]
+///
+/// It serialises with serde under the field names below (`pose_cond_type` defaults to
+/// `"full"` when absent).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct DitConfig {
     /// Frame width `F` (117 interaction, 108 grasp).
     pub n_feats: usize,
@@ -39,6 +46,7 @@ pub struct DitConfig {
     /// Whether the pose-condition branch exists (`use_pose_cond`).
     pub use_pose_cond: bool,
     /// Which frames it keeps (`pose_cond_type`).
+    #[serde(default)]
     pub pose_cond_type: PoseCondType,
     /// The grasp (transition) frame (`grasp_frame`, 49).
     pub grasp_frame: usize,
