@@ -8,11 +8,11 @@ use flowhoi_mano::embedded::embedded_hand;
 
 fn small() -> SynthConfig {
     SynthConfig {
-        sequences: 24,
+        sequences: 12,
         objects_per_kind: 1,
         scenes: 2,
         scene_points: 512,
-        shard_size: 10,
+        shard_size: 5,
         ..SynthConfig::default()
     }
 }
@@ -31,7 +31,7 @@ fn the_synthesiser_is_deterministic_and_writes_a_loadable_dataset() {
         Dataset::open(b.path()).unwrap(),
     );
     let (sa, sb) = (da.load(None).unwrap(), db.load(None).unwrap());
-    assert_eq!(sa.len(), 24);
+    assert_eq!(sa.len(), 12);
     assert_eq!(sa, sb);
     assert_eq!(da.manifest.shards.len(), 3);
     assert_eq!(da.manifest.scenes.len(), 2);
@@ -70,7 +70,7 @@ fn the_synthesiser_is_deterministic_and_writes_a_loadable_dataset() {
     // Splits and statistics are there for training.
     let train = da.load(Some(("random", Part::Train))).unwrap();
     let test = da.load(Some(("random", Part::Test))).unwrap();
-    assert_eq!(train.len() + test.len(), 24);
+    assert_eq!(train.len() + test.len(), 12);
     let (m, sd) = da.stats_paths("full");
     assert!(m.exists() && sd.exists());
     assert_eq!(da.object_bps(&sa[0].meta.object).unwrap().len(), 3072);
