@@ -8,9 +8,13 @@
 //! For each held-out sequence the generator gets its instruction, object and keyframes
 //! (frame 0 and the grasp keyframe); the retrieval baseline returns the training window with
 //! the same instruction whose keyframes are nearest (any training window if no instruction
-//! matches). The text-free baseline is the same model sampled with the null condition only
+//! matches); the keyframe-only retrieval baseline returns the nearest training window whatever
+//! its instruction. The text-free baseline is the same model sampled with the null condition only
 //! (CFG scale 0 in both stages: the unconditional branch that the 10% condition dropout
-//! trains). AR uses the action classifier trained on the training part.
+//! trains). AR uses the action classifier trained on the training part; `ar_smoothed` uses
+//! the same classifier on motion smoothed over time (Gaussian, σ = 2 frames; see
+//! `flowhoi::train::classifier`), which reads movement rather than frame-to-frame jitter.
+//! `FLOWHOI_CFG=<scale>` overrides the CFG scale of both stages (default: the paper's 2.5).
 //!
 //! With an ablation grasp model (e.g. `[model] prediction = "velocity"`, otherwise trained as
 //! the demo's grasp model), the grasp stage (frames 0..=49) of both grasp models is compared
@@ -53,6 +57,7 @@ fn dist(a: &InitialState, b: &InitialState) -> f64 {
 struct Agg {
     n: usize,
     correct: usize,
+    correct_smoothed: usize,
     fde: f64,
     ge: f64,
     iv: f64,
@@ -61,14 +66,23 @@ struct Agg {
     ang_jerk: f64,
     acc_local: f64,
     predicted: std::collections::BTreeMap<String, usize>,
+    predicted_smoothed: std::collections::BTreeMap<String, usize>,
 }
 
+/// The two classifiers' answers for one sequence: (label, correct) unsmoothed and smoothed.
+type Verdicts<'a> = [(&'a str, bool); 2];
+
 impl Agg {
-    fn add(&mut self, row: &SequenceRow, predicted: Option<(&str, bool)>) {
+    fn add(&mut self, row: &SequenceRow, verdicts: Option<Verdicts<'_>>) {
         self.n += 1;
-        if let Some((name, correct)) = predicted {
+        if let Some([(name, correct), (name_s, correct_s)]) = verdicts {
             self.correct += usize::from(correct);
+            self.correct_smoothed += usize::from(correct_s);
             *self.predicted.entry(name.to_string()).or_default() += 1;
+            *self
+                .predicted_smoothed
+                .entry(name_s.to_string())
+                .or_default() += 1;
         }
         self.fde += row.fde_m.unwrap_or(0.0);
         self.ge += row.ge_m.unwrap_or(0.0);
@@ -84,6 +98,7 @@ impl Agg {
         json!({
             "sequences": self.n,
             "ar": self.correct as f64 / n,
+            "ar_smoothed": self.correct_smoothed as f64 / n,
             "fde_cm": 100.0 * self.fde / n,
             "ge_cm": 100.0 * self.ge / n,
             "iv_cm3": self.iv / n,
@@ -92,6 +107,7 @@ impl Agg {
             "angular_jerk_rad_s3": self.ang_jerk / n,
             "acc_local_m_s2": self.acc_local / n,
             "predicted_actions": self.predicted,
+            "predicted_actions_smoothed": self.predicted_smoothed,
         })
     }
 }
@@ -124,17 +140,31 @@ fn main() -> anyhow::Result<()> {
     let t0 = std::time::Instant::now();
     let classifier = train_classifier(&dir, "random", Part::Train, &ClassifierConfig::default())?;
     let classifier_s = t0.elapsed().as_secs_f64();
+    let smoothed = train_classifier(
+        &dir,
+        "random",
+        Part::Train,
+        &ClassifierConfig {
+            smoothing_sigma: 2.0,
+            ..ClassifierConfig::default()
+        },
+    )?;
     let hands = [embedded_hand(Hand::Left), embedded_hand(Hand::Right)];
-    let config = trained_config();
+    let mut config = trained_config();
+    if let Ok(v) = std::env::var("FLOWHOI_CFG") {
+        let scale: f32 = v.parse()?;
+        (config.grasp_cfg, config.interaction_cfg) = (scale, scale);
+    }
     let text_free = GenerationConfig {
         grasp_cfg: 0.0,
         interaction_cfg: 0.0,
         ..trained_config()
     };
     let train_keys: Vec<InitialState> = train.iter().map(keyframes).collect();
-    let [mut gt, mut model, mut nn, mut free] = <[Agg; 4]>::default();
+    let [mut gt, mut model, mut nn, mut nn_keys, mut free] = <[Agg; 5]>::default();
     let [mut grasp_gt, mut grasp_x1, mut grasp_ablation] = <[Agg; 3]>::default();
     let mut sampling = 0.0;
+    let mut per_sequence = Vec::new();
     for (k, s) in test.iter().enumerate() {
         let mesh = flowhoi::mesh::load_object_mesh(ds.object_mesh_path(&s.meta.object)?)?;
         let label = classifier.label_index(&s.meta.intent).unwrap_or(usize::MAX);
@@ -160,19 +190,22 @@ fn main() -> anyhow::Result<()> {
         let same_text: Vec<usize> = (0..train.len())
             .filter(|&i| train[i].meta.text == s.meta.text)
             .collect();
-        let pool: Vec<usize> = if same_text.is_empty() {
-            (0..train.len()).collect()
-        } else {
-            same_text
+        let nearest = |pool: &mut dyn Iterator<Item = usize>| -> anyhow::Result<HoiSequence> {
+            let best = pool
+                .min_by(|&i, &j| {
+                    dist(&train_keys[i], &state).total_cmp(&dist(&train_keys[j], &state))
+                })
+                .expect("a training set");
+            Ok(train[best]
+                .sequence
+                .slice_frames(0..len.min(train[best].meta.length))?)
         };
-        let best = pool
-            .iter()
-            .copied()
-            .min_by(|&i, &j| dist(&train_keys[i], &state).total_cmp(&dist(&train_keys[j], &state)))
-            .expect("a training set");
-        let retrieved = train[best]
-            .sequence
-            .slice_frames(0..len.min(train[best].meta.length))?;
+        let retrieved = if same_text.is_empty() {
+            nearest(&mut (0..train.len()))?
+        } else {
+            nearest(&mut same_text.into_iter())?
+        };
+        let retrieved_keys = nearest(&mut (0..train.len()))?;
         let real = s.sequence.slice_frames(0..len)?;
         let anchor = s.meta.anchor.into();
         let world = |q: &HoiSequence| uncanonicalize(q, &anchor);
@@ -202,18 +235,45 @@ fn main() -> anyhow::Result<()> {
                 agg.add(&row, None);
             }
         }
+        let displacement = |q: &HoiSequence| -> Vec<f32> {
+            let o = |t: usize| &q.as_slice()[t * 117 + 108..t * 117 + 111];
+            (0..3).map(|k| o(len - 1)[k] - o(49)[k]).collect()
+        };
+        let labels_of = |q: &HoiSequence| -> anyhow::Result<[String; 2]> {
+            Ok([
+                classifier.labels[classifier.predict(q, len).map_err(anyhow::Error::msg)?].clone(),
+                smoothed.labels[smoothed.predict(q, len).map_err(anyhow::Error::msg)?].clone(),
+            ])
+        };
+        per_sequence.push(json!({
+            "id": s.meta.id,
+            "intent": s.meta.intent,
+            "text": s.meta.text,
+            "object_displacement_after_grasp_m": {
+                "ground_truth": displacement(&real),
+                "flowhoi": displacement(&generated),
+                "text_free": displacement(&unconditional),
+            },
+            "flowhoi_predicted": labels_of(&generated)?,
+            "text_free_predicted": labels_of(&unconditional)?,
+        }));
         for (agg, seq) in [
             (&mut gt, &real),
             (&mut model, &generated),
             (&mut nn, &retrieved),
+            (&mut nn_keys, &retrieved_keys),
             (&mut free, &unconditional),
         ] {
             let p = prepare(&s.meta.id, &world(seq), hands, &mesh, 49)?;
             let row = evaluate_prepared(&p, &mesh, Some((&reference, len - 1)))?;
-            let predicted = classifier.predict(seq, len).map_err(anyhow::Error::msg)?;
+            let plain = classifier.predict(seq, len).map_err(anyhow::Error::msg)?;
+            let smooth = smoothed.predict(seq, len).map_err(anyhow::Error::msg)?;
             agg.add(
                 &row,
-                Some((&classifier.labels[predicted], predicted == label)),
+                Some([
+                    (&classifier.labels[plain], plain == label),
+                    (&smoothed.labels[smooth], smooth == label),
+                ]),
             );
         }
         eprint!("\r{}/{}", k + 1, test.len());
@@ -224,12 +284,14 @@ fn main() -> anyhow::Result<()> {
         serde_json::to_string_pretty(&json!({
             "dataset": dir.display().to_string(),
             "split": "random/test",
-            "sampler": "paper: 50 Euler steps, CFG 2.5, clamped transition; grasp prefix inpainted to t = 1 (trained_config)",
+            "sampler": "paper: 50 Euler steps, clamped transition; grasp prefix inpainted to t = 1 (trained_config)",
+            "cfg_scale": [config.grasp_cfg, config.interaction_cfg],
             "seconds_per_generated_sequence": sampling / test.len().max(1) as f64,
             "classifier_training_seconds": classifier_s,
             "ground_truth": gt.json(),
             "flowhoi_demo": model.json(),
             "nearest_neighbour_retrieval": nn.json(),
+            "nearest_neighbour_keyframes_only": nn_keys.json(),
             "text_free": free.json(),
             "grasp_stage_ablation": ablation.as_ref().map(|g| json!({
                 "frames": "0..=49 (stage 1), same noise per sequence",
@@ -238,6 +300,7 @@ fn main() -> anyhow::Result<()> {
                 "x1_prediction": grasp_x1.json(),
                 "ablation": grasp_ablation.json(),
             })),
+            "per_sequence": per_sequence,
         }))?
     );
     Ok(())

@@ -123,15 +123,11 @@ fn load_stage(
             .file_stem()
             .map(|s| s.to_string_lossy())
             .unwrap_or_default();
-        let digits: String = stem
-            .chars()
-            .rev()
-            .take_while(char::is_ascii_digit)
-            .collect::<Vec<_>>()
-            .into_iter()
-            .rev()
-            .collect();
-        digits.parse().unwrap_or(0)
+        // The trailing run of digits ("model000200000" → 200000); none reads as step 0.
+        stem.rsplit(|c: char| !c.is_ascii_digit())
+            .next()
+            .and_then(|d| d.parse().ok())
+            .unwrap_or(0)
     };
     let pt = std::fs::read_dir(dir)
         .map_err(|e| input(dir.display().to_string(), e))?
@@ -145,14 +141,7 @@ fn load_stage(
             )
         })?;
     let weights = WeightMap::from_pt(&pt)?;
-    let mut config = DitConfig::from_args_json(&args)?;
-    // The released rule reads the text width off `t5_model_name`; a model trained with another
-    // encoder carries its width in the text projection, which is what it can take.
-    if let Some(w) = weights.get("text_proj.0.weight")
-        && let [_, width] = w.shape[..]
-    {
-        config.text_dim = width;
-    }
+    let config = DitConfig::from_released(&args, &weights)?;
     let model = HoiDit::from_weights(&config, weights, device)?;
     let normalizer = Normalizer::from_npy(dir.join("Mean.npy"), dir.join("Std.npy"), (1.0, 0.0))?;
     Ok((

@@ -8,6 +8,13 @@
 //! path length and largest rotation change. Features are standardised with the training set's
 //! mean and deviation; the weights are fitted by full-batch gradient descent on the softmax
 //! cross-entropy with an L2 penalty (deterministic: no sampling).
+//!
+//! Optionally ([`ClassifierConfig::smoothing_sigma`]) the wrist and object channels after
+//! `t_g` are first smoothed with a Gaussian kernel over time (σ in frames, truncated at 3σ,
+//! renormalised at the ends), as the paper smooths wrist trajectories before reading speeds
+//! off them (supp. Sec. C). Path length and the largest height gain or rotation change read
+//! frame-to-frame noise as motion; smoothed, they read the movement. The transition frame
+//! itself is never smoothed (it is the reference every feature is relative to).
 
 use std::io::Write;
 use std::path::Path;
@@ -25,12 +32,49 @@ pub const FEATURES: usize = SEGMENTS * PER_SEGMENT + 3;
 /// The transition frame.
 const TG: usize = crate::data::GRASP_FRAMES - 1;
 
-/// The classifier's motion features of a 117-D sequence (`length` real frames).
+/// The channels the features read: both wrists (0..6) and the object pose (108..117).
+const CHANNELS: [std::ops::Range<usize>; 2] = [0..6, 108..117];
+
+/// The rows `0..n` of a 117-D sequence with [`CHANNELS`] of frames after the transition
+/// smoothed over time by a Gaussian of `sigma` frames (frames `t_g..n` in the window; `sigma`
+/// of zero or less copies).
+fn smoothed_rows(data: &[f32], n: usize, sigma: f64) -> Vec<f32> {
+    let mut out = data[..n * 117].to_vec();
+    if sigma <= 0.0 || !sigma.is_finite() {
+        return out;
+    }
+    let radius = (3.0 * sigma).ceil() as usize;
+    let kernel: Vec<f64> = (0..=2 * radius)
+        .map(|i| {
+            let d = i as f64 - radius as f64;
+            (-d * d / (2.0 * sigma * sigma)).exp()
+        })
+        .collect();
+    for t in TG + 1..n {
+        let (lo, hi) = ((t.saturating_sub(radius)).max(TG), (t + radius + 1).min(n));
+        let weight: f64 = (lo..hi).map(|u| kernel[u + radius - t]).sum();
+        for c in CHANNELS.iter().cloned().flatten() {
+            let sum: f64 = (lo..hi)
+                .map(|u| kernel[u + radius - t] * f64::from(data[u * 117 + c]))
+                .sum();
+            out[t * 117 + c] = (sum / weight) as f32;
+        }
+    }
+    out
+}
+
+/// The classifier's motion features of a 117-D sequence (`length` real frames), the wrist and
+/// object channels after the transition smoothed with a Gaussian of `smoothing_sigma` frames
+/// (0: unsmoothed).
 ///
 /// # Errors
 /// [`flowhoi_metrics::Error`]-compatible message for a sequence of another layout or shorter
 /// than the transition frame plus one segment per feature block.
-pub fn features(seq: &HoiSequence, length: usize) -> std::result::Result<Vec<f64>, String> {
+pub fn features(
+    seq: &HoiSequence,
+    length: usize,
+    smoothing_sigma: f64,
+) -> std::result::Result<Vec<f64>, String> {
     if seq.layout() != &FrameLayout::GRAB_117 {
         return Err(format!(
             "layout {}, expected GRAB 117-D",
@@ -44,7 +88,8 @@ pub fn features(seq: &HoiSequence, length: usize) -> std::result::Result<Vec<f64
             TG + 1 + SEGMENTS
         ));
     }
-    let row = |t: usize| &seq.as_slice()[t * 117..(t + 1) * 117];
+    let rows = smoothed_rows(seq.as_slice(), n, smoothing_sigma);
+    let row = |t: usize| &rows[t * 117..(t + 1) * 117];
     let base = row(TG);
     let wrist = |r: &[f32], h: Hand| -> [f64; 3] {
         let o = if h == Hand::Left { 0 } else { 3 };
@@ -100,6 +145,9 @@ pub struct ClassifierConfig {
     pub step: f64,
     /// L2 penalty on the weights (1e-3).
     pub l2: f64,
+    /// Temporal smoothing of the motion before the features, in frames (0: none; the
+    /// default). See the [module docs](self).
+    pub smoothing_sigma: f64,
 }
 
 impl Default for ClassifierConfig {
@@ -108,6 +156,7 @@ impl Default for ClassifierConfig {
             iterations: 2000,
             step: 0.5,
             l2: 1e-3,
+            smoothing_sigma: 0.0,
         }
     }
 }
@@ -123,6 +172,10 @@ pub struct LogisticActionClassifier {
     pub std: Vec<f64>,
     /// `[classes][FEATURES + 1]` (bias last).
     pub weights: Vec<Vec<f64>>,
+    /// The smoothing the features were computed with (frames; absent in files from before
+    /// it existed, which were unsmoothed).
+    #[serde(default)]
+    pub smoothing_sigma: f64,
 }
 
 impl LogisticActionClassifier {
@@ -195,6 +248,7 @@ impl LogisticActionClassifier {
             mean,
             std,
             weights: w,
+            smoothing_sigma: cfg.smoothing_sigma,
         })
     }
 
@@ -214,7 +268,7 @@ impl LogisticActionClassifier {
     /// # Errors
     /// As [`features`].
     pub fn predict(&self, seq: &HoiSequence, length: usize) -> std::result::Result<usize, String> {
-        let p = self.probabilities(&features(seq, length)?);
+        let p = self.probabilities(&features(seq, length, self.smoothing_sigma)?);
         Ok(p.iter()
             .enumerate()
             .fold((0, f64::NEG_INFINITY), |best, (i, &v)| {
@@ -300,9 +354,56 @@ pub fn train_classifier(
     let mut targets = Vec::with_capacity(samples.len());
     for s in &samples {
         rows.push(
-            features(&s.sequence, s.meta.length).map_err(|e| bad(format!("{}: {e}", s.meta.id)))?,
+            features(&s.sequence, s.meta.length, cfg.smoothing_sigma)
+                .map_err(|e| bad(format!("{}: {e}", s.meta.id)))?,
         );
         targets.push(labels.iter().position(|l| *l == s.meta.intent).unwrap_or(0));
     }
     LogisticActionClassifier::fit(&rows, &targets, labels, cfg).map_err(bad)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A 120-frame sequence whose object moves along +x after the transition, at constant
+    /// speed `v` per frame, plus `±zigzag` alternating in y.
+    fn moving(v: f32, zigzag: f32) -> HoiSequence {
+        let mut data = vec![0.0f32; 120 * 117];
+        for t in TG + 1..120 {
+            let k = (t - TG) as f32;
+            data[t * 117 + 108] = v * k;
+            data[t * 117 + 109] = if t % 2 == 0 { zigzag } else { -zigzag };
+        }
+        HoiSequence::new(&FrameLayout::GRAB_117, data).unwrap()
+    }
+
+    #[test]
+    fn smoothing_keeps_steady_motion_and_removes_jitter_from_the_path_length() {
+        let path = |f: &[f64]| f[FEATURES - 2];
+        let (steady, jittery) = (moving(0.002, 0.0), moving(0.002, 0.004));
+        // Unsmoothed, the path length is exact for steady motion and jitter inflates it.
+        let plain = features(&steady, 120, 0.0).unwrap();
+        assert!((path(&plain) - 0.002 * 70.0).abs() < 1e-6);
+        assert!(path(&features(&jittery, 120, 0.0).unwrap()) > 3.0 * path(&plain));
+        // Smoothed, steady motion keeps its path up to the kernel's end effects (the last 3σ
+        // frames are pulled back by the one-sided window) and jitter adds almost nothing.
+        let smooth = path(&features(&steady, 120, 2.0).unwrap());
+        assert!(
+            (smooth - path(&plain)).abs() < 0.1 * path(&plain),
+            "{smooth}"
+        );
+        let smooth_jittery = path(&features(&jittery, 120, 2.0).unwrap());
+        assert!(
+            (smooth_jittery - smooth).abs() < 0.05 * smooth,
+            "{smooth_jittery} vs {smooth}"
+        );
+        // The transition frame is the reference and is not moved.
+        let rows = smoothed_rows(jittery.as_slice(), 120, 2.0);
+        assert_eq!(rows[TG * 117 + 109], jittery.as_slice()[TG * 117 + 109]);
+        assert_eq!(
+            smoothed_rows(jittery.as_slice(), 120, 0.0),
+            jittery.as_slice()
+        );
+    }
 }

@@ -62,6 +62,39 @@ impl DitConfig {
         DitConfig::from_args_value(&v)
     }
 
+    /// The configuration of a released run: [`DitConfig::from_args_json`], except that the
+    /// text width is read off the checkpoint's `text_proj.0.weight` (`[latent, E_txt]`).
+    ///
+    /// The released factory derives `E_txt` from `t5_model_name` (spec §2.1), and for the
+    /// published flan-t5 checkpoints the two agree. A checkpoint trained with another encoder
+    /// carries its true width in the projection, which is the only width it can take.
+    ///
+    /// # Errors
+    /// As [`DitConfig::from_args_json`].
+    ///
+    /// # Example
+    /// ```
+    /// use flowhoi_flow::dit::DitConfig;
+    /// use flowhoi_flow::weights::{RawTensor, WeightMap};
+    /// let dir = tempfile::tempdir()?;
+    /// let args = dir.path().join("args.json");
+    /// std::fs::write(&args, r#"{"arch": "dit", "t5_model_name": "google/flan-t5-large"}"#)?;
+    /// let mut w = WeightMap::new("model000000300.pt");
+    /// w.insert("text_proj.0.weight", RawTensor { shape: vec![512, 64], data: vec![0.0; 512 * 64] });
+    /// assert_eq!(DitConfig::from_args_json(&args)?.text_dim, 1024);
+    /// assert_eq!(DitConfig::from_released(&args, &w)?.text_dim, 64);
+    /// # Ok::<(), Box<dyn std::error::Error>>(())
+    /// ```
+    pub fn from_released(args: impl AsRef<Path>, weights: &WeightMap) -> Result<Self> {
+        let mut config = DitConfig::from_args_json(args)?;
+        if let Some(t) = weights.get("text_proj.0.weight")
+            && let [_, width] = t.shape[..]
+        {
+            config.text_dim = width;
+        }
+        Ok(config)
+    }
+
     /// The configuration the released model factory builds from these options, with the
     /// parser defaults for absent keys (spec §7.2).
     ///
