@@ -239,24 +239,7 @@ fn main() -> anyhow::Result<()> {
             let o = |t: usize| &q.as_slice()[t * 117 + 108..t * 117 + 111];
             (0..3).map(|k| o(len - 1)[k] - o(49)[k]).collect()
         };
-        let labels_of = |q: &HoiSequence| -> anyhow::Result<[String; 2]> {
-            Ok([
-                classifier.labels[classifier.predict(q, len).map_err(anyhow::Error::msg)?].clone(),
-                smoothed.labels[smoothed.predict(q, len).map_err(anyhow::Error::msg)?].clone(),
-            ])
-        };
-        per_sequence.push(json!({
-            "id": s.meta.id,
-            "intent": s.meta.intent,
-            "text": s.meta.text,
-            "object_displacement_after_grasp_m": {
-                "ground_truth": displacement(&real),
-                "flowhoi": displacement(&generated),
-                "text_free": displacement(&unconditional),
-            },
-            "flowhoi_predicted": labels_of(&generated)?,
-            "text_free_predicted": labels_of(&unconditional)?,
-        }));
+        let mut names = Vec::with_capacity(5);
         for (agg, seq) in [
             (&mut gt, &real),
             (&mut model, &generated),
@@ -275,7 +258,21 @@ fn main() -> anyhow::Result<()> {
                     (&smoothed.labels[smooth], smooth == label),
                 ]),
             );
+            names.push([&classifier.labels[plain], &smoothed.labels[smooth]]);
         }
+        // `names` follows the order above: ground truth, model, two retrievals, text-free.
+        per_sequence.push(json!({
+            "id": s.meta.id,
+            "intent": s.meta.intent,
+            "text": s.meta.text,
+            "object_displacement_after_grasp_m": {
+                "ground_truth": displacement(&real),
+                "flowhoi": displacement(&generated),
+                "text_free": displacement(&unconditional),
+            },
+            "flowhoi_predicted": names[1],
+            "text_free_predicted": names[4],
+        }));
         eprint!("\r{}/{}", k + 1, test.len());
     }
     eprintln!();
