@@ -10,15 +10,16 @@
 //! cross-entropy with an L2 penalty (deterministic: no sampling).
 //!
 //! Optionally ([`ClassifierConfig::smoothing_sigma`]) the wrist and object channels after
-//! `t_g` are first smoothed with a Gaussian kernel over time (σ in frames, truncated at 3σ,
-//! renormalised at the ends), as the paper smooths wrist trajectories before reading speeds
-//! off them (supp. Sec. C). Path length and the largest height gain or rotation change read
+//! `t_g` are first smoothed with a Gaussian kernel over time (σ in frames; scipy's
+//! `gaussian_filter1d`, truncated at 4σ, reflected at the ends), as the paper smooths wrist
+//! trajectories before reading speeds off them (supp. Sec. C). Path length and the largest height gain or rotation change read
 //! frame-to-frame noise as motion; smoothed, they read the movement. The transition frame
 //! itself is never smoothed (it is the reference every feature is relative to).
 
 use std::io::Write;
 use std::path::Path;
 
+use flowhoi_data::transition::gaussian_smooth;
 use flowhoi_hoi_repr::{FrameLayout, Hand, HoiSequence};
 use flowhoi_metrics::diversity::ActionClassifier;
 use serde::{Deserialize, Serialize};
@@ -36,28 +37,22 @@ const TG: usize = crate::data::GRASP_FRAMES - 1;
 const CHANNELS: [std::ops::Range<usize>; 2] = [0..6, 108..117];
 
 /// The rows `0..n` of a 117-D sequence with [`CHANNELS`] of frames after the transition
-/// smoothed over time by a Gaussian of `sigma` frames (frames `t_g..n` in the window; `sigma`
-/// of zero or less copies).
+/// smoothed over time: each channel's track over frames `t_g..n` goes through
+/// [`gaussian_smooth`] (scipy's `gaussian_filter1d`) and frame `t_g` keeps its raw value.
+/// A `sigma` of zero or less copies.
 fn smoothed_rows(data: &[f32], n: usize, sigma: f64) -> Vec<f32> {
     let mut out = data[..n * 117].to_vec();
     if sigma <= 0.0 || !sigma.is_finite() {
         return out;
     }
-    let radius = (3.0 * sigma).ceil() as usize;
-    let kernel: Vec<f64> = (0..=2 * radius)
-        .map(|i| {
-            let d = i as f64 - radius as f64;
-            (-d * d / (2.0 * sigma * sigma)).exp()
-        })
-        .collect();
-    for t in TG + 1..n {
-        let (lo, hi) = ((t.saturating_sub(radius)).max(TG), (t + radius + 1).min(n));
-        let weight: f64 = (lo..hi).map(|u| kernel[u + radius - t]).sum();
-        for c in CHANNELS.iter().cloned().flatten() {
-            let sum: f64 = (lo..hi)
-                .map(|u| kernel[u + radius - t] * f64::from(data[u * 117 + c]))
-                .sum();
-            out[t * 117 + c] = (sum / weight) as f32;
+    for c in CHANNELS.iter().cloned().flatten() {
+        let track: Vec<f64> = (TG..n).map(|t| f64::from(data[t * 117 + c])).collect();
+        for (k, v) in gaussian_smooth(&track, sigma)
+            .into_iter()
+            .enumerate()
+            .skip(1)
+        {
+            out[(TG + k) * 117 + c] = v as f32;
         }
     }
     out
@@ -180,6 +175,10 @@ pub struct LogisticActionClassifier {
 
 impl LogisticActionClassifier {
     /// Fits the classifier to feature rows and labels (indices into `labels`).
+    ///
+    /// The rows must be [`features`] computed with `cfg.smoothing_sigma`: the classifier
+    /// records that σ and applies it to every sequence it classifies. [`train_classifier`]
+    /// computes them so.
     ///
     /// # Errors
     /// A message for no rows, rows of the wrong width, labels out of range or non-finite

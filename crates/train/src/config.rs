@@ -404,14 +404,7 @@ impl TrainConfig {
             reason: e.to_string(),
         })?;
         if let Some(base) = path.parent() {
-            if c.data.dir.is_relative() {
-                c.data.dir = base.join(&c.data.dir);
-            }
-            if let TextConfig::T5 { dir, .. } = &mut c.text
-                && dir.is_relative()
-            {
-                *dir = base.join(&*dir);
-            }
+            c.resolve_paths(base);
         }
         c.validate().map_err(|e| match e {
             Error::Config { reason, .. } => Error::Config {
@@ -421,6 +414,35 @@ impl TrainConfig {
             other => other,
         })?;
         Ok(c)
+    }
+
+    /// Takes relative input paths (the data directory, a T5 directory) from `base`.
+    pub fn resolve_paths(&mut self, base: &Path) {
+        if self.data.dir.is_relative() {
+            self.data.dir = base.join(&self.data.dir);
+        }
+        if let TextConfig::T5 { dir, .. } = &mut self.text
+            && dir.is_relative()
+        {
+            *dir = base.join(&*dir);
+        }
+    }
+
+    /// The same configuration with its input paths absolute (canonical where they exist), so
+    /// that a copy saved in a run directory reads the same data from any working directory.
+    #[must_use]
+    pub fn with_absolute_paths(mut self) -> Self {
+        let abs = |p: &Path| {
+            std::fs::canonicalize(p).unwrap_or_else(|_| match std::env::current_dir() {
+                Ok(cwd) => cwd.join(p),
+                Err(_) => p.to_path_buf(),
+            })
+        };
+        self.data.dir = abs(&self.data.dir);
+        if let TextConfig::T5 { dir, .. } = &mut self.text {
+            *dir = abs(dir);
+        }
+        self
     }
 
     /// The configuration as TOML.
@@ -602,5 +624,32 @@ mod tests {
         let c = base();
         let back: TrainConfig = toml::from_str(&c.to_toml().unwrap()).unwrap();
         assert_eq!(back, c);
+    }
+    #[test]
+    fn relative_inputs_are_taken_from_the_file_and_saved_absolute() {
+        let tmp = tempfile::tempdir().unwrap();
+        let cfg_dir = tmp.path().join("configs");
+        std::fs::create_dir_all(cfg_dir.join("d")).unwrap();
+        let path = cfg_dir.join("run.toml");
+        std::fs::write(&path, base().to_toml().unwrap()).unwrap();
+        let c = TrainConfig::from_file(&path).unwrap();
+        assert_eq!(c.data.dir, cfg_dir.join("d"));
+        let abs = c.with_absolute_paths();
+        assert!(abs.data.dir.is_absolute());
+        assert_eq!(
+            abs.data.dir,
+            std::fs::canonicalize(cfg_dir.join("d")).unwrap()
+        );
+        // A run directory's copy (as `train` writes it) reads back to the same directory.
+        let run = tmp.path().join("run");
+        std::fs::create_dir_all(&run).unwrap();
+        std::fs::write(run.join("config.toml"), abs.to_toml().unwrap()).unwrap();
+        assert_eq!(crate::trainer::run_config(&run).unwrap(), abs);
+        // A hand-edited relative path in a run's config is taken from the run directory.
+        std::fs::write(run.join("config.toml"), base().to_toml().unwrap()).unwrap();
+        assert_eq!(
+            crate::trainer::run_config(&run).unwrap().data.dir,
+            run.join("d")
+        );
     }
 }

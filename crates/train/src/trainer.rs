@@ -399,7 +399,7 @@ impl Trainer {
         std::fs::create_dir_all(run_dir).map_err(|e| ckpt_err(run_dir, e))?;
         let cfg_path = run_dir.join("config.toml");
         if !cfg_path.exists() {
-            let text = self.config.to_toml()?;
+            let text = self.config.clone().with_absolute_paths().to_toml()?;
             atomic_write(&cfg_path, |f| f.write_all(text.as_bytes()))
                 .map_err(|e| ckpt_err(&cfg_path, e))?;
         }
@@ -438,19 +438,21 @@ pub fn read_state(run_dir: &Path) -> Result<RunState> {
     serde_json::from_str(&text).map_err(|e| ckpt_err(&path, e))
 }
 
-/// Reads `run_dir/config.toml`.
+/// Reads `run_dir/config.toml`. Runs write their input paths absolute; a relative one (a
+/// hand-edited file) is taken from `run_dir`, as [`TrainConfig::from_file`] does.
 ///
 /// # Errors
 /// As [`TrainConfig::from_file`].
 pub fn run_config(run_dir: &Path) -> Result<TrainConfig> {
     let path = run_dir.join("config.toml");
     let text = std::fs::read_to_string(&path).map_err(|e| ckpt_err(&path, e))?;
-    let c: TrainConfig = toml::from_str(&text).map_err(|e| Error::Config {
+    let mut c: TrainConfig = toml::from_str(&text).map_err(|e| Error::Config {
         path: path.clone(),
         reason: e.to_string(),
     })?;
+    c.resolve_paths(run_dir);
     c.validate()?;
-    Ok(c)
+    Ok(c.with_absolute_paths())
 }
 
 /// Removes checkpoints older than the newest `KEEP_OLD + 1`.
@@ -555,6 +557,7 @@ pub fn train(
     on_step: impl FnMut(&StepStats),
 ) -> Result<Trainer> {
     let host = Device::default();
+    let config = config.map(TrainConfig::with_absolute_paths);
     let existing = run_dir.join("state.json").exists();
     let mut trainer = if resume && existing {
         let c = run_config(run_dir)?;
