@@ -12,6 +12,11 @@ Output, crates/flowhoi/tests/fixtures/released_pair/{grasp,interaction}/:
                        data/<k> little-endian float32 storages, byteorder, version;
   Mean.npy, Std.npy    the dataset statistics (108-D grasp, 117-D interaction).
 
+and crates/flowhoi/tests/fixtures/released_scene/interaction/, the same files for a HOT3D-style
+scene interaction model (`dit_version = "scene"`, point fusion and occupancy ViT) from the
+official scene fixture C_scene_dit/weights.safetensors (its Perceiver has 4 latents, read off
+the checkpoint; the released factory's 8 Perceiver heads apply, spec 3.1).
+
 The weights are the official tiny fixtures' (tests/fixtures/flowhoi-official:
 B_grasp_dit/weights_nopose.safetensors for the grasp stage, A_base_dit/weights.safetensors for
 the interaction stage), with the BPS branch left out (`use_bps = false`: the 512 x 3072 BPS
@@ -35,6 +40,7 @@ import numpy as np
 
 SHARED = os.path.join("tests", "fixtures", "flowhoi-official")
 OUT = os.path.join("crates", "flowhoi", "tests", "fixtures", "released_pair")
+OUT_SCENE = os.path.join("crates", "flowhoi", "tests", "fixtures", "released_scene")
 TEXT_DIM = 64
 STEP = 300
 
@@ -160,7 +166,30 @@ def args_json(kw, njoints):
     }
 
 
-def stage(name, weights, manifest, manifest_key, njoints, seed):
+def scene_args_json(kw):
+    """The options of a released HOT3D-style scene run (spec 3.1, 7.2 field names)."""
+    a = args_json(kw, 117)
+    a.update({
+        "dit_version": "scene",
+        "use_scene_fusion": kw["use_scene_fusion"],
+        "scene_fusion_spatial_dim": kw["scene_fusion_spatial_dim"],
+        "scene_fusion_semantic_dim": kw["scene_fusion_semantic_dim"],
+        "scene_fusion_hidden_dim": kw["scene_fusion_hidden_dim"],
+        "scene_fusion_xyz_freqs": kw["scene_fusion_xyz_freqs"],
+        "scene_fusion_xyz_enc_dim": kw["scene_fusion_xyz_enc_dim"],
+        "use_scene_global": kw["use_scene_global"],
+        "scene_size": kw["scene_size"],
+        "scene_channels": kw["scene_channels"],
+        "vit_dim": kw["vit_dim"],
+        "vit_depth": kw["vit_depth"],
+        "vit_heads": kw["vit_heads"],
+        "vit_mlp_dim": kw["vit_mlp_dim"],
+        "feed_scene_inputs": True,
+    })
+    return a
+
+
+def stage(name, weights, manifest, manifest_key, njoints, seed, out_root=OUT, scene=False):
     rng = np.random.default_rng(seed)
     sd = read_safetensors(os.path.join(SHARED, weights))
     with open(os.path.join(SHARED, manifest)) as f:
@@ -174,11 +203,11 @@ def stage(name, weights, manifest, manifest_key, njoints, seed):
     sd["input_process.poseEmbedding.weight"] = np.ascontiguousarray(emb[:, : -kw["bps_hidden_dim"]])
     d = sd["text_proj.0.weight"].shape[0]
     sd["text_proj.0.weight"] = (rng.standard_normal((d, TEXT_DIM)) / np.sqrt(TEXT_DIM)).astype("<f4")
-    out = os.path.join(OUT, name)
+    out = os.path.join(out_root, name)
     os.makedirs(out, exist_ok=True)
     torch_save(sd, os.path.join(out, f"model{STEP:09d}.pt"))
     with open(os.path.join(out, "args.json"), "w") as f:
-        json.dump(args_json(kw, njoints), f, indent=2)
+        json.dump(scene_args_json(kw) if scene else args_json(kw, njoints), f, indent=2)
     np.save(os.path.join(out, "Mean.npy"), (0.05 * rng.standard_normal(njoints)).astype("<f4"))
     np.save(os.path.join(out, "Std.npy"), rng.uniform(0.05, 0.5, njoints).astype("<f4"))
 
@@ -189,6 +218,9 @@ def main():
     stage("interaction", "A_base_dit/weights.safetensors", "A_base_dit/manifest.json", None,
           117, 2)
     print("wrote", OUT)
+    stage("interaction", "C_scene_dit/weights.safetensors", "C_scene_dit/manifest.json",
+          "weights.safetensors", 117, 3, out_root=OUT_SCENE, scene=True)
+    print("wrote", OUT_SCENE)
 
 
 if __name__ == "__main__":

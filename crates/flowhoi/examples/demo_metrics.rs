@@ -177,6 +177,7 @@ fn main() -> anyhow::Result<()> {
             state: &state,
             batch: 1,
             seed: k as u32,
+            scene: None,
         };
         let generated = generator
             .generate(&request, &config)?

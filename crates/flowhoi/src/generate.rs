@@ -11,9 +11,9 @@
 use std::path::{Path, PathBuf};
 
 use burn::tensor::{Device, Tensor, TensorData};
-use flowhoi_flow::dit::{DitConfig, HoiDit};
+use flowhoi_flow::dit::{DitConfig, HoiDit, ReleasedConfig, SceneConfig, SceneHoiDit};
 use flowhoi_flow::pipeline::{
-    GenerationConfig, GenerationNoise, GenerationRequest, TRANSITION_FRAME,
+    GenerationConfig, GenerationNoise, GenerationRequest, InteractionModel, TRANSITION_FRAME,
 };
 use flowhoi_flow::text::TextEncoder;
 use flowhoi_flow::weights::WeightMap;
@@ -22,6 +22,8 @@ use flowhoi_hoi_repr::mesh::ObjectMesh;
 use flowhoi_hoi_repr::normalize::Normalizer;
 use flowhoi_hoi_repr::{FrameLayout, HoiSequence};
 use flowhoi_train::TrainedModel;
+
+use crate::scene::SceneInput;
 use nalgebra::Point3;
 use serde::{Deserialize, Serialize};
 
@@ -54,15 +56,67 @@ fn input(what: impl Into<String>, reason: impl std::fmt::Display) -> GenerateErr
     }
 }
 
+fn not_a_scene_model(scene: String) -> GenerateError {
+    input(
+        scene,
+        "the interaction model is not scene-conditioned (a base HOIDiT); scene inputs are for \
+         a scene DiT (dit_version = \"scene\", the released HOT3D model)",
+    )
+}
+
 /// One stage's network and normalisation.
 #[derive(Debug)]
-pub struct StageModel {
+pub struct StageModel<M = HoiDit> {
     /// The network.
-    pub model: HoiDit,
+    pub model: M,
     /// The dataset normalisation of its width.
     pub normalizer: Normalizer,
     /// Where it came from.
     pub source: String,
+}
+
+/// The stage-2 network: the base HOIDiT, or the scene-conditioned one (the released HOT3D
+/// variant, spec §3).
+#[derive(Debug)]
+pub enum InteractionNetwork {
+    /// The base HOIDiT (GRAB, and every model `flowhoi train` writes).
+    Base(Box<HoiDit>),
+    /// The scene HOIDiT.
+    Scene(Box<SceneHoiDit>),
+}
+
+impl InteractionNetwork {
+    /// The DiT's sizes (the trunk's, for the scene model).
+    pub fn config(&self) -> &DitConfig {
+        &self.trunk().config
+    }
+
+    /// The HOIDiT (the scene model's trunk: embeddings, blocks, final layer).
+    pub fn trunk(&self) -> &HoiDit {
+        match self {
+            InteractionNetwork::Base(m) => m,
+            InteractionNetwork::Scene(m) => &m.trunk,
+        }
+    }
+
+    /// The scene branches, for the scene model.
+    pub fn scene_config(&self) -> Option<&SceneConfig> {
+        match self {
+            InteractionNetwork::Base(_) => None,
+            InteractionNetwork::Scene(m) => Some(&m.config),
+        }
+    }
+
+    /// The weights in the released layout and key names.
+    ///
+    /// # Errors
+    /// As [`HoiDit::to_weights`].
+    pub fn to_weights(&self, name: &str) -> Result<WeightMap, GenerateError> {
+        Ok(match self {
+            InteractionNetwork::Base(m) => m.to_weights(name)?,
+            InteractionNetwork::Scene(m) => m.to_weights(name)?,
+        })
+    }
 }
 
 /// A grasp model, an interaction model and the text encoder they were trained with.
@@ -70,7 +124,7 @@ pub struct Generator {
     /// Stage 1.
     pub grasp: StageModel,
     /// Stage 2.
-    pub interaction: StageModel,
+    pub interaction: StageModel<InteractionNetwork>,
     text: Box<dyn TextEncoder>,
     device: Device,
 }
@@ -99,16 +153,25 @@ fn from_trained(t: TrainedModel, source: String) -> StageModel {
     }
 }
 
-/// Loads one stage directory: ours (`model.json`) or the released layout (`args.json`, one
-/// `.pt`, the latest step if several, `Mean.npy`, `Std.npy`).
-fn load_stage(
-    dir: &Path,
-    device: &Device,
-) -> Result<(StageModel, Option<Box<dyn TextEncoder>>), GenerateError> {
+fn base_interaction(m: StageModel) -> StageModel<InteractionNetwork> {
+    StageModel {
+        model: InteractionNetwork::Base(Box::new(m.model)),
+        normalizer: m.normalizer,
+        source: m.source,
+    }
+}
+
+/// A loaded stage directory and, for a model trained here, its own text encoder.
+type LoadedStage = (StageModel<InteractionNetwork>, Option<Box<dyn TextEncoder>>);
+
+/// Loads one stage directory: ours (`model.json`) or the released layout (`args.json` with
+/// its `dit_version`, one `.pt`, the latest step if several, `Mean.npy`, `Std.npy`).
+fn load_stage(dir: &Path, device: &Device) -> Result<LoadedStage, GenerateError> {
     if dir.join("model.json").exists() {
         let t = TrainedModel::load(dir, device)?;
         let enc = t.card.text_encoder(device)?;
-        return Ok((from_trained(t, dir.display().to_string()), Some(enc)));
+        let m = from_trained(t, dir.display().to_string());
+        return Ok((base_interaction(m), Some(enc)));
     }
     let args = dir.join("args.json");
     if !args.exists() {
@@ -141,8 +204,14 @@ fn load_stage(
             )
         })?;
     let weights = WeightMap::from_pt(&pt)?;
-    let config = DitConfig::from_released(&args, &weights)?;
-    let model = HoiDit::from_weights(&config, weights, device)?;
+    let model = match ReleasedConfig::from_released(&args, &weights)? {
+        ReleasedConfig::Base(c) => {
+            InteractionNetwork::Base(Box::new(HoiDit::from_weights(&c, weights, device)?))
+        }
+        ReleasedConfig::Scene(c) => {
+            InteractionNetwork::Scene(Box::new(SceneHoiDit::from_weights(&c, weights, device)?))
+        }
+    };
     let normalizer = Normalizer::from_npy(dir.join("Mean.npy"), dir.join("Std.npy"), (1.0, 0.0))?;
     Ok((
         StageModel {
@@ -172,21 +241,37 @@ impl Generator {
         let text = i.card.text_encoder(&device)?;
         Ok(Generator {
             grasp: from_trained(g, "embedded demo grasp".into()),
-            interaction: from_trained(i, "embedded demo interaction".into()),
+            interaction: base_interaction(from_trained(i, "embedded demo interaction".into())),
             text,
             device,
         })
     }
 
     /// Loads `dir/grasp` and `dir/interaction`. `text_encoder` is a flan-t5 directory; it is
-    /// required for released checkpoints and replaces a trained model's own encoder.
+    /// required for released checkpoints and replaces a trained model's own encoder. A released
+    /// interaction model may be the scene DiT (`dit_version = "scene"`); it then takes
+    /// [`Request::scene`].
     ///
     /// # Errors
-    /// [`GenerateError::Input`] naming the directory for a missing model or a text encoder
-    /// whose width does not match the models; checkpoint errors.
+    /// [`GenerateError::Input`] naming the directory for a missing model, a scene DiT as the
+    /// grasp model, or a text encoder whose width does not match the models; checkpoint errors.
     pub fn from_dir(dir: &Path, text_encoder: Option<&Path>) -> Result<Self, GenerateError> {
         let device = Device::default();
         let (grasp, _) = load_stage(&dir.join("grasp"), &device)?;
+        let grasp = match grasp.model {
+            InteractionNetwork::Base(model) => StageModel {
+                model: *model,
+                normalizer: grasp.normalizer,
+                source: grasp.source,
+            },
+            InteractionNetwork::Scene(_) => {
+                return Err(input(
+                    grasp.source,
+                    "a scene DiT cannot be the grasp model (released grasp models are base \
+                     HOIDiTs)",
+                ));
+            }
+        };
         let (interaction, own) = load_stage(&dir.join("interaction"), &device)?;
         let text: Box<dyn TextEncoder> = match (text_encoder, own) {
             (Some(p), _) => Box::new(
@@ -212,14 +297,17 @@ impl Generator {
     }
 
     fn check_text(&self) -> Result<(), GenerateError> {
-        for (name, m) in [("grasp", &self.grasp), ("interaction", &self.interaction)] {
-            if m.model.config.text_dim != self.text.dim() {
+        for (name, c) in [
+            ("grasp", &self.grasp.model.config),
+            ("interaction", self.interaction.model.config()),
+        ] {
+            if c.text_dim != self.text.dim() {
                 return Err(input(
                     "text encoder",
                     format!(
                         "gives {}-D features, the {name} model takes {}-D",
                         self.text.dim(),
-                        m.model.config.text_dim
+                        c.text_dim
                     ),
                 ));
             }
@@ -231,9 +319,14 @@ impl Generator {
     /// (wrists relative to the transition-frame object position; see
     /// [`InitialState::to_world`]).
     ///
+    /// A scene-conditioned interaction model attends to `request.scene` when one is given and
+    /// runs without scene inputs otherwise (scene cross-attention skipped, no global token: the
+    /// released sampler's behaviour without `feed_scene_inputs`).
+    ///
     /// # Errors
-    /// [`GenerateError::Input`] for keyframes that are not 117-D and finite, an empty prompt, or
-    /// an object BPS the models do not take; sampler errors.
+    /// [`GenerateError::Input`] for keyframes that are not 117-D and finite, an empty prompt,
+    /// an object BPS the models do not take, or a scene for a model that takes none; sampler
+    /// errors.
     pub fn generate(
         &self,
         request: &Request<'_>,
@@ -248,22 +341,22 @@ impl Generator {
         let bps = BpsBasis::flowhoi()
             .encode_mesh(request.object)
             .deltas_flat();
-        for m in [&self.grasp.model, &self.interaction.model] {
-            if m.config.use_bps && m.config.bps_dim != bps.len() {
+        for c in [&self.grasp.model.config, self.interaction.model.config()] {
+            if c.use_bps && c.bps_dim != bps.len() {
                 return Err(input(
                     "object",
-                    format!(
-                        "BPS of {} values; the model takes {}",
-                        bps.len(),
-                        m.config.bps_dim
-                    ),
+                    format!("BPS of {} values; the model takes {}", bps.len(), c.bps_dim),
                 ));
             }
+        }
+        if let (Some(scene), InteractionNetwork::Base(_)) = (request.scene, &self.interaction.model)
+        {
+            return Err(not_a_scene_model(scene.source.clone()));
         }
         let prompts: Vec<&str> = vec![request.text; b];
         let feats = self.text.encode(&prompts, dev)?;
         let gt = self.grasp.model.encode_features(&feats)?;
-        let it = self.interaction.model.encode_features(&feats)?;
+        let it = self.interaction.model.trunk().encode_features(&feats)?;
         let mut kf = Vec::with_capacity(b * 2 * 117);
         for _ in 0..b {
             kf.extend_from_slice(&request.state.frame0);
@@ -288,9 +381,24 @@ impl Generator {
             bps: bps_t,
         };
         let noise = GenerationNoise::from_seed(request.seed, b, config.interaction_frames, dev);
+        let encoded_scene = match &self.interaction.model {
+            InteractionNetwork::Scene(m) => Some(
+                m.encode_scene(
+                    &request
+                        .scene
+                        .map(|s| s.to_inputs(b, dev))
+                        .unwrap_or_default(),
+                )?,
+            ),
+            InteractionNetwork::Base(_) => None,
+        };
+        let stage2 = match (&self.interaction.model, &encoded_scene) {
+            (InteractionNetwork::Scene(m), Some(s)) => InteractionModel::Scene(m, s),
+            _ => InteractionModel::Base(self.interaction.model.trunk()),
+        };
         let out = flowhoi_flow::pipeline::generate(
             &self.grasp.model,
-            &self.interaction.model,
+            stage2,
             &self.grasp.normalizer,
             &self.interaction.normalizer,
             config,
@@ -368,6 +476,8 @@ pub struct Request<'a> {
     pub batch: usize,
     /// Seed of the noises.
     pub seed: u32,
+    /// The scene, for a scene-conditioned interaction model ([`SceneInput::load`]).
+    pub scene: Option<&'a SceneInput>,
 }
 
 /// The embedded demo's inputs: a held-out synthetic sequence's instruction, object and
@@ -447,7 +557,8 @@ pub struct JobOptions {
     pub text: Option<String>,
     /// An object mesh (`.obj` or `.ply`; the demo's if absent).
     pub object: Option<PathBuf>,
-    /// A scene point cloud (only scene-conditioned models take one).
+    /// A scene for a scene-conditioned interaction model ([`SceneInput::load`]: a bundle
+    /// directory, a `.safetensors` of point features, a `.ply` or a `.npy` occupancy grid).
     pub scene: Option<PathBuf>,
     /// An initial state JSON ([`InitialState`]; the demo's if absent).
     pub init: Option<PathBuf>,
@@ -519,13 +630,6 @@ pub fn run_job(opts: &JobOptions) -> Result<JobOutput, GenerateError> {
             Generator::demo()?
         }
     };
-    if let Some(scene) = &opts.scene {
-        return Err(input(
-            scene.display().to_string(),
-            "the loaded interaction model is not scene-conditioned (a base HOIDiT); \
-             scene inputs are for the HOT3D scene model",
-        ));
-    }
     let object = match &opts.object {
         Some(p) => crate::mesh::load_object_mesh(p).map_err(|e| input("--object", e))?,
         None => demo.object()?,
@@ -533,6 +637,13 @@ pub fn run_job(opts: &JobOptions) -> Result<JobOutput, GenerateError> {
     let state = match &opts.init {
         Some(p) => InitialState::from_json(p)?,
         None => demo.state.clone(),
+    };
+    let scene = match (&opts.scene, generator.interaction.model.scene_config()) {
+        (None, _) => None,
+        (Some(p), Some(c)) => Some(SceneInput::load(p, state.anchor().into(), c)?),
+        (Some(p), None) => {
+            return Err(not_a_scene_model(p.display().to_string()));
+        }
     };
     let text = opts.text.clone().unwrap_or_else(|| demo.text.clone());
     if opts.batch == 0 {
@@ -569,6 +680,7 @@ pub fn run_job(opts: &JobOptions) -> Result<JobOutput, GenerateError> {
             state: &state,
             batch: opts.batch,
             seed: opts.seed,
+            scene: scene.as_ref(),
         },
         &opts.config,
     )?;
@@ -660,7 +772,7 @@ mod tests {
             "{}",
             g.grasp.source
         );
-        let (gc, ic) = (&g.grasp.model.config, &g.interaction.model.config);
+        let (gc, ic) = (&g.grasp.model.config, g.interaction.model.config());
         assert_eq!(
             (gc.n_feats, gc.use_pose_cond, gc.use_bps),
             (108, false, false)
@@ -688,6 +800,7 @@ mod tests {
             state: &inputs.state,
             batch: 2,
             seed: 3,
+            scene: None,
         };
         for base in [GenerationConfig::released(), GenerationConfig::paper()] {
             let config = GenerationConfig { steps: 3, ..base };
@@ -704,6 +817,145 @@ mod tests {
             );
             assert_eq!(a, g.generate(&request, &config).unwrap());
         }
+    }
+
+    /// A released scene interaction model (`dit_version = "scene"`, point fusion and
+    /// occupancy ViT) beside a released grasp model: it loads from args.json + .pt, takes a
+    /// scene of point features, and the scene changes the motion; bad scenes are errors.
+    #[test]
+    fn a_released_scene_model_generates_in_a_scene() {
+        use flowhoi_scene_tokens::features::PointFeatures;
+        let dir = tempfile::tempdir().unwrap();
+        let fixtures = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures");
+        for (from, stage) in [
+            ("released_pair", "grasp"),
+            ("released_scene", "interaction"),
+        ] {
+            let (from, to) = (fixtures.join(from).join(stage), dir.path().join(stage));
+            std::fs::create_dir_all(&to).unwrap();
+            for e in std::fs::read_dir(&from).unwrap() {
+                let e = e.unwrap();
+                std::fs::copy(e.path(), to.join(e.file_name())).unwrap();
+            }
+        }
+        let g = Generator::from_dir(dir.path(), Some(&tiny_t5())).unwrap();
+        let c = g.interaction.model.scene_config().unwrap().clone();
+        let (f, v) = (c.fusion.unwrap(), c.vit.unwrap());
+        assert_eq!(
+            (f.spatial_dim, f.semantic_dim, f.latents, f.perceiver_layers),
+            (12, 10, 4, 2)
+        );
+        assert_eq!((v.image_size, v.patch_size, v.channels), (8, 2, 3));
+        // The weights arrive unchanged (a scene tensor of the official fixture).
+        let official = WeightMap::from_safetensors(
+            Path::new(env!("CARGO_MANIFEST_DIR"))
+                .join("../../tests/fixtures/flowhoi-official/C_scene_dit/weights.safetensors"),
+        )
+        .unwrap();
+        let loaded = g.interaction.model.to_weights("loaded").unwrap();
+        for key in [
+            "scene_fusion.gate",
+            "scene_encoder.latent_queries",
+            "embed_scene_global.vit.cls_token",
+        ] {
+            assert_eq!(
+                loaded.get(key).unwrap(),
+                official.get(key).unwrap(),
+                "{key}"
+            );
+        }
+
+        // A scene of 40 points with 12 + 10 features, in world coordinates.
+        let inputs = DemoInputs::embedded().unwrap();
+        let anchor: [f32; 3] = inputs.state.anchor().into();
+        let n = 40;
+        let coords: Vec<[f32; 3]> = (0..n)
+            .map(|i| {
+                let a = i as f32 * 0.4;
+                [
+                    anchor[0] + 0.5 * a.cos(),
+                    anchor[1] + 0.5 * a.sin(),
+                    anchor[2] - 0.1,
+                ]
+            })
+            .collect();
+        let spatial: Vec<f32> = (0..n * 12).map(|k| ((k * 7) % 13) as f32 / 13.0).collect();
+        let semantic: Vec<f32> = (0..n * 10).map(|k| ((k * 5) % 11) as f32 / 11.0).collect();
+        let features = PointFeatures::from_arrays(coords, spatial, 12, semantic, 10).unwrap();
+        let path = dir.path().join("scene.safetensors");
+        features.write_safetensors(&path).unwrap();
+        let scene = SceneInput::load(&path, anchor, &c).unwrap();
+        let (grid, shape) = scene.occupancy.clone().unwrap();
+        assert_eq!(shape, [3, 8, 8]);
+        assert!(grid.iter().any(|&x| x > 0.0), "the points fill some cells");
+        let p = scene.points.as_ref().unwrap();
+        assert!(
+            (p.coords[0][2] + 0.1).abs() < 1e-6,
+            "the anchor is subtracted"
+        );
+
+        let mesh = inputs.object().unwrap();
+        let mut request = Request {
+            text: "lift the mug",
+            object: &mesh,
+            state: &inputs.state,
+            batch: 2,
+            seed: 3,
+            scene: Some(&scene),
+        };
+        let config = GenerationConfig {
+            steps: 3,
+            ..GenerationConfig::paper()
+        };
+        let with_scene = g.generate(&request, &config).unwrap();
+        assert_eq!(with_scene.len(), 2);
+        assert!(with_scene[0].as_slice().iter().all(|v| v.is_finite()));
+        assert_eq!(with_scene, g.generate(&request, &config).unwrap());
+        request.scene = None;
+        let without = g.generate(&request, &config).unwrap();
+        assert_ne!(
+            without[0].as_slice(),
+            with_scene[0].as_slice(),
+            "the scene matters"
+        );
+
+        // Bad scenes.
+        let err = |p: &Path| SceneInput::load(p, anchor, &c).unwrap_err().to_string();
+        let ply = dir.path().join("room.ply");
+        flowhoi_scene_tokens::ply::write_splats_ply(
+            &ply,
+            &flowhoi_scene_tokens::ply::GaussianSplats {
+                positions: vec![[0.0; 3]],
+                opacity_logits: vec![0.0],
+                log_scales: vec![[0.0; 3]],
+                rotations: vec![[1.0, 0.0, 0.0, 0.0]],
+                sh_dc: vec![[0.0; 3]],
+                ..Default::default()
+            },
+        )
+        .unwrap();
+        let e = err(&ply);
+        assert!(
+            e.contains("room.ply") && e.contains("bundle directory"),
+            "{e}"
+        );
+        let e = err(&dir.path().join("missing.safetensors"));
+        assert!(e.contains("no such file"), "{e}");
+        let txt = dir.path().join("scene.txt");
+        std::fs::write(&txt, "not a scene").unwrap();
+        let e = err(&txt);
+        assert!(e.contains("expected a bundle directory"), "{e}");
+        let narrow =
+            PointFeatures::from_arrays(vec![[0.0; 3]], vec![0.0; 8], 8, vec![0.0; 3], 3).unwrap();
+        let path8 = dir.path().join("narrow.safetensors");
+        narrow.write_safetensors(&path8).unwrap();
+        let e = err(&path8);
+        assert!(e.contains("8-D geometric") && e.contains("12-D"), "{e}");
+        // A base model refuses a scene.
+        let demo = Generator::demo().unwrap();
+        request.scene = Some(&scene);
+        let e = demo.generate(&request, &config).unwrap_err().to_string();
+        assert!(e.contains("not scene-conditioned"), "{e}");
     }
 
     /// With several `.pt` files beside args.json, the latest step is loaded.

@@ -3,6 +3,7 @@
 pub mod eval;
 pub mod generate;
 pub mod mesh;
+pub mod scene;
 
 #[doc(inline)]
 pub use flowhoi_data as data;

@@ -387,6 +387,11 @@ fn generate_rejects_bad_inputs_before_writing_anything() {
         ),
         (vec!["--retarget", "shadow"], "allegro"),
         (vec!["--text", "  "], "empty"),
+        // The embedded demo's interaction model is a base HOIDiT.
+        (
+            vec!["--scene", not_a_mesh.to_str().unwrap()],
+            "not scene-conditioned",
+        ),
     ] {
         let mut a = vec!["generate", "--steps", "2", "--out", out.to_str().unwrap()];
         a.extend(args.iter().copied());

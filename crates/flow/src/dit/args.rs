@@ -6,6 +6,7 @@ use std::path::Path;
 use serde_json::Value;
 
 use crate::dit::config::{DitConfig, PoseCondType};
+use crate::dit::scene::{FusionConfig, SceneConfig, VitConfig};
 use crate::error::{Error, Result};
 use crate::weights::WeightMap;
 
@@ -46,20 +47,32 @@ fn text_dim(t5: &str) -> usize {
     }
 }
 
+/// Reads an `args.json` file as JSON.
+fn read_args(path: &Path) -> Result<Value> {
+    let err = |reason: String| Error::Checkpoint {
+        path: path.to_path_buf(),
+        reason,
+    };
+    let text = std::fs::read_to_string(path).map_err(|e| err(e.to_string()))?;
+    serde_json::from_str(&text).map_err(|e| err(format!("not JSON: {e}")))
+}
+
+/// The text width a checkpoint takes: the input width of `text_proj.0.weight`
+/// (`[latent, E_txt]`).
+fn text_width(weights: &WeightMap) -> Option<usize> {
+    match weights.get("text_proj.0.weight")?.shape[..] {
+        [_, width] => Some(width),
+        _ => None,
+    }
+}
+
 impl DitConfig {
     /// Reads a released `args.json`.
     ///
     /// # Errors
     /// [`Error::Checkpoint`] if unreadable or not JSON; as [`DitConfig::from_args_value`].
     pub fn from_args_json(path: impl AsRef<Path>) -> Result<Self> {
-        let path = path.as_ref();
-        let err = |reason: String| Error::Checkpoint {
-            path: path.to_path_buf(),
-            reason,
-        };
-        let text = std::fs::read_to_string(path).map_err(|e| err(e.to_string()))?;
-        let v: Value = serde_json::from_str(&text).map_err(|e| err(format!("not JSON: {e}")))?;
-        DitConfig::from_args_value(&v)
+        DitConfig::from_args_value(&read_args(path.as_ref())?)
     }
 
     /// The configuration of a released run: [`DitConfig::from_args_json`], except that the
@@ -87,11 +100,7 @@ impl DitConfig {
     /// ```
     pub fn from_released(args: impl AsRef<Path>, weights: &WeightMap) -> Result<Self> {
         let mut config = DitConfig::from_args_json(args)?;
-        if let Some(t) = weights.get("text_proj.0.weight")
-            && let [_, width] = t.shape[..]
-        {
-            config.text_dim = width;
-        }
+        config.text_dim = text_width(weights).unwrap_or(config.text_dim);
         Ok(config)
     }
 
@@ -99,8 +108,8 @@ impl DitConfig {
     /// parser defaults for absent keys (spec §7.2).
     ///
     /// # Errors
-    /// [`Error::InvalidConfig`] for an architecture that is not a DiT, the scene variant (built
-    /// by `flowhoi-scene-tokens`), a bad `pose_cond_type`, or a malformed number.
+    /// [`Error::InvalidConfig`] for an architecture that is not a DiT, the scene variant (see
+    /// [`SceneConfig::from_args_value`]), a bad `pose_cond_type`, or a malformed number.
     ///
     /// # Example
     /// ```
@@ -112,56 +121,16 @@ impl DitConfig {
     /// # Ok::<(), flowhoi_flow::Error>(())
     /// ```
     pub fn from_args_value(v: &Value) -> Result<Self> {
-        let bad = |reason: String| Err(Error::InvalidConfig { reason });
-        let arch = get_str(v, "arch", "trans_enc");
-        if !arch.starts_with("dit") {
-            return bad(format!("arch `{arch}` is not a DiT"));
-        }
         let version = get_str(v, "dit_version", "base");
         if version != "base" {
-            return bad(format!(
-                "dit_version `{version}`: only the base DiT is built here"
-            ));
+            return Err(Error::InvalidConfig {
+                reason: format!(
+                    "dit_version `{version}`: not the base DiT (the scene DiT is built by \
+                     SceneConfig::from_args_value)"
+                ),
+            });
         }
-        let mut njoints = 117;
-        if get_bool(v, "wrist_only", false) {
-            njoints = 27;
-        } else if get_bool(v, "drop_redundant", false) {
-            njoints = 81;
-        }
-        if get_bool(v, "use_contacts", false) {
-            njoints += 42;
-        }
-        if get_bool(v, "traj_only", false) {
-            njoints = if get_bool(v, "hands_only", false) || get_bool(v, "pre_grasp", false) {
-                108
-            } else if get_bool(v, "obj_only", false) {
-                9
-            } else {
-                99
-            };
-        }
-        let pose_cond_type = match get_str(v, "pose_cond_type", "full") {
-            "full" => PoseCondType::Full,
-            "grasp" => PoseCondType::Grasp,
-            other => return bad(format!("pose_cond_type `{other}`")),
-        };
-        let config = DitConfig {
-            n_feats: njoints,
-            latent_dim: get_usize(v, "latent_dim", 512)?,
-            ff_size: get_usize(v, "ff_size", 1024)?,
-            layers: get_usize(v, "layers", 8)?,
-            heads: get_usize(v, "heads", 8)?,
-            text_dim: text_dim(get_str(v, "t5_model_name", "google/flan-t5-large")),
-            use_pose_cond: get_bool(v, "use_pose_cond", false),
-            pose_cond_type,
-            grasp_frame: get_usize(v, "grasp_frame", 49)?,
-            use_bps: get_bool(v, "use_bps", false),
-            bps_dim: get_usize(v, "bps_dim", 3072)?,
-            bps_hidden: get_usize(v, "bps_hidden_dim", 256)?,
-        };
-        config.validate()?;
-        Ok(config)
+        base_config(v)
     }
 
     /// Cross-checks the sizes against a checkpoint's tensors (spec §7.4): width, input width,
@@ -213,6 +182,181 @@ impl DitConfig {
             Err(Error::InvalidConfig {
                 reason: problems.join("; "),
             })
+        }
+    }
+}
+
+/// The base DiT options shared by both versions (spec §2.1, §7.2).
+fn base_config(v: &Value) -> Result<DitConfig> {
+    let bad = |reason: String| Err(Error::InvalidConfig { reason });
+    let arch = get_str(v, "arch", "trans_enc");
+    if !arch.starts_with("dit") {
+        return bad(format!("arch `{arch}` is not a DiT"));
+    }
+    let mut njoints = 117;
+    if get_bool(v, "wrist_only", false) {
+        njoints = 27;
+    } else if get_bool(v, "drop_redundant", false) {
+        njoints = 81;
+    }
+    if get_bool(v, "use_contacts", false) {
+        njoints += 42;
+    }
+    if get_bool(v, "traj_only", false) {
+        njoints = if get_bool(v, "hands_only", false) || get_bool(v, "pre_grasp", false) {
+            108
+        } else if get_bool(v, "obj_only", false) {
+            9
+        } else {
+            99
+        };
+    }
+    let pose_cond_type = match get_str(v, "pose_cond_type", "full") {
+        "full" => PoseCondType::Full,
+        "grasp" => PoseCondType::Grasp,
+        other => return bad(format!("pose_cond_type `{other}`")),
+    };
+    let config = DitConfig {
+        n_feats: njoints,
+        latent_dim: get_usize(v, "latent_dim", 512)?,
+        ff_size: get_usize(v, "ff_size", 1024)?,
+        layers: get_usize(v, "layers", 8)?,
+        heads: get_usize(v, "heads", 8)?,
+        text_dim: text_dim(get_str(v, "t5_model_name", "google/flan-t5-large")),
+        use_pose_cond: get_bool(v, "use_pose_cond", false),
+        pose_cond_type,
+        grasp_frame: get_usize(v, "grasp_frame", 49)?,
+        use_bps: get_bool(v, "use_bps", false),
+        bps_dim: get_usize(v, "bps_dim", 3072)?,
+        bps_hidden: get_usize(v, "bps_hidden_dim", 256)?,
+    };
+    config.validate()?;
+    Ok(config)
+}
+
+impl SceneConfig {
+    /// The scene DiT the released factory builds from these options (`dit_version = "scene"`,
+    /// spec §3.1): the base sizes as [`DitConfig::from_args_value`] reads them, the point fusion
+    /// with `use_scene_fusion` and the occupancy ViT with `use_scene_global`, each with its
+    /// option widths and the parser defaults. The Perceiver is always 256 latents, 2 layers and
+    /// 8 heads (the factory ignores `scene_perceiver_*` options, spec §3.1 note); use
+    /// [`SceneConfig::from_released`] to take the latents and layers off a checkpoint.
+    ///
+    /// # Errors
+    /// [`Error::InvalidConfig`] for another `dit_version`, or as
+    /// [`DitConfig::from_args_value`] and [`SceneConfig::validate`].
+    ///
+    /// # Example
+    /// ```
+    /// use flowhoi_flow::dit::SceneConfig;
+    /// let v = serde_json::json!({"arch": "dit", "dataset": "hot3d", "dit_version": "scene",
+    ///     "use_scene_fusion": true, "use_scene_global": true, "use_bps": true});
+    /// let c = SceneConfig::from_args_value(&v)?;
+    /// assert_eq!(c.fusion.unwrap().spatial_dim, 1536);
+    /// assert_eq!((c.vit.unwrap().image_size, c.vit.unwrap().patch_size), (48, 12));
+    /// # Ok::<(), flowhoi_flow::Error>(())
+    /// ```
+    pub fn from_args_value(v: &Value) -> Result<Self> {
+        let version = get_str(v, "dit_version", "base");
+        if version != "scene" {
+            return Err(Error::InvalidConfig {
+                reason: format!("dit_version `{version}`: not the scene DiT"),
+            });
+        }
+        let base = base_config(v)?;
+        let fusion = if get_bool(v, "use_scene_fusion", false) {
+            let d = FusionConfig::released();
+            Some(FusionConfig {
+                spatial_dim: get_usize(v, "scene_fusion_spatial_dim", d.spatial_dim)?,
+                semantic_dim: get_usize(v, "scene_fusion_semantic_dim", d.semantic_dim)?,
+                hidden_dim: get_usize(v, "scene_fusion_hidden_dim", d.hidden_dim)?,
+                xyz_freqs: get_usize(v, "scene_fusion_xyz_freqs", d.xyz_freqs)?,
+                xyz_enc_dim: get_usize(v, "scene_fusion_xyz_enc_dim", d.xyz_enc_dim)?,
+                ..d
+            })
+        } else {
+            None
+        };
+        let vit = if get_bool(v, "use_scene_global", false) {
+            let d = VitConfig::released();
+            let size = get_usize(v, "scene_size", d.image_size)?;
+            Some(VitConfig {
+                image_size: size,
+                patch_size: size / 4,
+                channels: get_usize(v, "scene_channels", d.channels)?,
+                dim: get_usize(v, "vit_dim", d.dim)?,
+                depth: get_usize(v, "vit_depth", d.depth)?,
+                heads: get_usize(v, "vit_heads", d.heads)?,
+                mlp_dim: get_usize(v, "vit_mlp_dim", d.mlp_dim)?,
+                ..d
+            })
+        } else {
+            None
+        };
+        let config = SceneConfig { base, fusion, vit };
+        config.validate()?;
+        Ok(config)
+    }
+
+    /// The configuration of a released scene run: [`SceneConfig::from_args_value`] on its
+    /// `args.json`, with the text width read off `text_proj.0.weight` (as
+    /// [`DitConfig::from_released`]) and the Perceiver's latents and layers off
+    /// `scene_encoder.latent_queries` and `scene_encoder.layers.*` (256 and 2 in every
+    /// released checkpoint; the heads, which no tensor shape shows, stay 8).
+    ///
+    /// # Errors
+    /// As [`DitConfig::from_args_json`] and [`SceneConfig::from_args_value`].
+    pub fn from_released(args: impl AsRef<Path>, weights: &WeightMap) -> Result<Self> {
+        let mut config = SceneConfig::from_args_value(&read_args(args.as_ref())?)?;
+        config.base.text_dim = text_width(weights).unwrap_or(config.base.text_dim);
+        if let Some(f) = &mut config.fusion {
+            if let Some(q) = weights.get("scene_encoder.latent_queries")
+                && let [k, _] = q.shape[..]
+            {
+                f.latents = k;
+            }
+            let layers = (0..)
+                .take_while(|j| {
+                    weights
+                        .get(&format!("scene_encoder.layers.{j}.norm1.weight"))
+                        .is_some()
+                })
+                .count();
+            if layers > 0 {
+                f.perceiver_layers = layers;
+            }
+        }
+        config.validate()?;
+        Ok(config)
+    }
+}
+
+/// A released run's network, by the `dit_version` of its `args.json`.
+#[derive(Debug, Clone, PartialEq)]
+pub enum ReleasedConfig {
+    /// `base`: the HOIDiT (spec §2).
+    Base(DitConfig),
+    /// `scene`: the scene-conditioned HOIDiT (spec §3).
+    Scene(SceneConfig),
+}
+
+impl ReleasedConfig {
+    /// [`DitConfig::from_released`] or [`SceneConfig::from_released`], whichever the options'
+    /// `dit_version` names.
+    ///
+    /// # Errors
+    /// As those two; [`Error::InvalidConfig`] for an unknown `dit_version`.
+    pub fn from_released(args: impl AsRef<Path>, weights: &WeightMap) -> Result<Self> {
+        let args = args.as_ref();
+        match get_str(&read_args(args)?, "dit_version", "base") {
+            "base" => DitConfig::from_released(args, weights).map(ReleasedConfig::Base),
+            "scene" => SceneConfig::from_released(args, weights).map(ReleasedConfig::Scene),
+            other => Err(Error::InvalidConfig {
+                reason: format!(
+                    "{}: dit_version `{other}` (known: base, scene)",
+                    args.display()
+                ),
+            }),
         }
     }
 }

@@ -6,6 +6,7 @@ mod layers;
 mod model;
 mod scene;
 
+pub use args::ReleasedConfig;
 pub use config::{BPS_ENCODER_HIDDEN, DitConfig, PoseCondType};
 pub use layers::{KeyValue, LayerNorm, Linear, MultiheadAttention};
 pub use model::{

@@ -54,7 +54,9 @@ enum Command {
         /// The object mesh, .obj or .ply (default: the demo's mug).
         #[arg(long)]
         object: Option<PathBuf>,
-        /// A scene point cloud (.ply; scene-conditioned models only).
+        /// A scene for a scene-conditioned interaction model: a bundle directory
+        /// (features.npy, semantic.npy, coords.npy [, occupancy.npy]), a .safetensors of
+        /// point features, a .ply or a .npy occupancy grid.
         #[arg(long)]
         scene: Option<PathBuf>,
         /// Initial state JSON: {"frame0": [117 numbers], "grasp": [117 numbers]}.
