@@ -755,6 +755,15 @@ mod tests {
         Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/released_pair")
     }
 
+    /// Copies a stage directory's files into `to` (created).
+    fn copy_stage(from: &Path, to: &Path) {
+        std::fs::create_dir_all(to).unwrap();
+        for e in std::fs::read_dir(from).unwrap() {
+            let e = e.unwrap();
+            std::fs::copy(e.path(), to.join(e.file_name())).unwrap();
+        }
+    }
+
     fn tiny_t5() -> PathBuf {
         Path::new(env!("CARGO_MANIFEST_DIR")).join("../text/tests/fixtures/tiny-t5")
     }
@@ -827,17 +836,14 @@ mod tests {
         use flowhoi_scene_tokens::features::PointFeatures;
         let dir = tempfile::tempdir().unwrap();
         let fixtures = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures");
-        for (from, stage) in [
-            ("released_pair", "grasp"),
-            ("released_scene", "interaction"),
-        ] {
-            let (from, to) = (fixtures.join(from).join(stage), dir.path().join(stage));
-            std::fs::create_dir_all(&to).unwrap();
-            for e in std::fs::read_dir(&from).unwrap() {
-                let e = e.unwrap();
-                std::fs::copy(e.path(), to.join(e.file_name())).unwrap();
-            }
-        }
+        copy_stage(
+            &fixtures.join("released_pair/grasp"),
+            &dir.path().join("grasp"),
+        );
+        copy_stage(
+            &fixtures.join("released_scene/interaction"),
+            &dir.path().join("interaction"),
+        );
         let g = Generator::from_dir(dir.path(), Some(&tiny_t5())).unwrap();
         let c = g.interaction.model.scene_config().unwrap().clone();
         let (f, v) = (c.fusion.unwrap(), c.vit.unwrap());
@@ -963,12 +969,7 @@ mod tests {
     fn the_latest_released_checkpoint_is_loaded() {
         let dir = tempfile::tempdir().unwrap();
         for stage in ["grasp", "interaction"] {
-            let (from, to) = (released_pair().join(stage), dir.path().join(stage));
-            std::fs::create_dir_all(&to).unwrap();
-            for e in std::fs::read_dir(&from).unwrap() {
-                let e = e.unwrap();
-                std::fs::copy(e.path(), to.join(e.file_name())).unwrap();
-            }
+            copy_stage(&released_pair().join(stage), &dir.path().join(stage));
         }
         let grasp = dir.path().join("grasp");
         std::fs::write(grasp.join("model000000100.pt"), b"an older, damaged file").unwrap();

@@ -88,7 +88,6 @@ impl SceneInput {
             .extension()
             .map(|e| e.to_string_lossy().to_ascii_lowercase())
             .unwrap_or_default();
-        let shift = |p: [f32; 3]| [p[0] - anchor[0], p[1] - anchor[1], p[2] - anchor[2]];
         // Scene points in the anchored frame (for the occupancy grid).
         let mut cloud: Option<Vec<[f32; 3]>> = None;
         let mut points: Option<PointFeatures> = None;
@@ -120,11 +119,11 @@ impl SceneInput {
                         }
                         points = Some(substitute_features(path, &scene, anchor)?);
                     }
-                    cloud = Some(world.iter().map(|&p| shift(p)).collect());
+                    cloud = Some(world.iter().map(|&p| anchored(p, anchor)).collect());
                 }
                 "safetensors" => {
                     let mut f = PointFeatures::from_safetensors(path).map_err(|e| bad(path, e))?;
-                    f.coords.iter_mut().for_each(|c| *c = shift(*c));
+                    f.coords.iter_mut().for_each(|c| *c = anchored(*c, anchor));
                     points = Some(f);
                 }
                 "npy" => grid = Some(read_occupancy_npy(path).map_err(|e| bad(path, e))?),
@@ -251,6 +250,11 @@ impl SceneInput {
     }
 }
 
+/// `p` relative to the anchor.
+fn anchored(p: [f32; 3], anchor: [f32; 3]) -> [f32; 3] {
+    [p[0] - anchor[0], p[1] - anchor[1], p[2] - anchor[2]]
+}
+
 /// The substitute point features of a `.ply`: [`FPS_POINTS`] farthest points (seeded start 0),
 /// the geometric descriptor of each over the whole cloud (ground at `z = 0`) and its RGB.
 fn substitute_features(
@@ -286,13 +290,7 @@ fn substitute_features(
             )
         })?);
     }
-    let coords = idx
-        .iter()
-        .map(|&i| {
-            let p = world[i];
-            [p[0] - anchor[0], p[1] - anchor[1], p[2] - anchor[2]]
-        })
-        .collect();
+    let coords = idx.iter().map(|&i| anchored(world[i], anchor)).collect();
     PointFeatures::from_arrays(coords, spatial, DESCRIPTOR_DIM, semantic, 3)
         .map_err(|e| bad(path, e))
 }
