@@ -11,9 +11,12 @@
 //! matches); the keyframe-only retrieval baseline returns the nearest training window whatever
 //! its instruction. The text-free baseline is the same model sampled with the null condition only
 //! (CFG scale 0 in both stages: the unconditional branch that the 10% condition dropout
-//! trains). AR uses the action classifier trained on the training part; `ar_smoothed` uses
-//! the same classifier on motion smoothed over time (Gaussian, σ = 2 frames; see
-//! `flowhoi::train::classifier`), which reads movement rather than frame-to-frame jitter.
+//! trains). AR uses the action classifier trained on the training part (with its default
+//! offset augmentation; see `flowhoi::train::classifier`); `ar_smoothed` uses the same
+//! classifier on motion smoothed over time (Gaussian, σ = 2 frames), which reads movement
+//! rather than frame-to-frame jitter; `ar_unaugmented_classifier` the classifier fitted on the
+//! clean sequences only (the AR reported up to stop 18), which a few degrees of object offset
+//! fool.
 //! `FLOWHOI_CFG=<scale>` overrides the CFG scale of both stages (default: the paper's 2.5).
 //!
 //! With an ablation grasp model (e.g. `[model] prediction = "velocity"`, otherwise trained as
@@ -58,6 +61,7 @@ struct Agg {
     n: usize,
     correct: usize,
     correct_smoothed: usize,
+    correct_unaugmented: usize,
     fde: f64,
     ge: f64,
     iv: f64,
@@ -69,15 +73,17 @@ struct Agg {
     predicted_smoothed: std::collections::BTreeMap<String, usize>,
 }
 
-/// The two classifiers' answers for one sequence: (label, correct) unsmoothed and smoothed.
-type Verdicts<'a> = [(&'a str, bool); 2];
+/// The three classifiers' answers for one sequence, (label, correct): the default
+/// (augmented) one, the same smoothed, and the unaugmented one of stop 18 and earlier.
+type Verdicts<'a> = [(&'a str, bool); 3];
 
 impl Agg {
     fn add(&mut self, row: &SequenceRow, verdicts: Option<Verdicts<'_>>) {
         self.n += 1;
-        if let Some([(name, correct), (name_s, correct_s)]) = verdicts {
+        if let Some([(name, correct), (name_s, correct_s), (_, correct_u)]) = verdicts {
             self.correct += usize::from(correct);
             self.correct_smoothed += usize::from(correct_s);
+            self.correct_unaugmented += usize::from(correct_u);
             *self.predicted.entry(name.to_string()).or_default() += 1;
             *self
                 .predicted_smoothed
@@ -99,6 +105,7 @@ impl Agg {
             "sequences": self.n,
             "ar": self.correct as f64 / n,
             "ar_smoothed": self.correct_smoothed as f64 / n,
+            "ar_unaugmented_classifier": self.correct_unaugmented as f64 / n,
             "fde_cm": 100.0 * self.fde / n,
             "ge_cm": 100.0 * self.ge / n,
             "iv_cm3": self.iv / n,
@@ -148,6 +155,12 @@ fn main() -> anyhow::Result<()> {
             smoothing_sigma: 2.0,
             ..ClassifierConfig::default()
         },
+    )?;
+    let unaugmented = train_classifier(
+        &dir,
+        "random",
+        Part::Train,
+        &ClassifierConfig::unaugmented(),
     )?;
     let hands = [embedded_hand(Hand::Left), embedded_hand(Hand::Right)];
     let mut config = trained_config();
@@ -252,11 +265,13 @@ fn main() -> anyhow::Result<()> {
             let row = evaluate_prepared(&p, &mesh, Some((&reference, len - 1)))?;
             let plain = classifier.predict(seq, len).map_err(anyhow::Error::msg)?;
             let smooth = smoothed.predict(seq, len).map_err(anyhow::Error::msg)?;
+            let old = unaugmented.predict(seq, len).map_err(anyhow::Error::msg)?;
             agg.add(
                 &row,
                 Some([
                     (&classifier.labels[plain], plain == label),
                     (&smoothed.labels[smooth], smooth == label),
+                    (&unaugmented.labels[old], old == label),
                 ]),
             );
             names.push([&classifier.labels[plain], &smoothed.labels[smooth]]);

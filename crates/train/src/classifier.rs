@@ -15,13 +15,39 @@
 //! trajectories before reading speeds off them (supp. Sec. C). Path length and the largest height gain or rotation change read
 //! frame-to-frame noise as motion; smoothed, they read the movement. The transition frame
 //! itself is never smoothed (it is the reference every feature is relative to).
+//!
+//! # Robustness
+//!
+//! Fitted on the clean synthetic sequences alone, the classifier is a brittle judge. No
+//! synthetic action turns the object in its first ~25 frames after the transition, so the
+//! first segment's rotation features spread only by float rounding in the training data
+//! (deviations of 1e-9 to 1e-8); after standardisation a turn of a fraction of a degree there
+//! is a z-score in the millions, and the prediction is whatever those weights, fitted to
+//! rounding noise, say. Measured with `examples/classifier_robustness` on the first 100
+//! held-out sequences of `flowhoi synth` (10 draws each): the ground truth with its object
+//! turned by up to 5° (uniform angle, random axis) after the transition is recognised 14.5 %
+//! of the time (chance is 12.5 %), against 99.1 % for a shift of up to 5 cm and 99 % unchanged.
+//! Generated motions carry exactly such offsets (a model that does not carry the transition
+//! pose exactly into the manipulation performs the whole action a few degrees off), so this
+//! classifier measured the start pose rather than the action.
+//!
+//! So by default ([`ClassifierConfig::default`]) the fit also sees
+//! [`ClassifierConfig::augment_copies`] perturbed copies of every training sequence
+//! ([`offset_object`]: the object after the transition turned by up to 15° about a random axis
+//! and shifted by up to 5 cm), which teaches it that a constant offset is not an action.
+//! [`ClassifierConfig::unaugmented`] is the earlier classifier.
 
 use std::io::Write;
 use std::path::Path;
 
 use flowhoi_data::transition::gaussian_smooth;
+use flowhoi_hoi_repr::numpy_rng::LegacyRandomState;
+use flowhoi_hoi_repr::rotation::{
+    Rot6d, rot6d_from_rotmat, rotmat_from_axis_angle, rotmat_from_rot6d,
+};
 use flowhoi_hoi_repr::{FrameLayout, Hand, HoiSequence};
 use flowhoi_metrics::diversity::ActionClassifier;
+use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Result, ckpt_err};
@@ -143,6 +169,17 @@ pub struct ClassifierConfig {
     /// Temporal smoothing of the motion before the features, in frames (0: none; the
     /// default). See the [module docs](self).
     pub smoothing_sigma: f64,
+    /// Perturbed copies of each training sequence added to the fit (4; 0: none). See
+    /// [Robustness](self#robustness).
+    pub augment_copies: usize,
+    /// Largest constant rotation offset of a perturbed copy's object after the transition,
+    /// in degrees (15).
+    pub augment_rotation_deg: f64,
+    /// Largest constant translation offset of a perturbed copy's object after the
+    /// transition, in metres (0.05).
+    pub augment_translation_m: f64,
+    /// Seed of the perturbations (0).
+    pub augment_seed: u32,
 }
 
 impl Default for ClassifierConfig {
@@ -152,8 +189,69 @@ impl Default for ClassifierConfig {
             step: 0.5,
             l2: 1e-3,
             smoothing_sigma: 0.0,
+            augment_copies: 4,
+            augment_rotation_deg: 15.0,
+            augment_translation_m: 0.05,
+            augment_seed: 0,
         }
     }
+}
+
+impl ClassifierConfig {
+    /// The classifier before [robustness](self#robustness) augmentation existed (stop 18 and
+    /// earlier): fitted on the clean training sequences only.
+    pub fn unaugmented() -> Self {
+        ClassifierConfig {
+            augment_copies: 0,
+            ..ClassifierConfig::default()
+        }
+    }
+}
+
+/// A copy of `seq` whose object, on every frame after the transition, is turned by one
+/// rotation (random axis, angle uniform in `0..=max_deg`, applied in the world frame) and
+/// shifted by one translation (random direction, length uniform in `0..=max_shift`). The
+/// transition frame and the hands are left alone.
+///
+/// This is the error a generator makes when it does not carry the transition state exactly
+/// into the manipulation: the whole action is performed, slightly off the start pose.
+///
+/// # Errors
+/// A message for a sequence of another layout.
+pub fn offset_object(
+    seq: &HoiSequence,
+    max_deg: f64,
+    max_shift: f64,
+    rng: &mut LegacyRandomState,
+) -> std::result::Result<HoiSequence, String> {
+    if seq.layout() != &FrameLayout::GRAB_117 {
+        return Err(format!(
+            "layout {}, expected GRAB 117-D",
+            seq.layout().name()
+        ));
+    }
+    let mut unit = || {
+        let v = Vector3::new(
+            rng.standard_normal(),
+            rng.standard_normal(),
+            rng.standard_normal(),
+        );
+        v / v.norm().max(1e-12)
+    };
+    let (axis, dir) = (unit(), unit());
+    let angle = rng.uniform(0.0, max_deg).to_radians();
+    let shift = rng.uniform(0.0, max_shift);
+    let turn = rotmat_from_axis_angle(&(axis * angle).cast::<f32>());
+    let shift = (dir * shift).cast::<f32>();
+    let mut data = seq.as_slice().to_vec();
+    for row in data.chunks_exact_mut(117).skip(TG + 1) {
+        let r = Rot6d::from_slice(&row[111..117]).map_err(|e| e.to_string())?;
+        row[111..117].copy_from_slice(&rot6d_from_rotmat(&(turn * rotmat_from_rot6d(&r))).0);
+        for k in 0..3 {
+            row[108 + k] += shift[k];
+        }
+    }
+    HoiSequence::new(seq.layout(), data).map_err(|e| e.to_string())
 }
 
 /// A trained classifier (saved as JSON).
@@ -223,25 +321,37 @@ impl LogisticActionClassifier {
             })
             .collect();
         let d = FEATURES + 1;
-        let mut w = vec![vec![0.0; d]; k];
+        // Weights and gradients feature-major (`[j * k + c]`): the per-row logits and gradient
+        // updates then run over the classes in the innermost loop, which vectorises.
+        let mut wt = vec![0.0f64; d * k];
+        let (mut gt, mut z) = (vec![0.0f64; d * k], vec![0.0f64; k]);
         for _ in 0..cfg.iterations {
-            let mut g = vec![vec![0.0; d]; k];
+            gt.iter_mut().for_each(|v| *v = 0.0);
             for (xi, &yi) in x.iter().zip(targets) {
-                let p = softmax(&w, xi);
-                for c in 0..k {
-                    let e = p[c] - if c == yi { 1.0 } else { 0.0 };
-                    for j in 0..d {
-                        g[c][j] += e * xi[j];
+                z.iter_mut().for_each(|v| *v = 0.0);
+                for (xj, wj) in xi.iter().zip(wt.chunks_exact(k)) {
+                    for (zc, wc) in z.iter_mut().zip(wj) {
+                        *zc += wc * xj;
+                    }
+                }
+                softmax_in_place(&mut z);
+                z[yi] -= 1.0;
+                for (xj, gj) in xi.iter().zip(gt.chunks_exact_mut(k)) {
+                    for (gc, ec) in gj.iter_mut().zip(&z) {
+                        *gc += ec * xj;
                     }
                 }
             }
-            for c in 0..k {
-                for j in 0..d {
-                    let reg = if j + 1 < d { cfg.l2 * w[c][j] } else { 0.0 };
-                    w[c][j] -= cfg.step * (g[c][j] / n as f64 + reg);
+            for (j, (wj, gj)) in wt.chunks_exact_mut(k).zip(gt.chunks_exact(k)).enumerate() {
+                let l2 = if j + 1 < d { cfg.l2 } else { 0.0 };
+                for (wc, gc) in wj.iter_mut().zip(gj) {
+                    *wc -= cfg.step * (gc / n as f64 + l2 * *wc);
                 }
             }
         }
+        let w: Vec<Vec<f64>> = (0..k)
+            .map(|c| (0..d).map(|j| wt[j * k + c]).collect())
+            .collect();
         Ok(LogisticActionClassifier {
             labels,
             mean,
@@ -312,14 +422,20 @@ impl LogisticActionClassifier {
 }
 
 fn softmax(w: &[Vec<f64>], x: &[f64]) -> Vec<f64> {
-    let z: Vec<f64> = w
+    let mut z: Vec<f64> = w
         .iter()
         .map(|wc| wc.iter().zip(x).map(|(a, b)| a * b).sum())
         .collect();
+    softmax_in_place(&mut z);
+    z
+}
+
+/// Logits to probabilities (max-shifted).
+fn softmax_in_place(z: &mut [f64]) {
     let m = z.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-    let e: Vec<f64> = z.iter().map(|v| (v - m).exp()).collect();
-    let s: f64 = e.iter().sum();
-    e.iter().map(|v| v / s).collect()
+    z.iter_mut().for_each(|v| *v = (*v - m).exp());
+    let s: f64 = z.iter().sum();
+    z.iter_mut().for_each(|v| *v /= s);
 }
 
 impl ActionClassifier for LogisticActionClassifier {
@@ -329,7 +445,9 @@ impl ActionClassifier for LogisticActionClassifier {
     }
 }
 
-/// Trains the classifier on `part` of `split` of a dataset (labels: the sequences' intents).
+/// Trains the classifier on `part` of `split` of a dataset (labels: the sequences' intents),
+/// with `cfg.augment_copies` [`offset_object`] copies of each sequence (seeded by
+/// `cfg.augment_seed`, so the fit is deterministic).
 ///
 /// # Errors
 /// Dataset errors; [`Error::Dataset`](crate::Error::Dataset) for sequences the features cannot
@@ -349,14 +467,26 @@ pub fn train_classifier(
         path: dir.to_path_buf(),
         reason,
     };
-    let mut rows = Vec::with_capacity(samples.len());
-    let mut targets = Vec::with_capacity(samples.len());
+    let copies = 1 + cfg.augment_copies;
+    let mut rows = Vec::with_capacity(samples.len() * copies);
+    let mut targets = Vec::with_capacity(samples.len() * copies);
+    let mut rng = LegacyRandomState::new(cfg.augment_seed);
     for s in &samples {
-        rows.push(
-            features(&s.sequence, s.meta.length, cfg.smoothing_sigma)
-                .map_err(|e| bad(format!("{}: {e}", s.meta.id)))?,
-        );
-        targets.push(labels.iter().position(|l| *l == s.meta.intent).unwrap_or(0));
+        let label = labels.iter().position(|l| *l == s.meta.intent).unwrap_or(0);
+        let at = |e: String| bad(format!("{}: {e}", s.meta.id));
+        rows.push(features(&s.sequence, s.meta.length, cfg.smoothing_sigma).map_err(at)?);
+        targets.push(label);
+        for _ in 0..cfg.augment_copies {
+            let q = offset_object(
+                &s.sequence,
+                cfg.augment_rotation_deg,
+                cfg.augment_translation_m,
+                &mut rng,
+            )
+            .map_err(at)?;
+            rows.push(features(&q, s.meta.length, cfg.smoothing_sigma).map_err(at)?);
+            targets.push(label);
+        }
     }
     LogisticActionClassifier::fit(&rows, &targets, labels, cfg).map_err(bad)
 }
@@ -375,6 +505,45 @@ mod tests {
             data[t * 117 + 109] = if t % 2 == 0 { zigzag } else { -zigzag };
         }
         HoiSequence::new(&FrameLayout::GRAB_117, data).unwrap()
+    }
+
+    #[test]
+    fn offsets_move_only_the_object_after_the_transition_and_keep_it_rigid() {
+        let mut data = vec![0.0f32; 120 * 117];
+        for (t, r) in data.chunks_exact_mut(117).enumerate() {
+            let angle = 0.01 * t as f32;
+            r[111..117].copy_from_slice(&[1.0, 0.0, 0.0, 0.0, angle.cos(), -angle.sin()]);
+            r[110] = 0.002 * t as f32;
+            r[0] = 0.3;
+        }
+        let seq = HoiSequence::new(&FrameLayout::GRAB_117, data).unwrap();
+        let mut rng = LegacyRandomState::new(3);
+        let q = offset_object(&seq, 15.0, 0.05, &mut rng).unwrap();
+        let (a, b) = (seq.as_slice(), q.as_slice());
+        assert_eq!(a[..(TG + 1) * 117], b[..(TG + 1) * 117]);
+        let rot = |d: &[f32], t: usize| {
+            rotmat_from_rot6d(&Rot6d::from_slice(&d[t * 117 + 111..t * 117 + 117]).unwrap())
+        };
+        // One rotation and one shift for every later frame, within the bounds.
+        let turn = rot(b, TG + 1) * rot(a, TG + 1).transpose();
+        let shift =
+            Vector3::from_fn(|k, _| b[(TG + 1) * 117 + 108 + k] - a[(TG + 1) * 117 + 108 + k]);
+        let angle = ((turn.trace() - 1.0) / 2.0)
+            .clamp(-1.0, 1.0)
+            .acos()
+            .to_degrees();
+        assert!(angle > 0.1 && angle <= 15.0 + 1e-3, "{angle}");
+        assert!(shift.norm() > 0.0 && shift.norm() <= 0.05 + 1e-6);
+        for t in TG + 1..120 {
+            assert!(
+                (rot(b, t) - turn * rot(a, t)).abs().max() < 1e-5,
+                "frame {t}"
+            );
+            for k in 0..3 {
+                assert!((b[t * 117 + 108 + k] - a[t * 117 + 108 + k] - shift[k]).abs() < 1e-6);
+            }
+            assert_eq!(a[t * 117..t * 117 + 108], b[t * 117..t * 117 + 108]);
+        }
     }
 
     #[test]

@@ -51,6 +51,43 @@ fn both_stages_learn_on_a_fixed_batch_stream() {
 }
 
 #[test]
+fn the_augmented_classifier_is_not_fooled_by_a_few_degrees_of_object_offset() {
+    use flowhoi_data::dataset::Dataset;
+    use flowhoi_hoi_repr::numpy_rng::LegacyRandomState;
+    use flowhoi_train::classifier::{ClassifierConfig, offset_object, train_classifier};
+    let dir = crate::common::dataset();
+    let robust =
+        train_classifier(dir, "random", Part::Train, &ClassifierConfig::default()).unwrap();
+    let plain =
+        train_classifier(dir, "random", Part::Train, &ClassifierConfig::unaugmented()).unwrap();
+    let ds = Dataset::open(dir).unwrap();
+    let train = ds.load(Some(("random", Part::Train))).unwrap();
+    // The training sequences themselves, their objects turned by 6° (a draw the augmentation,
+    // seeded 0, did not make).
+    let mut rng = LegacyRandomState::new(12345);
+    let (mut n, mut plain_ok, mut robust_ok) = (0, 0, 0);
+    for s in &train {
+        let label = robust.label_index(&s.meta.intent).unwrap();
+        assert_eq!(robust.predict(&s.sequence, s.meta.length).unwrap(), label);
+        for _ in 0..5 {
+            let q = offset_object(&s.sequence, 6.0, 0.0, &mut rng).unwrap();
+            n += 1;
+            plain_ok += usize::from(plain.predict(&q, s.meta.length).unwrap() == label);
+            robust_ok += usize::from(robust.predict(&q, s.meta.length).unwrap() == label);
+        }
+    }
+    eprintln!("offset by up to 6 degrees: plain {plain_ok}/{n}, augmented {robust_ok}/{n}");
+    assert!(
+        robust_ok as f64 >= 0.95 * n as f64,
+        "augmented {robust_ok}/{n}"
+    );
+    assert!(
+        (plain_ok as f64) < 0.8 * n as f64,
+        "the unaugmented fit was expected to be fooled: {plain_ok}/{n}"
+    );
+}
+
+#[test]
 fn the_action_classifier_fits_saves_and_loads() {
     use flowhoi_data::dataset::Dataset;
     use flowhoi_metrics::diversity::{ActionClassifier, action_recognition_accuracy};
