@@ -41,7 +41,7 @@ fn main() -> anyhow::Result<()> {
     ];
     let mut report = serde_json::Map::new();
     for (name, cfg) in judges {
-        let c = train_classifier(&dir, "random", Part::Train, &cfg)?;
+        let c = train_classifier(&dir, Some(("random", Part::Train)), &cfg)?;
         let mut rows = Vec::new();
         for &(deg, shift) in &offsets {
             let (mut ok, mut n) = (0usize, 0usize);

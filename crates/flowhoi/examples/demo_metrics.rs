@@ -145,12 +145,15 @@ fn main() -> anyhow::Result<()> {
     let mut test = ds.load(Some(("random", Part::Test)))?;
     test.truncate(limit);
     let t0 = std::time::Instant::now();
-    let classifier = train_classifier(&dir, "random", Part::Train, &ClassifierConfig::default())?;
+    let classifier = train_classifier(
+        &dir,
+        Some(("random", Part::Train)),
+        &ClassifierConfig::default(),
+    )?;
     let classifier_s = t0.elapsed().as_secs_f64();
     let smoothed = train_classifier(
         &dir,
-        "random",
-        Part::Train,
+        Some(("random", Part::Train)),
         &ClassifierConfig {
             smoothing_sigma: 2.0,
             ..ClassifierConfig::default()
@@ -158,8 +161,7 @@ fn main() -> anyhow::Result<()> {
     )?;
     let unaugmented = train_classifier(
         &dir,
-        "random",
-        Part::Train,
+        Some(("random", Part::Train)),
         &ClassifierConfig::unaugmented(),
     )?;
     let hands = [embedded_hand(Hand::Left), embedded_hand(Hand::Right)];

@@ -23,6 +23,7 @@ use flowhoi_metrics::evaluate::{
     EvalConfig, HandTrack, Reference, SequenceInput, evaluate_sequence,
 };
 use flowhoi_metrics::report::EvalReport;
+use flowhoi_train::classifier::LogisticActionClassifier;
 use nalgebra::{Matrix3, Point3, Vector3};
 
 use flowhoi_export::decode::decode;
@@ -228,17 +229,7 @@ pub fn evaluate_dataset(
     limit: Option<usize>,
     models: [&HandModel; 2],
 ) -> Result<EvalReport, EvalError> {
-    let ds = Dataset::open(dataset).map_err(|e| EvalError {
-        path: dataset.into(),
-        reason: e.to_string(),
-    })?;
-    let mut samples = ds.load(split).map_err(|e| EvalError {
-        path: dataset.into(),
-        reason: e.to_string(),
-    })?;
-    if let Some(n) = limit {
-        samples.truncate(n);
-    }
+    let (ds, samples) = open_samples(dataset, split, limit)?;
     let one = |s: &Sample| -> Result<flowhoi_metrics::report::SequenceRow, EvalError> {
         let mesh_path = ds.object_mesh_path(&s.meta.object).map_err(|e| EvalError {
             path: dataset.into(),
@@ -262,13 +253,7 @@ pub fn evaluate_dataset(
         match generated {
             None => evaluate_prepared(&reference, &mesh, None),
             Some(dir) => {
-                let file = dir.join(format!("{}.npy", s.meta.id.replace('/', "_")));
-                let seq = HoiSequence::read_npy(&file, &FrameLayout::GRAB_117).map_err(|e| {
-                    EvalError {
-                        path: file.clone(),
-                        reason: e.to_string(),
-                    }
-                })?;
+                let seq = read_generated(dir, &s.meta.id)?;
                 let p = prepare(&s.meta.id, &seq, models, &mesh, tg)?;
                 evaluate_prepared(&p, &mesh, Some((&reference, s.meta.length - 1)))
             }
@@ -299,6 +284,78 @@ pub fn evaluate_dataset(
         rows.extend(p?);
     }
     Ok(EvalReport::new(rows))
+}
+
+/// A dataset and its samples (`split`'s part, or all; at most `limit`).
+fn open_samples(
+    dataset: &Path,
+    split: Option<(&str, Part)>,
+    limit: Option<usize>,
+) -> Result<(Dataset, Vec<Sample>), EvalError> {
+    let bad = |e: flowhoi_data::Error| EvalError {
+        path: dataset.into(),
+        reason: e.to_string(),
+    };
+    let ds = Dataset::open(dataset).map_err(bad)?;
+    let mut samples = ds.load(split).map_err(bad)?;
+    if let Some(n) = limit {
+        samples.truncate(n);
+    }
+    Ok((ds, samples))
+}
+
+/// The generated `[T, 117]` sequence of dataset id `id` in `dir` (see the [module docs](self)).
+fn read_generated(dir: &Path, id: &str) -> Result<HoiSequence, EvalError> {
+    let file = dir.join(format!("{}.npy", id.replace('/', "_")));
+    HoiSequence::read_npy(&file, &FrameLayout::GRAB_117).map_err(|e| EvalError {
+        path: file.clone(),
+        reason: e.to_string(),
+    })
+}
+
+/// Action-recognition accuracy (AR, paper Sec. V-A): the fraction of sequences that
+/// `classifier` labels with their dataset action (`intent`) — the generated sequences in
+/// `generated` (see the [module docs](self)), or the dataset's own for `None`. Each is judged
+/// over its real frames (`length`).
+///
+/// # Errors
+/// [`EvalError`] for an unreadable dataset or generated file, a sequence the classifier's
+/// features cannot be computed on, an action the classifier does not know (it names the
+/// labels it has), or no sequences.
+pub fn action_recognition(
+    dataset: &Path,
+    split: Option<(&str, Part)>,
+    generated: Option<&Path>,
+    limit: Option<usize>,
+    classifier: &LogisticActionClassifier,
+) -> Result<f64, EvalError> {
+    let (_, samples) = open_samples(dataset, split, limit)?;
+    if samples.is_empty() {
+        return Err(EvalError {
+            path: dataset.into(),
+            reason: "no sequences to classify".into(),
+        });
+    }
+    let mut correct = 0usize;
+    for s in &samples {
+        let at = |reason: String| EvalError {
+            path: s.meta.id.clone().into(),
+            reason,
+        };
+        let label = classifier.label_index(&s.meta.intent).ok_or_else(|| {
+            at(format!(
+                "action {:?} is not among the classifier's labels {:?}",
+                s.meta.intent, classifier.labels
+            ))
+        })?;
+        let predicted = match generated {
+            None => classifier.predict(&s.sequence, s.meta.length),
+            Some(dir) => classifier.predict(&read_generated(dir, &s.meta.id)?, s.meta.length),
+        }
+        .map_err(at)?;
+        correct += usize::from(predicted == label);
+    }
+    Ok(correct as f64 / samples.len() as f64)
 }
 
 /// The distributions of the per-sequence metrics as histograms (one panel per metric that any

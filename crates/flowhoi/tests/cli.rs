@@ -135,6 +135,7 @@ fn eval_reports_a_dataset_and_a_copy_of_it_has_zero_grasp_and_final_errors() {
     assert_eq!(json["rows"].as_array().unwrap().len(), 2);
     assert!(json["rows"][0]["physical"]["iv_cm3"].as_f64().unwrap() >= 0.0);
     assert!(json["rows"][0]["ge_m"].is_null());
+    assert!(json["aggregate"]["ar"].is_null());
     // The distributions plot next to the report.
     let png = std::fs::read(dir.path().join("gt.png")).unwrap();
     let info = png::Decoder::new(std::io::Cursor::new(&png))
@@ -151,16 +152,36 @@ fn eval_reports_a_dataset_and_a_copy_of_it_has_zero_grasp_and_final_errors() {
             .write_npy(generated.join(format!("{}.npy", s.meta.id.replace('/', "_"))))
             .unwrap();
     }
-    let csv = dir.path().join("gen.csv");
+    // With an action classifier trained on the dataset, AR over the copies: both actions
+    // recognised.
+    let classifier = dir.path().join("classifier.json");
     let out = flowhoi(&[
-        "eval",
+        "classifier",
         "--dataset",
         data.to_str().unwrap(),
-        "--generated",
-        generated.to_str().unwrap(),
         "--out",
-        csv.to_str().unwrap(),
+        classifier.to_str().unwrap(),
     ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let csv = dir.path().join("gen.csv");
+    let eval_generated = |classifier: &std::path::Path| {
+        flowhoi(&[
+            "eval",
+            "--dataset",
+            data.to_str().unwrap(),
+            "--generated",
+            generated.to_str().unwrap(),
+            "--classifier",
+            classifier.to_str().unwrap(),
+            "--out",
+            csv.to_str().unwrap(),
+        ])
+    };
+    let out = eval_generated(&classifier);
     assert!(
         out.status.success(),
         "{}",
@@ -171,7 +192,26 @@ fn eval_reports_a_dataset_and_a_copy_of_it_has_zero_grasp_and_final_errors() {
         assert!(row["ge_m"].as_f64().unwrap() < 1e-6, "{row}");
         assert!(row["fde_m"].as_f64().unwrap() < 1e-6, "{row}");
     }
+    assert_eq!(json["aggregate"]["ar"].as_f64(), Some(1.0));
     assert!(std::fs::read_to_string(&csv).unwrap().starts_with("name,"));
+    // A classifier that does not know an action of the dataset is an error naming it; so is
+    // an unreadable classifier file. Both fail before anything is evaluated.
+    let mut c = flowhoi::train::classifier::LogisticActionClassifier::load(&classifier).unwrap();
+    assert_eq!(c.labels, ["lift", "pass"]);
+    c.labels[1] = "shake".into();
+    let other = dir.path().join("other.json");
+    c.save(&other).unwrap();
+    let out = eval_generated(&other);
+    assert!(!out.status.success());
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        stderr.contains("\"pass\"") && stderr.contains("shake"),
+        "{stderr}"
+    );
+    std::fs::write(&other, "{").unwrap();
+    let out = eval_generated(&other);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("other.json"));
     // A generated file that is missing is an error naming it.
     std::fs::remove_file(generated.join("s1_ellipsoid_pass_1.npy")).unwrap();
     let out = flowhoi(&[

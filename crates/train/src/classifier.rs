@@ -445,7 +445,8 @@ impl ActionClassifier for LogisticActionClassifier {
     }
 }
 
-/// Trains the classifier on `part` of `split` of a dataset (labels: the sequences' intents),
+/// Trains the classifier on `part` of `split` of a dataset (all its sequences for `None`;
+/// labels: the sequences' intents),
 /// with `cfg.augment_copies` [`offset_object`] copies of each sequence (seeded by
 /// `cfg.augment_seed`, so the fit is deterministic).
 ///
@@ -454,12 +455,11 @@ impl ActionClassifier for LogisticActionClassifier {
 /// be computed on.
 pub fn train_classifier(
     dir: &Path,
-    split: &str,
-    part: flowhoi_data::dataset::Part,
+    split: Option<(&str, flowhoi_data::dataset::Part)>,
     cfg: &ClassifierConfig,
 ) -> Result<LogisticActionClassifier> {
     let ds = flowhoi_data::dataset::Dataset::open(dir)?;
-    let samples = ds.load(Some((split, part)))?;
+    let samples = ds.load(split)?;
     let mut labels: Vec<String> = samples.iter().map(|s| s.meta.intent.clone()).collect();
     labels.sort();
     labels.dedup();

@@ -56,10 +56,18 @@ fn the_augmented_classifier_is_not_fooled_by_a_few_degrees_of_object_offset() {
     use flowhoi_hoi_repr::numpy_rng::LegacyRandomState;
     use flowhoi_train::classifier::{ClassifierConfig, offset_object, train_classifier};
     let dir = crate::common::dataset();
-    let robust =
-        train_classifier(dir, "random", Part::Train, &ClassifierConfig::default()).unwrap();
-    let plain =
-        train_classifier(dir, "random", Part::Train, &ClassifierConfig::unaugmented()).unwrap();
+    let robust = train_classifier(
+        dir,
+        Some(("random", Part::Train)),
+        &ClassifierConfig::default(),
+    )
+    .unwrap();
+    let plain = train_classifier(
+        dir,
+        Some(("random", Part::Train)),
+        &ClassifierConfig::unaugmented(),
+    )
+    .unwrap();
     let ds = Dataset::open(dir).unwrap();
     let train = ds.load(Some(("random", Part::Train))).unwrap();
     // The training sequences themselves, their objects turned by 6° (a draw the augmentation,
@@ -93,7 +101,12 @@ fn the_action_classifier_fits_saves_and_loads() {
     use flowhoi_metrics::diversity::{ActionClassifier, action_recognition_accuracy};
     use flowhoi_train::classifier::{ClassifierConfig, LogisticActionClassifier, train_classifier};
     let dir = crate::common::dataset();
-    let c = train_classifier(dir, "random", Part::Train, &ClassifierConfig::default()).unwrap();
+    let c = train_classifier(
+        dir,
+        Some(("random", Part::Train)),
+        &ClassifierConfig::default(),
+    )
+    .unwrap();
     let ds = Dataset::open(dir).unwrap();
     let train = ds.load(Some(("random", Part::Train))).unwrap();
     let seqs: Vec<_> = train.iter().map(|s| s.sequence.clone()).collect();

@@ -8,6 +8,8 @@
 //! flowhoi render --dataset target/synth --index 0 --out target/render
 //! flowhoi render --motion seq.npy --object mug.obj --out target/render
 //! flowhoi eval --dataset target/synth --split random --part test --out report.json
+//! flowhoi classifier --dataset target/synth --split random --out target/classifier.json
+//! flowhoi eval --dataset target/synth --split random --generated gen/ --classifier target/classifier.json --out report.json
 //! flowhoi train --config configs/demo_interaction.toml --out target/runs/interaction
 //! flowhoi train --resume --out target/runs/interaction
 //! ```
@@ -22,7 +24,7 @@ use flowhoi::data::dataset::{
 use flowhoi::data::mirror::{mirror_mesh, mirror_sequence};
 use flowhoi::data::preprocess::{BaseHands, PreprocessConfig, preprocess_dir};
 use flowhoi::data::synth::{SynthConfig, synthesize};
-use flowhoi::eval::{evaluate_dataset, plot_distributions};
+use flowhoi::eval::{action_recognition, evaluate_dataset, plot_distributions};
 use flowhoi::export::sheet::SheetConfig;
 use flowhoi::export::write_all;
 use flowhoi::hoi_repr::canonical::uncanonicalize;
@@ -31,6 +33,7 @@ use flowhoi::mano::HandModel;
 use flowhoi::mano::embedded::embedded_hand;
 use flowhoi::mano::load::LoadOptions;
 use flowhoi::mesh::load_object_mesh;
+use flowhoi::train::classifier::{ClassifierConfig, LogisticActionClassifier, train_classifier};
 
 #[derive(Parser)]
 #[command(
@@ -143,7 +146,32 @@ enum Command {
         /// Evaluate at most this many sequences.
         #[arg(long)]
         limit: Option<usize>,
+        /// An action classifier (`flowhoi classifier`) for the set-level AR.
+        #[arg(long)]
+        classifier: Option<PathBuf>,
         /// The report: .json or .csv (the histograms go next to it as .png).
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Trains the action classifier behind AR on a dataset (its intents are the labels).
+    Classifier {
+        /// The dataset directory.
+        #[arg(long)]
+        dataset: PathBuf,
+        /// Split name; all sequences if absent.
+        #[arg(long)]
+        split: Option<String>,
+        /// Part of the split: train, val or test.
+        #[arg(long, default_value = "train")]
+        part: String,
+        /// Smooth the motion over time before the features (Gaussian σ, frames; 0: none).
+        #[arg(long, default_value_t = 0.0)]
+        smoothing: f64,
+        /// Fit on the clean sequences only, without the object-offset copies (the judge
+        /// before that augmentation; see flowhoi::train::classifier).
+        #[arg(long)]
+        unaugmented: bool,
+        /// The classifier file (.json), written atomically.
         #[arg(long)]
         out: PathBuf,
     },
@@ -236,21 +264,25 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             part,
             generated,
             limit,
+            classifier,
             out,
         } => {
-            let part = match part.as_str() {
-                "train" => Part::Train,
-                "val" => Part::Val,
-                "test" => Part::Test,
-                other => bail!("--part {other:?}: use train, val or test"),
+            let part = parse_part(&part)?;
+            let split = split.as_deref().map(|s| (s, part));
+            // AR first: it is quick, so a bad classifier fails before the evaluation runs.
+            let ar = match classifier {
+                Some(p) => Some(action_recognition(
+                    &dataset,
+                    split,
+                    generated.as_deref(),
+                    limit,
+                    &LogisticActionClassifier::load(&p)?,
+                )?),
+                None => None,
             };
-            let report = evaluate_dataset(
-                &dataset,
-                split.as_deref().map(|s| (s, part)),
-                generated.as_deref(),
-                limit,
-                [left, right],
-            )?;
+            let mut report =
+                evaluate_dataset(&dataset, split, generated.as_deref(), limit, [left, right])?;
+            report.aggregate.ar = ar;
             if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
                 std::fs::create_dir_all(dir)
                     .with_context(|| format!("creating {}", dir.display()))?;
@@ -264,6 +296,36 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 plot.display()
             );
             println!("{}", report.to_json()?);
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Classifier {
+            dataset,
+            split,
+            part,
+            smoothing,
+            unaugmented,
+            out,
+        } => {
+            let part = parse_part(&part)?;
+            let base = if unaugmented {
+                ClassifierConfig::unaugmented()
+            } else {
+                ClassifierConfig::default()
+            };
+            let cfg = ClassifierConfig {
+                smoothing_sigma: smoothing,
+                ..base
+            };
+            let t = std::time::Instant::now();
+            let c = train_classifier(&dataset, split.as_deref().map(|s| (s, part)), &cfg)?;
+            c.save(&out)?;
+            eprintln!(
+                "{} actions ({}) in {:.1} s: {}",
+                c.labels.len(),
+                c.labels.join(", "),
+                t.elapsed().as_secs_f64(),
+                out.display()
+            );
             Ok(ExitCode::SUCCESS)
         }
         Command::Train {
@@ -529,4 +591,14 @@ fn preprocess(
         eprintln!("  {}: {e}", p.display());
     }
     Ok(ExitCode::from(2))
+}
+
+/// `--part`'s value.
+fn parse_part(part: &str) -> anyhow::Result<Part> {
+    Ok(match part {
+        "train" => Part::Train,
+        "val" => Part::Val,
+        "test" => Part::Test,
+        other => bail!("--part {other:?}: use train, val or test"),
+    })
 }
