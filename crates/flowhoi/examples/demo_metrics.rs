@@ -15,7 +15,7 @@
 //! offset augmentation; see `flowhoi::train::classifier`); `ar_smoothed` uses the same
 //! classifier on motion smoothed over time (Gaussian, σ = 2 frames), which reads movement
 //! rather than frame-to-frame jitter; `ar_unaugmented_classifier` the classifier fitted on the
-//! clean sequences only (the AR reported up to stop 18), which a few degrees of object offset
+//! clean sequences only (the AR `docs/demo.md` reported before), which a few degrees of object offset
 //! fool.
 //! `FLOWHOI_CFG=<scale>` overrides the CFG scale of both stages (default: the paper's 2.5).
 //!
@@ -74,7 +74,7 @@ struct Agg {
 }
 
 /// The three classifiers' answers for one sequence, (label, correct): the default
-/// (augmented) one, the same smoothed, and the unaugmented one of stop 18 and earlier.
+/// (augmented) one, the same smoothed, and the unaugmented one.
 type Verdicts<'a> = [(&'a str, bool); 3];
 
 impl Agg {

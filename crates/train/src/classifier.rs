@@ -84,6 +84,18 @@ fn smoothed_rows(data: &[f32], n: usize, sigma: f64) -> Vec<f32> {
     out
 }
 
+/// Refuses sequences of another layout than GRAB 117-D.
+fn check_layout(seq: &HoiSequence) -> std::result::Result<(), String> {
+    if seq.layout() == &FrameLayout::GRAB_117 {
+        Ok(())
+    } else {
+        Err(format!(
+            "layout {}, expected GRAB 117-D",
+            seq.layout().name()
+        ))
+    }
+}
+
 /// The classifier's motion features of a 117-D sequence (`length` real frames), the wrist and
 /// object channels after the transition smoothed with a Gaussian of `smoothing_sigma` frames
 /// (0: unsmoothed).
@@ -96,12 +108,7 @@ pub fn features(
     length: usize,
     smoothing_sigma: f64,
 ) -> std::result::Result<Vec<f64>, String> {
-    if seq.layout() != &FrameLayout::GRAB_117 {
-        return Err(format!(
-            "layout {}, expected GRAB 117-D",
-            seq.layout().name()
-        ));
-    }
+    check_layout(seq)?;
     let n = length.min(seq.frames());
     if n < TG + 1 + SEGMENTS {
         return Err(format!(
@@ -198,8 +205,8 @@ impl Default for ClassifierConfig {
 }
 
 impl ClassifierConfig {
-    /// The classifier before [robustness](self#robustness) augmentation existed (stop 18 and
-    /// earlier): fitted on the clean training sequences only.
+    /// The classifier as it was fitted before the [robustness](self#robustness)
+    /// augmentation: on the clean training sequences only.
     pub fn unaugmented() -> Self {
         ClassifierConfig {
             augment_copies: 0,
@@ -224,12 +231,7 @@ pub fn offset_object(
     max_shift: f64,
     rng: &mut LegacyRandomState,
 ) -> std::result::Result<HoiSequence, String> {
-    if seq.layout() != &FrameLayout::GRAB_117 {
-        return Err(format!(
-            "layout {}, expected GRAB 117-D",
-            seq.layout().name()
-        ));
-    }
+    check_layout(seq)?;
     let mut unit = || {
         let v = Vector3::new(
             rng.standard_normal(),
