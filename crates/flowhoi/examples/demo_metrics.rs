@@ -19,6 +19,10 @@
 //! fool.
 //! `FLOWHOI_CFG=<scale>` overrides the CFG scale of both stages (default: the paper's 2.5).
 //!
+//! `start_jump_cm` / `start_turn_deg`: how far the object moves and turns from the
+//! transition frame (49, the given state) to the next, the start-pose error of a generator
+//! that does not carry the transition state into the manipulation (the data: 0).
+//!
 //! With an ablation grasp model (e.g. `[model] prediction = "velocity"`, otherwise trained as
 //! the demo's grasp model), the grasp stage (frames 0..=49) of both grasp models is compared
 //! under the same noise: jerk, accelerations and the grasp error at the transition frame
@@ -32,11 +36,13 @@ use flowhoi::eval::{evaluate_prepared, prepare};
 use flowhoi::flow::pipeline::GenerationConfig;
 use flowhoi::generate::{Generator, InitialState, Request, StageModel, trained_config};
 use flowhoi::hoi_repr::canonical::uncanonicalize;
+use flowhoi::hoi_repr::rotation::{Rot6d, rotmat_from_rot6d};
 use flowhoi::hoi_repr::{Hand, HoiSequence};
 use flowhoi::mano::embedded::embedded_hand;
 use flowhoi::metrics::report::SequenceRow;
 use flowhoi::train::card::TrainedModel;
 use flowhoi::train::classifier::{ClassifierConfig, train_classifier};
+use nalgebra::Vector3;
 use serde_json::json;
 
 fn keyframes(s: &Sample) -> InitialState {
@@ -69,6 +75,8 @@ struct Agg {
     jerk: f64,
     ang_jerk: f64,
     acc_local: f64,
+    start_jump: f64,
+    start_turn: f64,
     predicted: std::collections::BTreeMap<String, usize>,
     predicted_smoothed: std::collections::BTreeMap<String, usize>,
 }
@@ -77,9 +85,28 @@ struct Agg {
 /// (augmented) one, the same smoothed, and the unaugmented one.
 type Verdicts<'a> = [(&'a str, bool); 3];
 
+/// How far the object jumps between the transition frame (49, clamped to the given state)
+/// and the next: (metres, degrees).
+fn start_jump(seq: &HoiSequence) -> (f64, f64) {
+    let pose = |t: usize| {
+        let r = &seq.as_slice()[t * 117..(t + 1) * 117];
+        let rot = rotmat_from_rot6d(&Rot6d::from_slice(&r[111..117]).expect("6 values"));
+        (Vector3::new(r[108], r[109], r[110]), rot)
+    };
+    let ((p0, r0), (p1, r1)) = (pose(49), pose(50));
+    let cos = (((r1 * r0.transpose()).trace() - 1.0) / 2.0).clamp(-1.0, 1.0);
+    (
+        f64::from((p1 - p0).norm()),
+        f64::from(cos.acos().to_degrees()),
+    )
+}
+
 impl Agg {
-    fn add(&mut self, row: &SequenceRow, verdicts: Option<Verdicts<'_>>) {
+    fn add(&mut self, row: &SequenceRow, verdicts: Option<Verdicts<'_>>, seq: &HoiSequence) {
         self.n += 1;
+        let (jump, turn) = start_jump(seq);
+        self.start_jump += jump;
+        self.start_turn += turn;
         if let Some([(name, correct), (name_s, correct_s), (_, correct_u)]) = verdicts {
             self.correct += usize::from(correct);
             self.correct_smoothed += usize::from(correct_s);
@@ -113,6 +140,8 @@ impl Agg {
             "jerk_m_s3": self.jerk / n,
             "angular_jerk_rad_s3": self.ang_jerk / n,
             "acc_local_m_s2": self.acc_local / n,
+            "start_jump_cm": 100.0 * self.start_jump / n,
+            "start_turn_deg": self.start_turn / n,
             "predicted_actions": self.predicted,
             "predicted_actions_smoothed": self.predicted_smoothed,
         })
@@ -248,7 +277,7 @@ fn main() -> anyhow::Result<()> {
                     49,
                 )?;
                 let row = evaluate_prepared(&p, &mesh, Some((&grasp_ref, 49)))?;
-                agg.add(&row, None);
+                agg.add(&row, None, seq);
             }
         }
         let displacement = |q: &HoiSequence| -> Vec<f32> {
@@ -275,6 +304,7 @@ fn main() -> anyhow::Result<()> {
                     (&smoothed.labels[smooth], smooth == label),
                     (&unaugmented.labels[old], old == label),
                 ]),
+                seq,
             );
             names.push([&classifier.labels[plain], &smoothed.labels[smooth]]);
         }
