@@ -36,7 +36,7 @@ use flowhoi::eval::{evaluate_prepared, prepare};
 use flowhoi::flow::pipeline::GenerationConfig;
 use flowhoi::generate::{Generator, InitialState, Request, StageModel, trained_config};
 use flowhoi::hoi_repr::canonical::uncanonicalize;
-use flowhoi::hoi_repr::rotation::{Rot6d, rotmat_from_rot6d};
+use flowhoi::hoi_repr::rotation::{Rot6d, geodesic_distance, rotmat_from_rot6d};
 use flowhoi::hoi_repr::{Hand, HoiSequence};
 use flowhoi::mano::embedded::embedded_hand;
 use flowhoi::metrics::report::SequenceRow;
@@ -94,10 +94,9 @@ fn start_jump(seq: &HoiSequence) -> (f64, f64) {
         (Vector3::new(r[108], r[109], r[110]), rot)
     };
     let ((p0, r0), (p1, r1)) = (pose(49), pose(50));
-    let cos = (((r1 * r0.transpose()).trace() - 1.0) / 2.0).clamp(-1.0, 1.0);
     (
         f64::from((p1 - p0).norm()),
-        f64::from(cos.acos().to_degrees()),
+        f64::from(geodesic_distance(&r0, &r1).to_degrees()),
     )
 }
 

@@ -496,6 +496,7 @@ pub fn train_classifier(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use flowhoi_hoi_repr::rotation::geodesic_distance;
 
     /// A 120-frame sequence whose object moves along +x after the transition, at constant
     /// speed `v` per frame, plus `±zigzag` alternating in y.
@@ -530,10 +531,7 @@ mod tests {
         let turn = rot(b, TG + 1) * rot(a, TG + 1).transpose();
         let shift =
             Vector3::from_fn(|k, _| b[(TG + 1) * 117 + 108 + k] - a[(TG + 1) * 117 + 108 + k]);
-        let angle = ((turn.trace() - 1.0) / 2.0)
-            .clamp(-1.0, 1.0)
-            .acos()
-            .to_degrees();
+        let angle = geodesic_distance(&rot(a, TG + 1), &rot(b, TG + 1)).to_degrees();
         assert!(angle > 0.1 && angle <= 15.0 + 1e-3, "{angle}");
         assert!(shift.norm() > 0.0 && shift.norm() <= 0.05 + 1e-6);
         for t in TG + 1..120 {
