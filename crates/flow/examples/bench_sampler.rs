@@ -12,7 +12,7 @@
 use std::time::Instant;
 
 use burn::tensor::{Device, Tensor, TensorData};
-use flowhoi_flow::dit::{DitConfig, HoiDit};
+use flowhoi_flow::dit::{DitConfig, DitInput, HoiDit};
 use flowhoi_flow::pipeline::{GenerationConfig, GenerationNoise, GenerationRequest, generate};
 use flowhoi_flow::weights::WeightMap;
 use flowhoi_hoi_repr::normalize::Normalizer;
@@ -21,8 +21,16 @@ use flowhoi_hoi_repr::numpy_rng::LegacyRandomState;
 const TOKENS: usize = 77;
 
 /// Multiply-adds of one DiT forward on `batch` sequences of `frames` frames, ×2 for FLOPs.
-/// With cached text keys/values the cross-attention K/V projections are not repeated.
-fn forward_flops(c: &DitConfig, batch: usize, frames: usize, cached_kv: bool) -> f64 {
+/// With cached text keys/values the cross-attention K/V projections are not repeated; without
+/// `text_attention` (the unconditional pass on the host path, whose text context is uniform)
+/// the query projection, the attention and its output projection are not run either.
+fn forward_flops(
+    c: &DitConfig,
+    batch: usize,
+    frames: usize,
+    cached_kv: bool,
+    text_attention: bool,
+) -> f64 {
     let (d, ff, t, s) = (
         c.latent_dim as f64,
         c.ff_size as f64,
@@ -32,10 +40,8 @@ fn forward_flops(c: &DitConfig, batch: usize, frames: usize, cached_kv: bool) ->
     let per_layer = t * d * 3.0 * d          // self-attention in-projection
         + 2.0 * t * t * d                     // scores and weighted sum
         + t * d * d                           // self-attention out-projection
-        + t * d * d                           // cross-attention query
+        + if text_attention { t * d * d + 2.0 * t * s * d + t * d * d } else { 0.0 } // cross query, scores and sum, out-projection
         + if cached_kv { 0.0 } else { 2.0 * s * d * d } // cross-attention keys/values
-        + 2.0 * t * s * d                     // cross scores and sum
-        + t * d * d                           // cross out-projection
         + 2.0 * t * d * ff                    // feed-forward
         + 9.0 * d * d; // modulation
     let embed =
@@ -123,20 +129,61 @@ fn main() -> anyhow::Result<()> {
     let mut sorted = times.clone();
     sorted.sort_by(f64::total_cmp);
     let median = sorted[1];
-    let calls = if cfg == 1.0 { 1.0 } else { 2.0 } * steps as f64;
-    let flops =
-        calls * (forward_flops(&gc, batch, 50, true) + forward_flops(&ic, batch, 200, true));
-    let flops_uncached =
-        calls * (forward_flops(&gc, batch, 50, false) + forward_flops(&ic, batch, 200, false));
+    // One guided forward (conditional and unconditional pass) of each model alone.
+    let mut forward_s = |model: &HoiDit, frames: usize, feats: usize| -> anyhow::Result<f64> {
+        let text = model.encode_text(emb.clone(), None, false)?;
+        let uncond = model.encode_text(emb.clone(), None, true)?;
+        let x: Tensor<3> = Tensor::from_data(
+            TensorData::new(randn(batch * frames * feats, 1.0), [batch, frames, feats]),
+            &device,
+        );
+        let mut input = DitInput::new(x.clone(), vec![0.5; batch]).text(&text);
+        if model.config.use_pose_cond {
+            input = input.x_start(x);
+        }
+        if model.config.use_bps {
+            input = input.bps(bps.clone());
+        }
+        let scales = vec![cfg; batch];
+        let once = || -> anyhow::Result<f64> {
+            let start = Instant::now();
+            std::hint::black_box(model.forward_cfg(&input, Some(&uncond), &scales)?);
+            Ok(start.elapsed().as_secs_f64())
+        };
+        once()?;
+        let mut t: Vec<f64> = (0..7).map(|_| once()).collect::<anyhow::Result<_>>()?;
+        t.sort_by(f64::total_cmp);
+        Ok(t[3])
+    };
+    let grasp_forward_s = forward_s(&grasp, 50, 108)?;
+    let inter_forward_s = forward_s(&inter, 200, 117)?;
+    // Executed work: the conditional pass in full, the unconditional one without text
+    // attention on the host path; PyTorch's (released-style) work: both in full, uncached.
+    let host = inter.uses_cpu_kernels();
+    let pass = |c: &DitConfig, frames: usize, cached: bool, full: bool| {
+        forward_flops(c, batch, frames, cached, true)
+            + if cfg == 1.0 {
+                0.0
+            } else {
+                forward_flops(c, batch, frames, cached, full)
+            }
+    };
+    let one_forward_flops = pass(&ic, 200, true, !host);
+    let flops = steps as f64 * (pass(&gc, 50, true, !host) + pass(&ic, 200, true, !host));
+    let flops_uncached = steps as f64 * (pass(&gc, 50, false, true) + pass(&ic, 200, false, true));
     println!(
-        "{{\"backend\": \"flex\", \"packed_cpu_kernels\": {}, \"batch\": {batch}, \"steps\": {steps}, \"cfg\": {cfg}, \"median_s\": {median:.3}, \
+        "{{\"backend\": \"flex\", \"packed_cpu_kernels\": {}, \"instruction_set\": \"{}\", \"batch\": {batch}, \"steps\": {steps}, \"cfg\": {cfg}, \"median_s\": {median:.3}, \
          \"per_sequence_s\": {:.3}, \"times_s\": {times:?}, \"gflop_executed\": {:.1}, \"gflop_uncached_equivalent\": {:.1}, \
-         \"gflop_per_s\": {:.1}}}",
+         \"gflop_per_s\": {:.1}, \"grasp_forward_cfg_ms\": {:.1}, \"interaction_forward_cfg_ms\": {:.1}, \"interaction_forward_gflop_per_s\": {:.1}}}",
         inter.uses_cpu_kernels(),
+        flowhoi_flow::kernels::instruction_set().unwrap_or("portable"),
         median / batch as f64,
         flops / 1e9,
         flops_uncached / 1e9,
-        flops / 1e9 / median
+        flops / 1e9 / median,
+        grasp_forward_s * 1e3,
+        inter_forward_s * 1e3,
+        one_forward_flops / 1e9 / inter_forward_s
     );
     Ok(())
 }

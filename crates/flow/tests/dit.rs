@@ -152,7 +152,7 @@ fn interaction_forwards_match_reference() {
 
 #[test]
 fn burn_path_and_host_kernels_both_match_reference() {
-    // By default a host-CPU model with AVX-512F multiplies with packed weights; the all-burn
+    // By default a host-CPU model with AVX-512F or AVX2 multiplies with packed weights; the all-burn
     // path (any other device) must match the same fixture.
     let c = Cases::open("A_base_dit", "cases.safetensors");
     let mut model = load(
@@ -176,6 +176,63 @@ fn burn_path_and_host_kernels_both_match_reference() {
         run(&model, &c, false, true, true, true, Some(vec![2.5, 2.5])),
         default
     );
+}
+
+#[test]
+fn host_forward_matches_burn_path_off_the_fixture_cases() {
+    // Inputs the fixtures do not cover: no text at all, CFG without an unconditional text
+    // (the two halves differ in whether they attend to text), and a velocity network. The
+    // host-buffer forward and the all-burn path must agree on each.
+    let c = Cases::open("A_base_dit", "cases.safetensors");
+    let config = tiny(117, true, PoseCondType::Full, 3);
+    let host = load("A_base_dit", "weights.safetensors", &config);
+    let mut burn = load("A_base_dit", "weights.safetensors", &config);
+    burn.use_cpu_kernels(false).unwrap();
+    let x = c.motion("in/x");
+    let t = c.raw("in/t").1;
+    let emb: Tensor<3> = c.tensor("in/t5_emb");
+    let mask: Tensor<2> = c.tensor("in/t5_mask");
+    let both = |f: &dyn Fn(&HoiDit) -> Tensor<3>| (to_released(&f(&host)), to_released(&f(&burn)));
+    let cases: [(&str, Box<dyn Fn(&HoiDit) -> Tensor<3>>); 3] = [
+        (
+            "no text",
+            Box::new(|m: &HoiDit| {
+                m.forward(&DitInput::new(x.clone(), t.clone()).x_start(c.motion("in/x_start")))
+                    .unwrap()
+            }),
+        ),
+        (
+            "CFG without unconditional text",
+            Box::new(|m: &HoiDit| {
+                let text = m
+                    .encode_text(emb.clone(), Some(mask.clone()), false)
+                    .unwrap();
+                let input = DitInput::new(x.clone(), t.clone()).text(&text);
+                m.forward_cfg(&input, None, &[2.5, 1.5]).unwrap()
+            }),
+        ),
+        (
+            "velocity prediction, CFG",
+            Box::new(|m: &HoiDit| {
+                let m = m
+                    .clone()
+                    .with_prediction(flowhoi_flow::dit::Prediction::Velocity { sigma_min: 1e-4 });
+                let text = m
+                    .encode_text(emb.clone(), Some(mask.clone()), false)
+                    .unwrap();
+                let u = m
+                    .encode_text(emb.clone(), Some(mask.clone()), true)
+                    .unwrap();
+                let input = DitInput::new(x.clone(), t.clone()).text(&text);
+                m.forward_cfg(&input, Some(&u), &[2.5, 2.5]).unwrap()
+            }),
+        ),
+    ];
+    for (name, f) in &cases {
+        let (a, b) = both(f.as_ref());
+        let err = assert_close(name, &a, &b, ATOL, RTOL);
+        eprintln!("{name}: host vs burn {err:.2e}");
+    }
 }
 
 #[test]

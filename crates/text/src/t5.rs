@@ -304,7 +304,7 @@ impl T5Encoder {
     /// matmul of [`flowhoi_flow::kernels`] (weights packed once, `q|k|v` and `wi_0|wi_1`
     /// fused) instead of burn ops; the results agree to `f32` rounding (the tiny-T5 parity
     /// tests run both paths). It is on by default where it applies: a host-CPU device
-    /// (burn-flex, burn-ndarray), a CPU with AVX-512F, and an activation other than the exact
+    /// (burn-flex, burn-ndarray), a CPU with AVX-512F or AVX2, and an activation other than the exact
     /// erf GELU; elsewhere burn runs every op. The packed copy costs as much memory again as
     /// the projections (1.2 GB for flan-t5-large).
     ///

@@ -130,7 +130,7 @@ fn encoder_matches_transformers_padded_batch() {
 #[test]
 fn both_cpu_paths_match_transformers() {
     // The burn-op path and the host path with packed kernels (used by default where the CPU
-    // has AVX-512F) must both match the fixture.
+    // has AVX-512F or AVX2) must both match the fixture.
     let c = T5Config::from_file(dir().join("config.json")).unwrap();
     let mut m =
         T5Encoder::from_safetensors(&c, dir().join("model.safetensors"), &device()).unwrap();

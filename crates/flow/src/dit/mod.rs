@@ -2,6 +2,7 @@
 
 mod args;
 mod config;
+mod host;
 mod layers;
 mod model;
 mod scene;

@@ -18,7 +18,7 @@ const MAX_PERIOD: f64 = 10000.0;
 /// LayerNorm eps of blocks and projections.
 pub(crate) const LN_EPS: f32 = 1e-5;
 /// LayerNorm eps of the final layer (no affine).
-const FINAL_LN_EPS: f32 = 1e-6;
+pub(crate) const FINAL_LN_EPS: f32 = 1e-6;
 
 /// The timestep embedding `[cos(t·ω) | sin(t·ω)]`, `ω_k = exp(−ln(10⁴)·k/half)`, evaluated in
 /// `f32` in the released order (spec §2.3 step 1). `t` is the raw flow time.
@@ -542,9 +542,11 @@ impl HoiDit {
 
     /// Turns the host-CPU matmul on or off: every linear layer and attention projection
     /// keeps a [`PackedMatrix`](crate::kernels::PackedMatrix) copy of its weights and
-    /// multiplies with it instead of burn's matmul. On by default where it applies (a
-    /// host-CPU device without autodiff, a CPU with AVX-512F and FMA); results agree with
-    /// the burn path to `f32` rounding. Call it with `false` before changing parameters in
+    /// multiplies with it instead of burn's matmul, and the blocks and final layer then run
+    /// on host buffers (norms, attention and residuals by the [`kernels`](crate::kernels)
+    /// module, the two CFG passes stacked into one batch). On by default where it applies (a
+    /// host-CPU device without autodiff, a CPU with AVX-512F or AVX2, and FMA); results agree
+    /// with the burn path to `f32` rounding. Call it with `false` before changing parameters in
     /// place (the copy does not follow them), and with `true` to re-pack after.
     ///
     /// # Errors
@@ -589,6 +591,12 @@ impl HoiDit {
     /// # Errors
     /// [`Error::TensorShape`] for inputs whose shapes do not match `x` and the configuration.
     pub fn forward(&self, input: &DitInput<'_>) -> Result<Tensor<3>> {
+        if let Some(out) = self.forward_host(input, &[input.text])? {
+            return Ok(Tensor::from_data(
+                TensorData::new(out, input.x.dims()),
+                &self.device(),
+            ));
+        }
         let (mut h, c_act) = self.embed(input, None)?;
         for (i, blk) in self.blocks.iter().enumerate() {
             let ctx = input.text.map(|tx| (&tx.kv[i], tx.key_padding.as_ref()));
@@ -719,6 +727,27 @@ impl HoiDit {
         uncond_text: Option<&EncodedText>,
         scales: &[f32],
     ) -> Result<Tensor<3>> {
+        let [b, t, f] = input.x.dims();
+        if scales.len() == b
+            && scales.iter().any(|&s| s != 1.0)
+            && let Some(out) = self.forward_host(input, &[input.text, uncond_text])?
+        {
+            // The released combination `f_u + s·(f_c − f_u)`, in the same order.
+            let (cond, uncond) = out.split_at(b * t * f);
+            let mut x = Vec::with_capacity(cond.len());
+            for (j, (c, u)) in cond
+                .chunks_exact(t * f)
+                .zip(uncond.chunks_exact(t * f))
+                .enumerate()
+            {
+                let s = scales[j];
+                x.extend(c.iter().zip(u).map(|(c, u)| u + s * (c - u)));
+            }
+            return Ok(Tensor::from_data(
+                TensorData::new(x, [b, t, f]),
+                &self.device(),
+            ));
+        }
         let mut u_in = input.clone();
         u_in.text = uncond_text;
         guided(
@@ -732,10 +761,11 @@ impl HoiDit {
 }
 
 /// The released CFG combination `f_u + s·(f_c − f_u)` per sample (spec §2.5), shared by the
-/// base and the scene model: one conditional pass when every scale is 1; otherwise the
-/// conditional and unconditional passes run on two threads. On the 2-core CPU that beats one
-/// stacked batch (11.9 s against 15.6 s for the paper-size two-stage run): burn-flex's GEMM
-/// uses little of the second core on these shapes.
+/// base and the scene model on the burn path: one conditional pass when every scale is 1;
+/// otherwise the conditional and unconditional passes run on two threads. On the 2-core CPU
+/// that beat one stacked batch through burn (11.9 s against 15.6 s for the paper-size
+/// two-stage run): burn-flex's GEMM uses little of the second core on these shapes. (The host
+/// path, `HoiDit::forward_host`, stacks them instead: its kernels use both cores.)
 pub(crate) fn guided(
     scales: &[f32],
     [b, t, f]: [usize; 3],

@@ -1,0 +1,386 @@
+//! The HOIDiT's blocks and final layer on host buffers, for inference on a host-CPU device
+//! with the packed kernels ([`HoiDit::use_cpu_kernels`]).
+//!
+//! The burn path runs each block as a chain of tensor operations, each of which allocates,
+//! copies layouts (heads split and merged) and synchronises; at the paper sizes on a 2-core
+//! CPU those made up about a third of the generation time around the matrix products. Here
+//! the activations stay in row-major `[batch·frames, d]` buffers from the first block to the
+//! output: layer norm and adaLN modulation are one pass ([`norm_modulate_rows`]), attention
+//! reads heads in place ([`attention_rows`], [`cross_attention_rows`]), and the gated residual
+//! is added in place ([`add_gated_rows`]). The arithmetic is the burn path's (spec §2.4), to
+//! `f32` rounding; the fixtures hold both paths to the same tolerance.
+//!
+//! Classifier-free guidance stacks the conditional and unconditional passes into one batch:
+//! the embedded input and the time condition are the same for both (only the text differs),
+//! so they are computed once, and every product sees twice the rows.
+
+use crate::dit::layers::LayerNorm;
+use std::sync::Arc;
+
+use crate::dit::model::{DitInput, EncodedText, FINAL_LN_EPS, HoiDit, Prediction};
+use crate::error::{Error, Result};
+use crate::kernels::{
+    AttentionShape, PackedMatrix, add_gated_rows, attention_rows, cross_attention_rows, gelu_erf,
+    map_in_place, norm_modulate_rows,
+};
+use crate::weights::raw;
+
+/// Scores of padded keys get this added (their weight underflows to 0).
+const MASKED: f32 = -1e30;
+
+/// The text keys and values of every block on the host, per sample.
+struct HostText {
+    /// Per block, `[batch, heads, keys, d_head]`.
+    k: Vec<Vec<f32>>,
+    /// Per block, `[batch, heads, keys, d_head]`.
+    v: Vec<Vec<f32>>,
+    /// `[batch, keys]` (0 or [`MASKED`]), empty without a padding mask.
+    key_bias: Vec<f32>,
+    batch: usize,
+    /// Per sample, if all its text tokens are the same vector (the unconditional text of CFG:
+    /// the projection of a zero embedding), every block's cross-attention output, `[d]`.
+    /// Identical keys get identical scores, so the softmax is uniform over the unmasked keys
+    /// and every query receives the one value row: the attention, and the query projection
+    /// before it, need not run.
+    uniform: Vec<Option<Vec<Vec<f32>>>>,
+}
+
+impl HostText {
+    fn new(model: &HoiDit, text: &EncodedText) -> Result<Self> {
+        let mut k = Vec::with_capacity(text.kv.len());
+        let mut v = Vec::with_capacity(text.kv.len());
+        for kv in &text.kv {
+            k.push(raw(&kv.k)?.data);
+            v.push(raw(&kv.v)?.data);
+        }
+        let [batch, keys, d] = text.tokens.dims();
+        let key_bias: Vec<f32> = match &text.key_padding {
+            Some(m) => m
+                .clone()
+                .int()
+                .to_data()
+                .iter::<i64>()
+                .map(|p| if p != 0 { MASKED } else { 0.0 })
+                .collect(),
+            None => Vec::new(),
+        };
+        let tokens = raw(&text.tokens)?.data;
+        let mut uniform = Vec::with_capacity(batch);
+        for b in 0..batch {
+            let rows = &tokens[b * keys * d..(b + 1) * keys * d];
+            let first = &rows[..d.min(rows.len())];
+            let same = keys > 0 && rows.chunks_exact(d).all(|r| r == first);
+            let live = key_bias.is_empty() || key_bias[b * keys..(b + 1) * keys].contains(&0.0);
+            uniform.push(if same && live {
+                Some(model.uniform_text_outputs(first)?)
+            } else {
+                None
+            });
+        }
+        Ok(HostText {
+            k,
+            v,
+            key_bias,
+            batch,
+            uniform,
+        })
+    }
+
+    /// Sample `b`'s slice of `block`'s keys, values and key bias.
+    fn sample(&self, block: usize, b: usize) -> (&[f32], &[f32], &[f32]) {
+        let per = self.k[block].len() / self.batch.max(1);
+        let keys = self.key_bias.len() / self.batch.max(1);
+        (
+            &self.k[block][b * per..(b + 1) * per],
+            &self.v[block][b * per..(b + 1) * per],
+            self.key_bias.get(b * keys..(b + 1) * keys).unwrap_or(&[]),
+        )
+    }
+}
+
+fn mismatch(what: &str) -> Error {
+    Error::InvalidConfig {
+        reason: format!("host forward: {what} does not match the model's widths"),
+    }
+}
+
+/// `x` times a layer's packed weights, or an error naming `what`.
+fn product(p: &Option<Arc<PackedMatrix>>, x: &[f32], what: &str) -> Result<Vec<f32>> {
+    p.as_deref()
+        .ok_or_else(|| mismatch(&format!("{what} (no packed copy)")))?
+        .matmul(x)
+        .ok_or_else(|| mismatch(what))
+}
+
+/// `(LN(x)·γ + β)·(1 + scale) + shift` over the rows of `x` with `norm`'s parameters (read
+/// back from the device) and eps.
+fn normed(
+    x: &[f32],
+    d: usize,
+    norm: &LayerNorm,
+    [shift, scale]: [&[f32]; 2],
+    what: &str,
+) -> Result<Vec<f32>> {
+    let affine = match (&norm.weight, &norm.bias) {
+        (Some(g), Some(b)) => Some((raw(&g.val())?.data, raw(&b.val())?.data)),
+        _ => None,
+    };
+    let affine = affine.as_ref().map(|(g, b)| (&g[..], &b[..]));
+    norm_modulate_rows(x, d, affine, norm.eps, shift, scale).ok_or_else(|| mismatch(what))
+}
+
+/// Chunk `i` of every sample's modulation row (`[batch, k·d]` → `[batch, d]`).
+fn chunk(m: &[f32], k: usize, d: usize, i: usize) -> Vec<f32> {
+    m.chunks_exact(k * d)
+        .flat_map(|row| row[i * d..(i + 1) * d].iter().copied())
+        .collect()
+}
+
+impl HoiDit {
+    /// Every block's text cross-attention output for a context whose tokens all equal
+    /// `token`: the output projection of that token's value row.
+    fn uniform_text_outputs(&self, token: &[f32]) -> Result<Vec<Vec<f32>>> {
+        let d = token.len();
+        self.blocks
+            .iter()
+            .map(|blk| {
+                let kv = product(&blk.cross_attn.packed_qkv, token, "text keys and values")?;
+                product(
+                    &blk.cross_attn.out_proj.packed,
+                    &kv[2 * d..3 * d],
+                    "cross-attention output",
+                )
+            })
+            .collect()
+    }
+
+    /// True if every layer the host forward uses is packed (and the model has no scene
+    /// blocks).
+    pub(crate) fn host_ready(&self) -> bool {
+        self.final_linear.packed.is_some()
+            && self.final_ada_ln_modulation.packed.is_some()
+            && self.blocks.iter().all(|b| {
+                b.scene_cross_attn.is_none()
+                    && b.self_attn.packed_qkv.is_some()
+                    && b.self_attn.out_proj.packed.is_some()
+                    && b.cross_attn.packed_q.is_some()
+                    && b.cross_attn.packed_qkv.is_some()
+                    && b.cross_attn.out_proj.packed.is_some()
+                    && b.linear1.packed.is_some()
+                    && b.linear2.packed.is_some()
+                    && b.ada_ln_modulation.packed.is_some()
+            })
+    }
+
+    /// `x̂₁` for `input` once per entry of `texts` (sample `j` of copy `c` at row block
+    /// `c·batch + j`), `[copies·batch·frames·F]` row-major. `None` if the host path does not
+    /// apply (layers not packed, or some copies with text and some without).
+    pub(crate) fn forward_host(
+        &self,
+        input: &DitInput<'_>,
+        texts: &[Option<&EncodedText>],
+    ) -> Result<Option<Vec<f32>>> {
+        let with_text = texts.iter().filter(|t| t.is_some()).count();
+        if !self.host_ready() || texts.is_empty() || (with_text != 0 && with_text != texts.len()) {
+            return Ok(None);
+        }
+        let (h, c_act) = self.embed(input, None)?;
+        let [b, t, d] = h.dims();
+        let copies = texts.len();
+        let h1 = raw(&h)?.data;
+        let c1 = raw(&c_act)?.data;
+        let mut h = Vec::with_capacity(copies * h1.len());
+        let mut c_act = Vec::with_capacity(copies * c1.len());
+        for _ in 0..copies {
+            h.extend_from_slice(&h1);
+            c_act.extend_from_slice(&c1);
+        }
+        let hosts = texts
+            .iter()
+            .flatten()
+            .map(|tx| HostText::new(self, tx))
+            .collect::<Result<Vec<_>>>()?;
+        if hosts.iter().any(|x| x.batch != b) {
+            return Err(Error::TensorShape {
+                what: "text batch".into(),
+                expected: vec![b],
+                got: hosts.iter().map(|x| x.batch).collect(),
+            });
+        }
+        let heads = self.config.heads;
+        let dh = d / heads;
+        let scale = 1.0 / (dh as f32).sqrt();
+        let shape = AttentionShape {
+            batch: copies * b,
+            len: t,
+            heads,
+            d_head: dh,
+        };
+        for (i, blk) in self.blocks.iter().enumerate() {
+            let m = product(&blk.ada_ln_modulation.packed, &c_act, "adaLN modulation")?;
+            let ch = |j: usize| chunk(&m, 9, d, j);
+            // Self-attention.
+            let u = normed(&h, d, &blk.norm1, [&ch(0), &ch(1)], "norm1")?;
+            let qkv = product(&blk.self_attn.packed_qkv, &u, "self-attention q|k|v")?;
+            let a = attention_rows(&qkv, shape, scale, &[], &[])
+                .ok_or_else(|| mismatch("self-attention"))?;
+            let o = product(&blk.self_attn.out_proj.packed, &a, "self-attention output")?;
+            add_gated_rows(&mut h, &o, &ch(2), d).ok_or_else(|| mismatch("self-attention gate"))?;
+            // Text cross-attention: the samples with real text attend; those whose context
+            // is uniform (see `HostText::uniform`) add their constant output. The stacked
+            // CFG batch puts the unconditional copies last, so the attending samples are a
+            // prefix; otherwise every sample attends.
+            if !hosts.is_empty() {
+                let per: Vec<(&HostText, usize)> = hosts
+                    .iter()
+                    .flat_map(|x| (0..b).map(move |j| (x, j)))
+                    .collect();
+                let constant: Vec<Option<&[f32]>> = per
+                    .iter()
+                    .map(|(x, j)| x.uniform[*j].as_ref().map(|o| &o[i][..]))
+                    .collect();
+                let attend = constant
+                    .iter()
+                    .rposition(|c| c.is_none())
+                    .map_or(0, |last| last + 1);
+                let (gate, rows) = (ch(5), attend * t * d);
+                if attend > 0 {
+                    let (shift_ca, scale_ca) = (ch(3), ch(4));
+                    let mods = [&shift_ca[..attend * d], &scale_ca[..attend * d]];
+                    let u = normed(&h[..rows], d, &blk.norm_ca, mods, "norm_ca")?;
+                    let q = product(&blk.cross_attn.packed_q, &u, "cross-attention query")?;
+                    let kv: Vec<_> = per[..attend].iter().map(|(x, j)| x.sample(i, *j)).collect();
+                    let ks: Vec<&[f32]> = kv.iter().map(|p| p.0).collect();
+                    let vs: Vec<&[f32]> = kv.iter().map(|p| p.1).collect();
+                    let kbs: Vec<&[f32]> = kv.iter().map(|p| p.2).collect();
+                    let a = cross_attention_rows(&q, &ks, &vs, &kbs, (heads, dh), scale)
+                        .ok_or_else(|| mismatch("text keys and values"))?;
+                    let o = product(
+                        &blk.cross_attn.out_proj.packed,
+                        &a,
+                        "cross-attention output",
+                    )?;
+                    add_gated_rows(&mut h[..rows], &o, &gate[..attend * d], d)
+                        .ok_or_else(|| mismatch("cross-attention gate"))?;
+                }
+                for (s, c) in constant.iter().enumerate().skip(attend) {
+                    let o = c.ok_or_else(|| mismatch("a uniform text context"))?;
+                    let g = &gate[s * d..(s + 1) * d];
+                    for row in h[s * t * d..(s + 1) * t * d].chunks_exact_mut(d) {
+                        for ((h, g), o) in row.iter_mut().zip(g).zip(o) {
+                            *h += g * o;
+                        }
+                    }
+                }
+            }
+            // Feed-forward.
+            let u = normed(&h, d, &blk.norm2, [&ch(6), &ch(7)], "norm2")?;
+            let mut y = product(&blk.linear1.packed, &u, "linear1")?;
+            map_in_place(&mut y, gelu_erf);
+            let z = product(&blk.linear2.packed, &y, "linear2")?;
+            add_gated_rows(&mut h, &z, &ch(8), d).ok_or_else(|| mismatch("feed-forward gate"))?;
+        }
+        // The final layer: `Linear(LN(h)·(1 + scale) + shift)`.
+        let fm = product(
+            &self.final_ada_ln_modulation.packed,
+            &c_act,
+            "final modulation",
+        )?;
+        let plain = LayerNorm::plain(FINAL_LN_EPS);
+        let mods = [&chunk(&fm, 2, d, 0)[..], &chunk(&fm, 2, d, 1)[..]];
+        let z = normed(&h, d, &plain, mods, "final norm")?;
+        let mut out = product(&self.final_linear.packed, &z, "final linear")?;
+        if let Prediction::Velocity { sigma_min } = self.prediction {
+            let f = self.config.n_feats;
+            let x = raw(&input.x)?.data;
+            let k = (1.0 - sigma_min) as f32;
+            for (r, o) in out.chunks_exact_mut(t * f).enumerate() {
+                let j = r % b;
+                let a = 1.0 - k * input.t[j];
+                for (o, x) in o.iter_mut().zip(&x[j * t * f..(j + 1) * t * f]) {
+                    *o = *o * a + x * k;
+                }
+            }
+        }
+        Ok(Some(out))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use burn::tensor::{Device, Tensor, TensorData};
+
+    use super::*;
+    use crate::dit::{DitConfig, PoseCondType};
+    use crate::weights::WeightMap;
+
+    fn model() -> HoiDit {
+        let config = DitConfig {
+            n_feats: 9,
+            latent_dim: 32,
+            ff_size: 64,
+            layers: 2,
+            heads: 2,
+            text_dim: 16,
+            use_pose_cond: true,
+            pose_cond_type: PoseCondType::Full,
+            grasp_frame: 3,
+            use_bps: false,
+            bps_dim: 12,
+            bps_hidden: 8,
+        };
+        HoiDit::from_weights(&config, WeightMap::random(3), &Device::default())
+            .expect("a valid configuration")
+    }
+
+    #[test]
+    fn only_the_unconditional_text_is_uniform_and_its_shortcut_is_the_attention() {
+        let m = model();
+        if !m.host_ready() {
+            return; // Neither AVX-512F nor AVX2 here: the host path does not run.
+        }
+        let (b, s) = (2, 5);
+        let emb: Vec<f32> = (0..b * s * 16)
+            .map(|i| ((i * 37 % 23) as f32 - 11.0) / 7.0)
+            .collect();
+        let emb: Tensor<3> = Tensor::from_data(TensorData::new(emb, [b, s, 16]), &m.device());
+        // Sample 1 pads its last two tokens.
+        let mask = vec![1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 0.0, 0.0];
+        let mask: Tensor<2> = Tensor::from_data(TensorData::new(mask, [b, s]), &m.device());
+        let cond = HostText::new(
+            &m,
+            &m.encode_text(emb.clone(), Some(mask.clone()), false)
+                .unwrap(),
+        )
+        .unwrap();
+        let uncond = m.encode_text(emb, Some(mask), true).unwrap();
+        let host = HostText::new(&m, &uncond).unwrap();
+        assert!(cond.uniform.iter().all(Option::is_none));
+        assert!(host.uniform.iter().all(Option::is_some));
+        // The shortcut equals attending for real: every query gets the value row.
+        let d = 32;
+        for (i, blk) in m.blocks.iter().enumerate() {
+            let q: Vec<f32> = (0..b * 4 * d)
+                .map(|j| (j % 13) as f32 / 13.0 - 0.4)
+                .collect();
+            let (k0, v0, kb0) = host.sample(i, 0);
+            let (k1, v1, kb1) = host.sample(i, 1);
+            let a =
+                cross_attention_rows(&q, &[k0, k1], &[v0, v1], &[kb0, kb1], (2, 16), 0.25).unwrap();
+            let o = blk
+                .cross_attn
+                .out_proj
+                .packed
+                .as_deref()
+                .unwrap()
+                .matmul(&a)
+                .unwrap();
+            for (j, row) in o.chunks_exact(d).enumerate() {
+                let want = host.uniform[j / 4].as_ref().unwrap()[i].clone();
+                for (g, w) in row.iter().zip(&want) {
+                    assert!((g - w).abs() < 1e-5, "block {i} row {j}: {g} vs {w}");
+                }
+            }
+        }
+    }
+}
