@@ -128,11 +128,22 @@ const MR: usize = 12;
 /// Depth of one pass over a panel: a 128 × 32 block of it (16 KB) stays in L1 while every
 /// row tile uses it.
 const KC: usize = 128;
-/// Row tiles per task of [`PackedMatrix::matmul`]: 16 tiles of 12 rows are 96 KB of
-/// activations per pass over `k`, which stay in L2 while the task's panels use them (without
-/// the blocking, 6400 rows — a guided batch of 16 — streamed the whole activation matrix from
-/// memory once per panel).
+/// At most this many row tiles per task of [`PackedMatrix::matmul`] (without row blocks,
+/// 6400 rows — a guided batch of 16 — streamed the whole activation matrix from memory once
+/// per panel).
 const MC_TILES: usize = 16;
+/// Bytes of packed activations per row block: a task passes every one of its panels over
+/// its block, so the block (all of `k`) must stay in L2 between panels. 192 KB leaves room
+/// for the panels and the output in a 512 KB L2 (Zen 3); measured there (`bench_kernels`,
+/// median of six alternated runs), a block of 16 tiles (384 KB at `k = 512`, 768 KB at
+/// `k = 1024`) ran the `[400, 1024] × [1024, 512]` product at 78 GFLOP/s and this one at 97,
+/// the `k = 512` products 5–15% faster.
+const MC_BYTES: usize = 192 * 1024;
+
+/// Row tiles per row block of [`PackedMatrix::matmul`] for depth `k`.
+fn block_tiles(k: usize) -> usize {
+    (MC_BYTES / (k.max(1) * MR * 4)).clamp(1, MC_TILES)
+}
 
 /// Sixteen floats, 64-byte aligned (one cache line, one AVX-512 vector).
 #[derive(Debug, Clone, Copy, Default)]
@@ -249,11 +260,12 @@ impl PackedMatrix {
         let mut out: Vec<f32> = Vec::with_capacity(m * self.n);
         let n = self.n;
         let n_panels = n.div_ceil(NR);
-        // Tasks take a block of row tiles (`MC_TILES` tiles, so that the block's activations
-        // for one pass over `k` stay in L2 while the task's panels pass over them) and a run
+        // Tasks take a block of row tiles (`block_tiles(k)` tiles, so that the block's
+        // activations stay in L2 while the task's panels pass over them) and a run
         // of panels: disjoint rows × columns of `out`. With few rows (one block) the panels
         // are split finer so that every thread has work.
-        let row_blocks = tiles.div_ceil(MC_TILES);
+        let mc_tiles = block_tiles(k);
+        let row_blocks = tiles.div_ceil(mc_tiles);
         let threads = rayon::current_num_threads().max(1);
         let runs = (threads * 4).div_ceil(row_blocks).max(1);
         let per = n_panels.div_ceil(runs).max(1);
@@ -263,7 +275,7 @@ impl PackedMatrix {
         let dst = SharedOut(out.as_mut_ptr());
         let dst = &dst;
         tasks.into_par_iter().for_each(|(rb, p0)| {
-            let block = rb * MC_TILES..((rb + 1) * MC_TILES).min(tiles);
+            let block = rb * mc_tiles..((rb + 1) * mc_tiles).min(tiles);
             for p in p0..(p0 + per).min(n_panels) {
                 let b = &self.panels[p * k * 2..(p + 1) * k * 2];
                 let valid = NR.min(n - p * NR);
@@ -1722,8 +1734,9 @@ mod tests {
             (77, 64, 96),
             (25, 3, 129),
             (30, 300, 65),
-            // Several row blocks (MC_TILES tiles of 12 rows each), the last one partial.
+            // Several row blocks (of `block_tiles(k)` tiles of 12 rows), the last one partial.
             (2 * MC_TILES * MR + 31, 130, 70),
+            (3 * block_tiles(1030) * MR + 5, 1030, 40),
         ] {
             let x: Vec<f32> = (0..m * k).map(|_| rnd()).collect();
             let w: Vec<f32> = (0..k * n).map(|_| rnd()).collect();
