@@ -187,14 +187,12 @@ impl HoiDit {
         let (h, c_act) = self.embed(input, None)?;
         let [b, t, d] = h.dims();
         let copies = texts.len();
-        let h1 = raw(&h)?.data;
-        let c1 = raw(&c_act)?.data;
-        let mut h = Vec::with_capacity(copies * h1.len());
-        let mut c_act = Vec::with_capacity(copies * c1.len());
-        for _ in 0..copies {
-            h.extend_from_slice(&h1);
-            c_act.extend_from_slice(&c1);
-        }
+        // Until the first text cross-attention every copy holds the same rows (only the
+        // text differs), so `h` starts as one copy: the first block's self-attention runs
+        // once, and its result is repeated (every row's products are computed alike whatever
+        // the other rows, so this is the same, bit for bit, as running every copy).
+        let mut h = raw(&h)?.data;
+        let c_act = raw(&c_act)?.data.repeat(copies);
         let hosts = texts
             .iter()
             .flatten()
@@ -210,22 +208,29 @@ impl HoiDit {
         let heads = self.config.heads;
         let dh = d / heads;
         let scale = 1.0 / (dh as f32).sqrt();
-        let shape = AttentionShape {
-            batch: copies * b,
-            len: t,
-            heads,
-            d_head: dh,
-        };
+        let one_copy = b * t * d;
         for (i, blk) in self.blocks.iter().enumerate() {
             let m = product(&blk.ada_ln_modulation.packed, &c_act, "adaLN modulation")?;
             let ch = |j: usize| chunk(&m, 9, d, j);
-            // Self-attention.
-            let u = normed(&h, d, &blk.norm1, [&ch(0), &ch(1)], "norm1")?;
+            // Self-attention, over the samples `h` holds (one copy in the first block).
+            let held = h.len() / (t * d).max(1);
+            let shape = AttentionShape {
+                batch: held,
+                len: t,
+                heads,
+                d_head: dh,
+            };
+            let mods = [&ch(0)[..held * d], &ch(1)[..held * d]];
+            let u = normed(&h, d, &blk.norm1, mods, "norm1")?;
             let qkv = product(&blk.self_attn.packed_qkv, &u, "self-attention q|k|v")?;
             let a = attention_rows(&qkv, shape, scale, &[], &[])
                 .ok_or_else(|| mismatch("self-attention"))?;
             let o = product(&blk.self_attn.out_proj.packed, &a, "self-attention output")?;
-            add_gated_rows(&mut h, &o, &ch(2), d).ok_or_else(|| mismatch("self-attention gate"))?;
+            add_gated_rows(&mut h, &o, &ch(2)[..held * d], d)
+                .ok_or_else(|| mismatch("self-attention gate"))?;
+            if h.len() == one_copy && copies > 1 {
+                h = h.repeat(copies);
+            }
             // Text cross-attention: the samples with real text attend; those whose context
             // is uniform (see `HostText::uniform`) add their constant output. The stacked
             // CFG batch puts the unconditional copies last, so the attending samples are a
@@ -279,6 +284,9 @@ impl HoiDit {
             map_in_place(&mut y, gelu_erf);
             let z = product(&blk.linear2.packed, &y, "linear2")?;
             add_gated_rows(&mut h, &z, &ch(8), d).ok_or_else(|| mismatch("feed-forward gate"))?;
+        }
+        if h.len() == one_copy && copies > 1 {
+            h = h.repeat(copies); // A model without blocks.
         }
         // The final layer: `Linear(LN(h)·(1 + scale) + shift)`.
         let fm = product(
