@@ -1288,6 +1288,13 @@ enum Rows {
     Strided(usize),
 }
 
+/// Where `A[r][kk]` of a tile sits (see [`Rows`]): `kk·12 + r` packed, `r·lda + kk` strided.
+/// The tile kernels take `strided` as a constant, so this folds to one of the two.
+#[inline(always)]
+fn a_offset(strided: bool, lda: usize, r: usize, kk: usize) -> usize {
+    if strided { r * lda + kk } else { kk * MR + r }
+}
+
 /// One tile of up to 12 rows × 32 columns: `c[r, j] = Σ_k A[r][k] · b[k][j] (+ bias[j])` for
 /// `r < rows`, `j < valid`, added to the current `c` if `accumulate`; columns from `valid` to
 /// 32 are neither read nor written. `A[r][kk]` is read as `layout` says.
@@ -1334,11 +1341,12 @@ unsafe fn tile(
                     let o = c.add(r * ldc + j);
                     // In the order of the vector kernels: the running sum continues from `c`.
                     let mut acc = if accumulate { *o } else { 0.0 };
+                    let (strided, lda) = match layout {
+                        Rows::Packed => (false, 0),
+                        Rows::Strided(lda) => (true, lda),
+                    };
                     for kk in 0..k {
-                        let av = match layout {
-                            Rows::Packed => *a.add(kk * MR + r),
-                            Rows::Strided(lda) => *a.add(r * lda + kk),
-                        };
+                        let av = *a.add(a_offset(strided, lda, r, kk));
                         acc = av.mul_add(*b.add(kk * NR + j), acc);
                     }
                     *o = acc + if bias.is_null() { 0.0 } else { *bias.add(j) };
@@ -1352,7 +1360,7 @@ unsafe fn tile(
 mod avx512 {
     use std::arch::x86_64::*;
 
-    use super::{MR, Rows};
+    use super::{Rows, a_offset};
 
     /// [`tile`] with the row count as a constant (1 to 12), so that exactly `rows`
     /// accumulator pairs live in registers.
@@ -1433,13 +1441,7 @@ mod avx512 {
             };
             for (r, acc_r) in acc.iter_mut().enumerate() {
                 // SAFETY: r < R ≤ 12 and kk < k, inside `a` as the caller vouched.
-                let av = _mm512_set1_ps(unsafe {
-                    if STRIDED {
-                        *a.add(r * lda + kk)
-                    } else {
-                        *a.add(kk * MR + r)
-                    }
-                });
+                let av = _mm512_set1_ps(unsafe { *a.add(a_offset(STRIDED, lda, r, kk)) });
                 acc_r[0] = _mm512_fmadd_ps(av, b0, acc_r[0]);
                 acc_r[1] = _mm512_fmadd_ps(av, b1, acc_r[1]);
             }
@@ -1465,7 +1467,7 @@ mod avx512 {
 mod avx2 {
     use std::arch::x86_64::*;
 
-    use super::{MR, NR, Rows};
+    use super::{NR, Rows, a_offset};
 
     /// A 12 × 32 tile as up to four 6 × 16 tiles (12 accumulators, two `b` vectors and a
     /// broadcast: 15 of the 16 vector registers): rows split in two near-equal halves, columns
@@ -1615,13 +1617,7 @@ mod avx2 {
             };
             for (r, acc_r) in acc.iter_mut().enumerate() {
                 // SAFETY: r < R and kk < k, inside `a` as the caller vouched.
-                let av = _mm256_set1_ps(unsafe {
-                    if STRIDED {
-                        *a.add(r * lda + kk)
-                    } else {
-                        *a.add(kk * MR + r)
-                    }
-                });
+                let av = _mm256_set1_ps(unsafe { *a.add(a_offset(STRIDED, lda, r, kk)) });
                 acc_r[0] = _mm256_fmadd_ps(av, b0, acc_r[0]);
                 acc_r[1] = _mm256_fmadd_ps(av, b1, acc_r[1]);
             }
