@@ -102,19 +102,21 @@ pub fn instruction_set() -> Option<&'static str> {
     isa().map(Isa::name)
 }
 
-/// Runs one of the row-wise kernels compiled for `isa` (the `compiled_for!` modules).
+/// Runs `$f` compiled for `isa` (an `Option<Isa>`; the `compiled_for!` modules), or the
+/// portable `$f` of the same name and arguments for `None`.
 macro_rules! on_isa {
     ($isa:expr, $f:ident($($arg:expr),* $(,)?)) => {{
         #[cfg(target_arch = "x86_64")]
         // SAFETY: an `Isa` value comes from `isa()` (or a test that checked `detected()`),
         // so the CPU has its instruction set.
         let r = match $isa {
-            Isa::Avx512 => unsafe { wide_avx512::$f($($arg),*) },
-            Isa::Avx2 => unsafe { wide_avx2::$f($($arg),*) },
+            Some(Isa::Avx512) => unsafe { wide_avx512::$f($($arg),*) },
+            Some(Isa::Avx2) => unsafe { wide_avx2::$f($($arg),*) },
+            None => $f($($arg),*),
         };
         #[cfg(not(target_arch = "x86_64"))]
         let r = {
-            let _ = $isa;
+            let _: Option<Isa> = $isa;
             $f($($arg),*)
         };
         r
@@ -252,7 +254,7 @@ impl PackedMatrix {
         a.par_chunks_mut(k * MR).enumerate().for_each(|(t, at)| {
             let rows = tile_rows.min(m - t * tile_rows);
             let x = &x[t * tile_rows * k..(t * tile_rows + rows) * k];
-            on_isa!(isa, pack_tile(at, x, k));
+            on_isa!(Some(isa), pack_tile(at, x, k));
         });
         let a = &*a;
         // Every element of `out` is stored by the first pass over `k` (below) before anything
@@ -546,10 +548,8 @@ pub fn gelu_erf(x: f32) -> f32 {
 /// AVX-512F or AVX2).
 pub fn map_in_place(buf: &mut [f32], act: impl Fn(f32) -> f32 + Sync) {
     let wide = isa();
-    buf.par_chunks_mut(4096).for_each(|c| match wide {
-        Some(isa) => on_isa!(isa, map(c, &act)),
-        None => map(c, &act),
-    });
+    buf.par_chunks_mut(4096)
+        .for_each(|c| on_isa!(wide, map(c, &act)));
 }
 
 #[inline(always)]
@@ -570,10 +570,7 @@ pub fn gated_rows(buf: &[f32], ff: usize, act: impl Fn(f32) -> f32 + Sync) -> Ve
         .zip(buf.par_chunks(2 * ff.max(1)))
         .for_each(|(o, row)| {
             let (a, g) = row.split_at(ff);
-            match wide {
-                Some(isa) => on_isa!(isa, gate(o, a, g, &act)),
-                None => gate(o, a, g, &act),
-            }
+            on_isa!(wide, gate(o, a, g, &act))
         });
     out
 }
@@ -586,10 +583,7 @@ pub fn rms_norm_rows(x: &[f32], w: &[f32], eps: f32) -> Vec<f32> {
     let wide = isa();
     out.par_chunks_mut(d * 16)
         .zip(x.par_chunks(d * 16))
-        .for_each(|(o, x)| match wide {
-            Some(isa) => on_isa!(isa, rms(o, x, w, eps)),
-            None => rms(o, x, w, eps),
-        });
+        .for_each(|(o, x)| on_isa!(wide, rms(o, x, w, eps)));
     out
 }
 
@@ -713,13 +707,10 @@ fn attend_head(
     bias: &[f32],
     key_bias: &[f32],
 ) {
-    match isa() {
-        Some(isa) => on_isa!(
-            isa,
-            attend(out, q, k, v, lens, d_head, scale, bias, key_bias)
-        ),
-        None => attend(out, q, k, v, lens, d_head, scale, bias, key_bias),
-    }
+    on_isa!(
+        isa(),
+        attend(out, q, k, v, lens, d_head, scale, bias, key_bias)
+    )
 }
 
 /// Multi-head attention of a batch of queries over per-sample keys and values held head by
@@ -821,10 +812,7 @@ pub fn norm_modulate_rows(
         .for_each(|(r, (o, xr))| {
             let b = r / rows.max(1);
             let (sh, sc) = (&shift[b * d..(b + 1) * d], &scale[b * d..(b + 1) * d]);
-            match wide {
-                Some(isa) => on_isa!(isa, norm_modulate(o, xr, affine, eps, sh, sc)),
-                None => norm_modulate(o, xr, affine, eps, sh, sc),
-            }
+            on_isa!(wide, norm_modulate(o, xr, affine, eps, sh, sc))
         });
     Some(out)
 }
@@ -1010,7 +998,7 @@ fn attend_packed(
             d_head,
         };
         on_isa!(
-            isa,
+            Some(isa),
             attend_in(isa, &mut guard, out, heads, scale, bias, key_bias)
         )
     })
