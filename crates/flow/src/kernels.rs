@@ -219,28 +219,47 @@ impl PackedMatrix {
     /// Returns `None` if `x.len()` is not a multiple of `k` or the CPU has neither AVX-512F
     /// nor AVX2.
     pub fn matmul(&self, x: &[f32]) -> Option<Vec<f32>> {
-        self.matmul_on(isa()?, x)
+        let mut out = Vec::new();
+        self.matmul_on(isa()?, x, &mut out)?;
+        Some(out)
     }
 
-    /// [`PackedMatrix::matmul`] on the kernels of `isa`, which the CPU must have.
-    fn matmul_on(&self, isa: Isa, x: &[f32]) -> Option<Vec<f32>> {
+    /// [`PackedMatrix::matmul`] into `out`, which is resized to `[m, n]` and keeps its
+    /// allocation: a caller that multiplies the same shapes again and again (the blocks of a
+    /// forward, the steps of a sampler) reuses the memory instead of faulting in fresh pages
+    /// (at a guided batch of 16 a product's output is 13–39 MB).
+    ///
+    /// Returns `None` (and leaves `out` alone) if `x.len()` is not a multiple of `k` or the
+    /// CPU has neither AVX-512F nor AVX2.
+    pub fn matmul_into(&self, x: &[f32], out: &mut Vec<f32>) -> Option<()> {
+        self.matmul_on(isa()?, x, out)
+    }
+
+    /// [`PackedMatrix::matmul_into`] on the kernels of `isa`, which the CPU must have.
+    fn matmul_on(&self, isa: Isa, x: &[f32], out: &mut Vec<f32>) -> Option<()> {
         if !x.len().is_multiple_of(self.k) {
             return None;
         }
         // The row tiles go in this thread's scratch buffer, kept between calls; a nested call
         // (a rayon task started while the buffer is in use) brings its own.
         TILE_SCRATCH.with(|cell| match cell.try_borrow_mut() {
-            Ok(mut a) => Some(self.matmul_with(isa, &mut a, x)),
-            Err(_) => Some(self.matmul_with(isa, &mut Vec::new(), x)),
-        })
+            Ok(mut a) => self.matmul_with(isa, &mut a, x, out),
+            Err(_) => self.matmul_with(isa, &mut Vec::new(), x, out),
+        });
+        Some(())
     }
 
     /// [`PackedMatrix::matmul_on`] with `a` as the row-tile buffer (grown as needed).
-    fn matmul_with(&self, isa: Isa, a: &mut Vec<f32>, x: &[f32]) -> Vec<f32> {
+    fn matmul_with(&self, isa: Isa, a: &mut Vec<f32>, x: &[f32], out: &mut Vec<f32>) {
         let m = x.len() / self.k;
+        // Every element of `out` is stored by the first pass over `k` (below) before anything
+        // reads it, so it is not cleared: `clear` keeps the allocation, `reserve` grows it if
+        // needed, and the length is set once the products have run.
+        out.clear();
         if m == 0 {
-            return Vec::new();
+            return;
         }
+        out.reserve(m * self.n);
         let k = self.k;
         // Activations in tiles of at most 12 rows, `[tile][k][12]`. Rows are spread evenly
         // (77 rows: 7 tiles of 11, not 6 of 12 and one of 5, which would compute 84 rows);
@@ -257,9 +276,6 @@ impl PackedMatrix {
             on_isa!(Some(isa), pack_tile(at, x, k));
         });
         let a = &*a;
-        // Every element of `out` is stored by the first pass over `k` (below) before anything
-        // reads it, so it starts uninitialised rather than zeroed.
-        let mut out: Vec<f32> = Vec::with_capacity(m * self.n);
         let n = self.n;
         let n_panels = n.div_ceil(NR);
         // Tasks take a block of row tiles (`block_tiles(k)` tiles, so that the block's
@@ -321,7 +337,16 @@ impl PackedMatrix {
         // SAFETY: the pass with `k0 == 0` stored every row `0..m` (all tiles) of every column
         // `0..n` (all panels, `valid` columns each), and the later passes only add to them.
         unsafe { out.set_len(m * self.n) };
-        out
+    }
+}
+
+/// Sets `out`'s length to `len`, keeping its allocation; the contents are the caller's to
+/// overwrite (growth is zero-filled, a shrink only truncates).
+fn fit(out: &mut Vec<f32>, len: usize) {
+    if out.len() > len {
+        out.truncate(len);
+    } else {
+        out.resize(len, 0.0);
     }
 }
 
@@ -637,6 +662,22 @@ pub fn attention_rows(
     bias: &[f32],
     key_bias: &[f32],
 ) -> Option<Vec<f32>> {
+    let mut out = Vec::new();
+    attention_rows_into(qkv, shape, scale, bias, key_bias, &mut out)?;
+    Some(out)
+}
+
+/// [`attention_rows`] into `out`, resized to `[batch·len, heads·d_head]` with its allocation
+/// kept (see [`PackedMatrix::matmul_into`]). Returns `None` (and leaves `out` alone) if a
+/// length does not match.
+pub fn attention_rows_into(
+    qkv: &[f32],
+    shape: AttentionShape,
+    scale: f32,
+    bias: &[f32],
+    key_bias: &[f32],
+    out: &mut Vec<f32>,
+) -> Option<()> {
     let AttentionShape {
         batch,
         len,
@@ -650,7 +691,7 @@ pub fn attention_rows(
     {
         return None;
     }
-    Some(per_head((batch, heads, len, d_head), |b, h, out| {
+    per_head((batch, heads, len, d_head), out, |b, h, out| {
         let rows = &qkv[b * len * 3 * inner..(b + 1) * len * 3 * inner];
         let hb = bias.get(h * len * len..(h + 1) * len * len).unwrap_or(&[]);
         let kb = key_bias.get(b * len..(b + 1) * len).unwrap_or(&[]);
@@ -668,33 +709,50 @@ pub fn attention_rows(
             hb,
             kb,
         );
-    }))
+    });
+    Some(())
 }
 
-/// Runs `head(b, h, out)` for every (sample, head) pair on the rayon pool, each filling a
-/// `[n_q, d_head]` block, and interleaves the blocks into `[batch·n_q, heads·d_head]`.
+/// Runs `head(b, h, block)` for every (sample, head) pair on the rayon pool, each filling a
+/// `[n_q, d_head]` block (a per-thread buffer), and writes the block into its columns of
+/// `out`, resized to `[batch·n_q, heads·d_head]`, in the same task.
 fn per_head(
     (batch, heads, n_q, d_head): (usize, usize, usize, usize),
+    out: &mut Vec<f32>,
     head: impl Fn(usize, usize, &mut [f32]) + Sync,
-) -> Vec<f32> {
+) {
     let inner = heads * d_head;
-    let blocks: Vec<Vec<f32>> = (0..batch * heads)
-        .into_par_iter()
-        .map(|bh| {
-            let mut out = vec![0.0f32; n_q * d_head];
-            head(bh / heads, bh % heads, &mut out);
-            out
-        })
-        .collect();
-    let mut out = vec![0.0f32; batch * n_q * inner];
-    for (bh, blk) in blocks.iter().enumerate() {
+    fit(out, batch * n_q * inner);
+    let dst = SharedOut(out.as_mut_ptr());
+    let dst = &dst;
+    (0..batch * heads).into_par_iter().for_each(|bh| {
         let (b, h) = (bh / heads, bh % heads);
-        for i in 0..n_q {
-            let row = (b * n_q + i) * inner + h * d_head;
-            out[row..row + d_head].copy_from_slice(&blk[i * d_head..(i + 1) * d_head]);
-        }
-    }
-    out
+        HEAD_BLOCK.with(|cell| {
+            let mut fresh = Vec::new();
+            let mut guard = cell.try_borrow_mut();
+            let blk = match guard.as_deref_mut() {
+                Ok(v) => v,
+                Err(_) => &mut fresh,
+            };
+            fit(blk, n_q * d_head);
+            blk.fill(0.0);
+            head(b, h, blk);
+            for (i, row) in blk.chunks_exact(d_head).enumerate() {
+                // SAFETY: row `b·n_q + i` < batch·n_q, columns `h·d_head ..` `(h+1)·d_head`
+                // ≤ inner: inside `out` (its length was set above), and task `(b, h)` is the
+                // only one writing these columns of these rows.
+                unsafe {
+                    let at = dst.0.add((b * n_q + i) * inner + h * d_head);
+                    std::ptr::copy_nonoverlapping(row.as_ptr(), at, d_head);
+                }
+            }
+        });
+    });
+}
+
+thread_local! {
+    /// The `[n_q, d_head]` block of [`per_head`], per thread.
+    static HEAD_BLOCK: std::cell::RefCell<Vec<f32>> = const { std::cell::RefCell::new(Vec::new()) };
 }
 
 /// One head through [`attend_packed`] where the CPU has the kernels, else [`attend`].
@@ -733,6 +791,23 @@ pub fn cross_attention_rows(
     (heads, d_head): (usize, usize),
     scale: f32,
 ) -> Option<Vec<f32>> {
+    let mut out = Vec::new();
+    cross_attention_rows_into(q, k, v, key_bias, (heads, d_head), scale, &mut out)?;
+    Some(out)
+}
+
+/// [`cross_attention_rows`] into `out`, resized to `[batch·n_q, heads·d_head]` with its
+/// allocation kept (see [`PackedMatrix::matmul_into`]). Returns `None` (and leaves `out`
+/// alone) if a length does not match.
+pub fn cross_attention_rows_into(
+    q: &[f32],
+    k: &[&[f32]],
+    v: &[&[f32]],
+    key_bias: &[&[f32]],
+    (heads, d_head): (usize, usize),
+    scale: f32,
+    out: &mut Vec<f32>,
+) -> Option<()> {
     let batch = k.len();
     let inner = heads * d_head;
     if batch == 0 || inner == 0 || v.len() != batch || !q.len().is_multiple_of(batch * inner) {
@@ -753,7 +828,7 @@ pub fn cross_attention_rows(
             return None;
         }
     }
-    Some(per_head((batch, heads, n_q, d_head), |b, h, out| {
+    per_head((batch, heads, n_q, d_head), out, |b, h, out| {
         let n_k = k[b].len() / inner;
         let kb = key_bias.get(b).copied().unwrap_or(&[]);
         let qh = HeadRows {
@@ -775,7 +850,8 @@ pub fn cross_attention_rows(
             },
         );
         attend_head(out, [qh, kh, vh], (n_q, n_k), d_head, scale, &[], kb);
-    }))
+    });
+    Some(())
 }
 
 /// Layer normalisation of each row of a row-major `[batch·rows, d]` buffer, then the adaLN
@@ -793,6 +869,22 @@ pub fn norm_modulate_rows(
     shift: &[f32],
     scale: &[f32],
 ) -> Option<Vec<f32>> {
+    let mut out = Vec::new();
+    norm_modulate_rows_into(x, d, affine, eps, [shift, scale], &mut out)?;
+    Some(out)
+}
+
+/// [`norm_modulate_rows`] into `out`, resized to `x.len()` with its allocation kept (see
+/// [`PackedMatrix::matmul_into`]). Returns `None` (and leaves `out` alone) if a length does
+/// not match.
+pub fn norm_modulate_rows_into(
+    x: &[f32],
+    d: usize,
+    affine: Option<(&[f32], &[f32])>,
+    eps: f32,
+    [shift, scale]: [&[f32]; 2],
+    out: &mut Vec<f32>,
+) -> Option<()> {
     if d == 0
         || shift.len() != scale.len()
         || !shift.len().is_multiple_of(d)
@@ -804,7 +896,7 @@ pub fn norm_modulate_rows(
     }
     let batch = shift.len() / d;
     let rows = x.len() / (batch * d);
-    let mut out = vec![0.0f32; x.len()];
+    fit(out, x.len());
     let wide = isa();
     out.par_chunks_mut(d)
         .zip(x.par_chunks(d))
@@ -814,7 +906,7 @@ pub fn norm_modulate_rows(
             let (sh, sc) = (&shift[b * d..(b + 1) * d], &scale[b * d..(b + 1) * d]);
             on_isa!(wide, norm_modulate(o, xr, affine, eps, sh, sc))
         });
-    Some(out)
+    Some(())
 }
 
 #[inline(always)]
@@ -1732,7 +1824,14 @@ mod tests {
                     *v += bb;
                 }
             }
-            let ys: Vec<Vec<f32>> = isas.iter().map(|&i| p.matmul_on(i, &x).unwrap()).collect();
+            let ys: Vec<Vec<f32>> = isas
+                .iter()
+                .map(|&i| {
+                    let mut y = vec![f32::NAN; 3];
+                    p.matmul_on(i, &x, &mut y).unwrap();
+                    y
+                })
+                .collect();
             for (y, isa) in ys.iter().zip(&isas) {
                 for (i, (g, e)) in y.iter().zip(&want).enumerate() {
                     assert!(

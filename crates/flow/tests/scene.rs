@@ -94,7 +94,7 @@ fn check_case(model: &SceneHoiDit, c: &Cases, case: &str, f: &Flags) {
         .unwrap();
     assert_close(
         &format!("{case} text tokens"),
-        &vec(&text.tokens),
+        &vec(text.tokens()),
         &c.raw(&format!("{case}/int/text_tokens")).1,
         ATOL,
         RTOL,

@@ -5,10 +5,11 @@
 //! copies layouts (heads split and merged) and synchronises; at the paper sizes on a 2-core
 //! CPU those made up about a third of the generation time around the matrix products. Here
 //! the activations stay in row-major `[batch·frames, d]` buffers from the first block to the
-//! output: layer norm and adaLN modulation are one pass ([`norm_modulate_rows`]), attention
-//! reads heads in place ([`attention_rows`], [`cross_attention_rows`]), and the gated residual
-//! is added in place ([`add_gated_rows`]). The arithmetic is the burn path's (spec §2.4), to
-//! `f32` rounding; the fixtures hold both paths to the same tolerance.
+//! output: layer norm and adaLN modulation are one pass (`kernels::norm_modulate_rows`),
+//! attention reads heads in place (`kernels::attention_rows`, `cross_attention_rows`), and the
+//! gated residual is added in place (`kernels::add_gated_rows`), all into buffers kept between
+//! forwards ([`Buffers`]). The arithmetic is the burn path's (spec §2.4), to `f32` rounding;
+//! the fixtures hold both paths to the same tolerance.
 //!
 //! Classifier-free guidance stacks the conditional and unconditional passes into one batch:
 //! the embedded input and the time condition are the same for both (only the text differs),
@@ -20,8 +21,8 @@ use std::sync::Arc;
 use crate::dit::model::{DitInput, EncodedText, FINAL_LN_EPS, HoiDit, Prediction};
 use crate::error::{Error, Result};
 use crate::kernels::{
-    AttentionShape, PackedMatrix, add_gated_rows, attention_rows, cross_attention_rows, gelu_erf,
-    map_in_place, norm_modulate_rows,
+    AttentionShape, PackedMatrix, add_gated_rows, attention_rows_into, cross_attention_rows_into,
+    gelu_erf, map_in_place, norm_modulate_rows_into,
 };
 use crate::weights::raw;
 
@@ -29,7 +30,7 @@ use crate::weights::raw;
 const MASKED: f32 = -1e30;
 
 /// The text keys and values of every block on the host, per sample.
-struct HostText {
+pub(crate) struct HostText {
     /// Per block, `[batch, heads, keys, d_head]`.
     k: Vec<Vec<f32>>,
     /// Per block, `[batch, heads, keys, d_head]`.
@@ -45,8 +46,19 @@ struct HostText {
     uniform: Vec<Option<Vec<Vec<f32>>>>,
 }
 
+impl std::fmt::Debug for HostText {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("HostText")
+            .field("blocks", &self.k.len())
+            .field("batch", &self.batch)
+            .finish_non_exhaustive()
+    }
+}
+
 impl HostText {
-    fn new(model: &HoiDit, text: &EncodedText) -> Result<Self> {
+    /// `text`'s keys, values and padding read back from the device, and the outputs of
+    /// uniform contexts.
+    pub(crate) fn new(model: &HoiDit, text: &EncodedText) -> Result<Self> {
         let mut k = Vec::with_capacity(text.kv.len());
         let mut v = Vec::with_capacity(text.kv.len());
         for kv in &text.kv {
@@ -104,29 +116,76 @@ fn mismatch(what: &str) -> Error {
     }
 }
 
+/// The packed copy of a layer's weights, or an error naming `what`.
+fn packed<'a>(p: &'a Option<Arc<PackedMatrix>>, what: &str) -> Result<&'a PackedMatrix> {
+    p.as_deref()
+        .ok_or_else(|| mismatch(&format!("{what} (no packed copy)")))
+}
+
 /// `x` times a layer's packed weights, or an error naming `what`.
 fn product(p: &Option<Arc<PackedMatrix>>, x: &[f32], what: &str) -> Result<Vec<f32>> {
-    p.as_deref()
-        .ok_or_else(|| mismatch(&format!("{what} (no packed copy)")))?
-        .matmul(x)
+    packed(p, what)?.matmul(x).ok_or_else(|| mismatch(what))
+}
+
+/// `x` times a layer's packed weights into `out`, or an error naming `what`.
+fn product_into(
+    p: &Option<Arc<PackedMatrix>>,
+    x: &[f32],
+    out: &mut Vec<f32>,
+    what: &str,
+) -> Result<()> {
+    packed(p, what)?
+        .matmul_into(x, out)
         .ok_or_else(|| mismatch(what))
 }
 
 /// `(LN(x)·γ + β)·(1 + scale) + shift` over the rows of `x` with `norm`'s parameters (read
-/// back from the device) and eps.
+/// back from the device) and eps, into `out`.
 fn normed(
     x: &[f32],
     d: usize,
     norm: &LayerNorm,
-    [shift, scale]: [&[f32]; 2],
+    mods: [&[f32]; 2],
+    out: &mut Vec<f32>,
     what: &str,
-) -> Result<Vec<f32>> {
+) -> Result<()> {
     let affine = match (&norm.weight, &norm.bias) {
         (Some(g), Some(b)) => Some((raw(&g.val())?.data, raw(&b.val())?.data)),
         _ => None,
     };
     let affine = affine.as_ref().map(|(g, b)| (&g[..], &b[..]));
-    norm_modulate_rows(x, d, affine, norm.eps, shift, scale).ok_or_else(|| mismatch(what))
+    norm_modulate_rows_into(x, d, affine, norm.eps, mods, out).ok_or_else(|| mismatch(what))
+}
+
+/// The host forward's working buffers: the residual stream `h`, the normalised rows `u`, the
+/// wide products `w` (q|k|v, the feed-forward's hidden layer), the attention output `a` and a
+/// product `o`. Kept per calling thread between forwards ([`HOST_BUFFERS`]): a sampler runs
+/// the same shapes a hundred times, and at a guided batch of 16 these are 13–39 MB each,
+/// which fresh allocations would fault in page by page on every product (a fifth of the
+/// run's time was the kernel clearing pages).
+#[derive(Default)]
+struct Buffers {
+    h: Vec<f32>,
+    u: Vec<f32>,
+    w: Vec<f32>,
+    a: Vec<f32>,
+    o: Vec<f32>,
+}
+
+thread_local! {
+    /// [`Buffers`] of the host forwards run on this thread.
+    static HOST_BUFFERS: std::cell::RefCell<Buffers> = std::cell::RefCell::new(Buffers::default());
+}
+
+/// Frees the working buffers that host forwards ([`HoiDit::use_cpu_kernels`]) keep on the
+/// calling thread between calls (about 90 MB after a guided batch of 16 at the paper's
+/// interaction size, 5 MB after one sequence). The next forward allocates them again.
+pub fn release_host_buffers() {
+    HOST_BUFFERS.with(|cell| {
+        if let Ok(mut b) = cell.try_borrow_mut() {
+            *b = Buffers::default();
+        }
+    });
 }
 
 /// Chunk `i` of every sample's modulation row (`[batch, k·d]` → `[batch, d]`).
@@ -184,19 +243,44 @@ impl HoiDit {
         if !self.host_ready() || texts.is_empty() || (with_text != 0 && with_text != texts.len()) {
             return Ok(None);
         }
-        let (h, c_act) = self.embed(input, None)?;
-        let [b, t, d] = h.dims();
+        HOST_BUFFERS.with(|cell| {
+            // A nested forward (none runs today) would find the buffers in use and bring its
+            // own.
+            let mut fresh = Buffers::default();
+            let mut guard = cell.try_borrow_mut();
+            let bufs = match guard.as_deref_mut() {
+                Ok(b) => b,
+                Err(_) => &mut fresh,
+            };
+            self.forward_host_in(bufs, input, texts).map(Some)
+        })
+    }
+
+    /// [`HoiDit::forward_host`] on `bufs`.
+    fn forward_host_in(
+        &self,
+        bufs: &mut Buffers,
+        input: &DitInput<'_>,
+        texts: &[Option<&EncodedText>],
+    ) -> Result<Vec<f32>> {
+        let (h0, c_act) = self.embed(input, None)?;
+        let [b, t, d] = h0.dims();
         let copies = texts.len();
+        let Buffers { h, u, w, a, o } = bufs;
         // Until the first text cross-attention every copy holds the same rows (only the
         // text differs), so `h` starts as one copy: the first block's self-attention runs
         // once, and its result is repeated (every row's products are computed alike whatever
         // the other rows, so this is the same, bit for bit, as running every copy).
-        let mut h = raw(&h)?.data;
+        h.clear();
+        h.extend_from_slice(&raw(&h0)?.data);
         let c_act = raw(&c_act)?.data.repeat(copies);
         let hosts = texts
             .iter()
             .flatten()
-            .map(|tx| HostText::new(self, tx))
+            .map(|tx| match &tx.host {
+                Some(x) if x.k.len() == self.blocks.len() => Ok(Arc::clone(x)),
+                _ => HostText::new(self, tx).map(Arc::new),
+            })
             .collect::<Result<Vec<_>>>()?;
         if hosts.iter().any(|x| x.batch != b) {
             return Err(Error::TensorShape {
@@ -221,15 +305,20 @@ impl HoiDit {
                 d_head: dh,
             };
             let mods = [&ch(0)[..held * d], &ch(1)[..held * d]];
-            let u = normed(&h, d, &blk.norm1, mods, "norm1")?;
-            let qkv = product(&blk.self_attn.packed_qkv, &u, "self-attention q|k|v")?;
-            let a = attention_rows(&qkv, shape, scale, &[], &[])
+            normed(h, d, &blk.norm1, mods, u, "norm1")?;
+            product_into(&blk.self_attn.packed_qkv, u, w, "self-attention q|k|v")?;
+            attention_rows_into(w, shape, scale, &[], &[], a)
                 .ok_or_else(|| mismatch("self-attention"))?;
-            let o = product(&blk.self_attn.out_proj.packed, &a, "self-attention output")?;
-            add_gated_rows(&mut h, &o, &ch(2)[..held * d], d)
+            product_into(
+                &blk.self_attn.out_proj.packed,
+                a,
+                o,
+                "self-attention output",
+            )?;
+            add_gated_rows(h, o, &ch(2)[..held * d], d)
                 .ok_or_else(|| mismatch("self-attention gate"))?;
             if h.len() == one_copy && copies > 1 {
-                h = h.repeat(copies);
+                repeat_in_place(h, copies);
             }
             // Text cross-attention: the samples with real text attend; those whose context
             // is uniform (see `HostText::uniform`) add their constant output. The stacked
@@ -238,7 +327,7 @@ impl HoiDit {
             if !hosts.is_empty() {
                 let per: Vec<(&HostText, usize)> = hosts
                     .iter()
-                    .flat_map(|x| (0..b).map(move |j| (x, j)))
+                    .flat_map(|x| (0..b).map(move |j| (&**x, j)))
                     .collect();
                 let constant: Vec<Option<&[f32]>> = per
                     .iter()
@@ -252,20 +341,21 @@ impl HoiDit {
                 if attend > 0 {
                     let (shift_ca, scale_ca) = (ch(3), ch(4));
                     let mods = [&shift_ca[..attend * d], &scale_ca[..attend * d]];
-                    let u = normed(&h[..rows], d, &blk.norm_ca, mods, "norm_ca")?;
-                    let q = product(&blk.cross_attn.packed_q, &u, "cross-attention query")?;
+                    normed(&h[..rows], d, &blk.norm_ca, mods, u, "norm_ca")?;
+                    product_into(&blk.cross_attn.packed_q, u, a, "cross-attention query")?;
                     let kv: Vec<_> = per[..attend].iter().map(|(x, j)| x.sample(i, *j)).collect();
                     let ks: Vec<&[f32]> = kv.iter().map(|p| p.0).collect();
                     let vs: Vec<&[f32]> = kv.iter().map(|p| p.1).collect();
                     let kbs: Vec<&[f32]> = kv.iter().map(|p| p.2).collect();
-                    let a = cross_attention_rows(&q, &ks, &vs, &kbs, (heads, dh), scale)
+                    cross_attention_rows_into(a, &ks, &vs, &kbs, (heads, dh), scale, u)
                         .ok_or_else(|| mismatch("text keys and values"))?;
-                    let o = product(
+                    product_into(
                         &blk.cross_attn.out_proj.packed,
-                        &a,
+                        u,
+                        o,
                         "cross-attention output",
                     )?;
-                    add_gated_rows(&mut h[..rows], &o, &gate[..attend * d], d)
+                    add_gated_rows(&mut h[..rows], o, &gate[..attend * d], d)
                         .ok_or_else(|| mismatch("cross-attention gate"))?;
                 }
                 for (s, c) in constant.iter().enumerate().skip(attend) {
@@ -279,14 +369,14 @@ impl HoiDit {
                 }
             }
             // Feed-forward.
-            let u = normed(&h, d, &blk.norm2, [&ch(6), &ch(7)], "norm2")?;
-            let mut y = product(&blk.linear1.packed, &u, "linear1")?;
-            map_in_place(&mut y, gelu_erf);
-            let z = product(&blk.linear2.packed, &y, "linear2")?;
-            add_gated_rows(&mut h, &z, &ch(8), d).ok_or_else(|| mismatch("feed-forward gate"))?;
+            normed(h, d, &blk.norm2, [&ch(6), &ch(7)], u, "norm2")?;
+            product_into(&blk.linear1.packed, u, w, "linear1")?;
+            map_in_place(w, gelu_erf);
+            product_into(&blk.linear2.packed, w, o, "linear2")?;
+            add_gated_rows(h, o, &ch(8), d).ok_or_else(|| mismatch("feed-forward gate"))?;
         }
         if h.len() == one_copy && copies > 1 {
-            h = h.repeat(copies); // A model without blocks.
+            repeat_in_place(h, copies); // A model without blocks.
         }
         // The final layer: `Linear(LN(h)·(1 + scale) + shift)`.
         let fm = product(
@@ -296,8 +386,8 @@ impl HoiDit {
         )?;
         let plain = LayerNorm::plain(FINAL_LN_EPS);
         let mods = [&chunk(&fm, 2, d, 0)[..], &chunk(&fm, 2, d, 1)[..]];
-        let z = normed(&h, d, &plain, mods, "final norm")?;
-        let mut out = product(&self.final_linear.packed, &z, "final linear")?;
+        normed(h, d, &plain, mods, u, "final norm")?;
+        let mut out = product(&self.final_linear.packed, u, "final linear")?;
         if let Prediction::Velocity { sigma_min } = self.prediction {
             let f = self.config.n_feats;
             let x = raw(&input.x)?.data;
@@ -310,7 +400,16 @@ impl HoiDit {
                 }
             }
         }
-        Ok(Some(out))
+        Ok(out)
+    }
+}
+
+/// `v` followed by `copies − 1` more copies of itself, in place.
+fn repeat_in_place(v: &mut Vec<f32>, copies: usize) {
+    let len = v.len();
+    v.reserve(len * copies.saturating_sub(1));
+    for _ in 1..copies {
+        v.extend_from_within(..len);
     }
 }
 
@@ -320,6 +419,7 @@ mod tests {
 
     use super::*;
     use crate::dit::{DitConfig, PoseCondType};
+    use crate::kernels::cross_attention_rows;
     use crate::weights::WeightMap;
 
     fn model() -> HoiDit {

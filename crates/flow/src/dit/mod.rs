@@ -9,6 +9,7 @@ mod scene;
 
 pub use args::ReleasedConfig;
 pub use config::{BPS_ENCODER_HIDDEN, DitConfig, PoseCondType};
+pub use host::release_host_buffers;
 pub use layers::{KeyValue, LayerNorm, Linear, MultiheadAttention};
 pub use model::{
     DitBlock, DitInput, EncodedText, HoiDit, Prediction, positional_table, timestep_embedding,

@@ -5,7 +5,10 @@ use burn::module::Module;
 use burn::tensor::activation::{gelu, relu, silu};
 use burn::tensor::{Bool, Device, Tensor, TensorData};
 
+use std::sync::Arc;
+
 use crate::dit::config::{BPS_ENCODER_HIDDEN, DitConfig, PoseCondType};
+use crate::dit::host::HostText;
 use crate::dit::layers::{KeyValue, LayerNorm, Linear, MultiheadAttention};
 use crate::error::{Error, Result};
 use crate::kernels::{gelu_erf, map_in_place};
@@ -232,15 +235,37 @@ impl DitBlock {
 }
 
 /// Text conditioning, projected once and reused across sampling steps: the projected tokens,
-/// the key-padding mask and every block's cross-attention keys and values.
+/// the key-padding mask and every block's cross-attention keys and values
+/// ([`HoiDit::encode_text`]). Read-only: the host forward keeps a copy of the keys and values
+/// made with them.
 #[derive(Debug, Clone)]
 pub struct EncodedText {
     /// `LayerNorm(Linear(emb))`, `[batch, tokens, d]`.
-    pub tokens: Tensor<3>,
+    pub(crate) tokens: Tensor<3>,
     /// `true` where a token is padding, `[batch, tokens]` (absent: attend to all).
-    pub key_padding: Option<Tensor<2, Bool>>,
+    pub(crate) key_padding: Option<Tensor<2, Bool>>,
     /// Per block, the cross-attention keys and values.
-    pub kv: Vec<KeyValue>,
+    pub(crate) kv: Vec<KeyValue>,
+    /// The same on host buffers for the host forward, made once by `encode_text` where that
+    /// forward applies (else per forward).
+    pub(crate) host: Option<Arc<HostText>>,
+}
+
+impl EncodedText {
+    /// `LayerNorm(Linear(emb))`, `[batch, tokens, d]`.
+    pub fn tokens(&self) -> &Tensor<3> {
+        &self.tokens
+    }
+
+    /// `true` where a token is padding, `[batch, tokens]` (`None`: attend to all).
+    pub fn key_padding(&self) -> Option<&Tensor<2, Bool>> {
+        self.key_padding.as_ref()
+    }
+
+    /// Per block, the cross-attention keys and values.
+    pub fn kv(&self) -> &[KeyValue] {
+        &self.kv
+    }
 }
 
 /// Inputs of one forward pass (batch-first, frame-major).
@@ -533,11 +558,16 @@ impl HoiDit {
             .iter()
             .map(|blk| blk.cross_attn.key_value(tokens.clone()))
             .collect();
-        Ok(EncodedText {
+        let mut text = EncodedText {
             tokens,
             key_padding: mask.map(|m| m.equal_elem(0.0)),
             kv,
-        })
+            host: None,
+        };
+        if self.host_ready() {
+            text.host = Some(Arc::new(HostText::new(self, &text)?));
+        }
+        Ok(text)
     }
 
     /// Turns the host-CPU matmul on or off: every linear layer and attention projection
