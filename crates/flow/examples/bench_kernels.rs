@@ -12,7 +12,7 @@
 use std::time::Instant;
 
 use flowhoi_flow::kernels::{
-    AttentionShape, PackedMatrix, attention_rows, cross_attention_rows, instruction_set,
+    AttentionShape, PackedMatrix, attention_rows_into, cross_attention_rows_into, instruction_set,
 };
 
 fn fill(n: usize, seed: u32) -> Vec<f32> {
@@ -60,8 +60,12 @@ fn main() {
         let b = fill(n, 2);
         let x = fill(m * k, 3);
         let p = PackedMatrix::pack(&w, k, n, Some(&b)).expect("shapes match");
-        let s = time(21, || {
-            std::hint::black_box(p.matmul(&x));
+        // Into one buffer, as the host forward multiplies (a fresh output would be faulted in
+        // page by page on every call).
+        let mut out = Vec::new();
+        let s = time(51, || {
+            p.matmul_into(&x, &mut out).expect("shapes match");
+            std::hint::black_box(&out);
         });
         let gflops = 2.0 * (m * k * n) as f64 / s / 1e9;
         rows.push(format!(
@@ -78,8 +82,10 @@ fn main() {
         heads,
         d_head: dh,
     };
-    let sec = time(21, || {
-        std::hint::black_box(attention_rows(&qkv, shape, 0.125, &[], &[]));
+    let mut out = Vec::new();
+    let sec = time(51, || {
+        attention_rows_into(&qkv, shape, 0.125, &[], &[], &mut out).expect("shapes match");
+        std::hint::black_box(&out);
     });
     let flops = 2.0 * 2.0 * (batch * heads * t * t * dh) as f64;
     rows.push(format!(
@@ -92,8 +98,10 @@ fn main() {
     let v = fill(heads * s_len * dh, 7);
     let ks = vec![&k[..]; batch];
     let vs = vec![&v[..]; batch];
-    let sec = time(21, || {
-        std::hint::black_box(cross_attention_rows(&q, &ks, &vs, &[], (heads, dh), 0.125));
+    let sec = time(51, || {
+        cross_attention_rows_into(&q, &ks, &vs, &[], (heads, dh), 0.125, &mut out)
+            .expect("shapes match");
+        std::hint::black_box(&out);
     });
     let flops = 2.0 * 2.0 * (batch * heads * t * s_len * dh) as f64;
     rows.push(format!(

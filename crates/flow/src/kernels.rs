@@ -1687,20 +1687,39 @@ mod avx2 {
                 }
             }
         }
-        for kk in 0..k {
-            // SAFETY: kk < k, so both reads are inside the buffers the caller vouched for.
-            let (b0, b1) = unsafe {
-                (
-                    _mm256_load_ps(b.add(kk * NR)),
-                    _mm256_load_ps(b.add(kk * NR + 8)),
-                )
-            };
-            for (r, acc_r) in acc.iter_mut().enumerate() {
-                // SAFETY: r < R and kk < k, inside `a` as the caller vouched.
-                let av = _mm256_set1_ps(unsafe { *a.add(a_offset(STRIDED, lda, r, kk)) });
-                acc_r[0] = _mm256_fmadd_ps(av, b0, acc_r[0]);
-                acc_r[1] = _mm256_fmadd_ps(av, b1, acc_r[1]);
-            }
+        // One term of the sum over k for every accumulator, in order.
+        macro_rules! step {
+            ($kk:expr) => {{
+                let kk = $kk;
+                // SAFETY: kk < k, so both reads are inside the buffers the caller vouched for.
+                let (b0, b1) = unsafe {
+                    (
+                        _mm256_load_ps(b.add(kk * NR)),
+                        _mm256_load_ps(b.add(kk * NR + 8)),
+                    )
+                };
+                for (r, acc_r) in acc.iter_mut().enumerate() {
+                    // SAFETY: r < R and kk < k, inside `a` as the caller vouched.
+                    let av = _mm256_set1_ps(unsafe { *a.add(a_offset(STRIDED, lda, r, kk)) });
+                    acc_r[0] = _mm256_fmadd_ps(av, b0, acc_r[0]);
+                    acc_r[1] = _mm256_fmadd_ps(av, b1, acc_r[1]);
+                }
+            }};
+        }
+        // Four terms per iteration: on Zen 3 the loop one term at a time ran the 6 × 16 tile
+        // at 74–78 GFLOP/s on one core (L1-resident operands), four at a time at 87–89, of an
+        // FMA peak of 97–100. The order of the FMAs into each accumulator is unchanged.
+        let mut kk = 0;
+        while kk + 4 <= k {
+            step!(kk);
+            step!(kk + 1);
+            step!(kk + 2);
+            step!(kk + 3);
+            kk += 4;
+        }
+        while kk < k {
+            step!(kk);
+            kk += 1;
         }
         let (bias0, bias1) = if bias.is_null() {
             (_mm256_setzero_ps(), _mm256_setzero_ps())
@@ -1802,6 +1821,7 @@ mod tests {
             s = s.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
             (s >> 8) as f32 / (1u32 << 24) as f32 - 0.5
         };
+        let mut reused = vec![f32::NAN; 7];
         for &(m, k, n) in &[
             (1, 1, 1),
             (5, 7, 33),
@@ -1843,6 +1863,12 @@ mod tests {
                 assert_eq!(y, &ys[0], "{isa:?} vs {:?} ({m},{k},{n})", isas[0]);
             }
             assert_eq!(p.matmul(&x), isa().map(|_| ys[0].clone()));
+            // Into a buffer that still holds the previous shape's product (longer or shorter):
+            // the same result, nothing stale left.
+            if let Some(i) = isa() {
+                assert_eq!(p.matmul_on(i, &x, &mut reused), Some(()));
+                assert_eq!(reused, ys[0], "reused buffer ({m},{k},{n})");
+            }
         }
     }
 
@@ -1910,6 +1936,12 @@ mod tests {
             d_head: dh,
         };
         let out = attention_rows(&qkv, shape, 0.5, &bias, &kb).unwrap();
+        // Into buffers holding something else, longer and shorter: the same result.
+        for len in [3, out.len() + 9] {
+            let mut stale = vec![f32::NAN; len];
+            attention_rows_into(&qkv, shape, 0.5, &bias, &kb, &mut stale).unwrap();
+            assert_eq!(stale, out);
+        }
         for bb in 0..b {
             for hh in 0..h {
                 for i in 0..s {
@@ -1985,6 +2017,9 @@ mod tests {
         let ks: Vec<&[f32]> = k.iter().map(|x| &x[..]).collect();
         let vs: Vec<&[f32]> = v.iter().map(|x| &x[..]).collect();
         let out = cross_attention_rows(&q, &ks, &vs, &kb, (h, dh), 0.3).unwrap();
+        let mut stale = vec![f32::NAN; out.len() + 5];
+        cross_attention_rows_into(&q, &ks, &vs, &kb, (h, dh), 0.3, &mut stale).unwrap();
+        assert_eq!(stale, out);
         for b in 0..2 {
             let n_k = keys[b];
             for hh in 0..h {
@@ -2120,6 +2155,9 @@ mod tests {
         let scale: Vec<f32> = (0..batch * d).map(|_| rnd()).collect();
         for affine in [Some((&g[..], &be[..])), None] {
             let y = norm_modulate_rows(&x, d, affine, 1e-5, &shift, &scale).unwrap();
+            let mut stale = vec![f32::NAN; 2];
+            norm_modulate_rows_into(&x, d, affine, 1e-5, [&shift, &scale], &mut stale).unwrap();
+            assert_eq!(stale, y);
             for r in 0..batch * rows {
                 let b = r / rows;
                 let row: Vec<f64> = x[r * d..(r + 1) * d]
