@@ -44,7 +44,7 @@ pub fn is_host_cpu(device: &Device) -> bool {
 
 /// The instruction set the kernels run on.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Isa {
+pub(crate) enum Isa {
     /// AVX-512F and FMA: a 12 × 32 register tile.
     Avx512,
     /// AVX2 and FMA: four 6 × 16 register tiles per 12 × 32 tile.
@@ -220,7 +220,7 @@ impl PackedMatrix {
     /// nor AVX2.
     pub fn matmul(&self, x: &[f32]) -> Option<Vec<f32>> {
         let mut out = Vec::new();
-        self.matmul_on(isa()?, x, &mut out)?;
+        self.matmul_on(isa()?, x, &mut out, &())?;
         Some(out)
     }
 
@@ -232,25 +232,54 @@ impl PackedMatrix {
     /// Returns `None` (and leaves `out` alone) if `x.len()` is not a multiple of `k` or the
     /// CPU has neither AVX-512F nor AVX2.
     pub fn matmul_into(&self, x: &[f32], out: &mut Vec<f32>) -> Option<()> {
-        self.matmul_on(isa()?, x, out)
+        self.matmul_on(isa()?, x, out, &())
     }
 
-    /// [`PackedMatrix::matmul_into`] on the kernels of `isa`, which the CPU must have.
-    fn matmul_on(&self, isa: Isa, x: &[f32], out: &mut Vec<f32>) -> Option<()> {
+    /// [`PackedMatrix::matmul_into`], then `finish` on every part of the output, by the task
+    /// that computed it while it is still in cache (instead of another pass over the whole
+    /// output on the pool). Returns `None` as `matmul_into`, or if `finish` does not fit an
+    /// `[m, n]` output ([`Finish::fits`]).
+    pub(crate) fn matmul_finish(
+        &self,
+        x: &[f32],
+        out: &mut Vec<f32>,
+        finish: &impl Finish,
+    ) -> Option<()> {
+        if !x.len().is_multiple_of(self.k) || !finish.fits(x.len() / self.k, self.n) {
+            return None;
+        }
+        self.matmul_on(isa()?, x, out, finish)
+    }
+
+    /// [`PackedMatrix::matmul_finish`] on the kernels of `isa`, which the CPU must have.
+    fn matmul_on(
+        &self,
+        isa: Isa,
+        x: &[f32],
+        out: &mut Vec<f32>,
+        finish: &impl Finish,
+    ) -> Option<()> {
         if !x.len().is_multiple_of(self.k) {
             return None;
         }
         // The row tiles go in this thread's scratch buffer, kept between calls; a nested call
         // (a rayon task started while the buffer is in use) brings its own.
         TILE_SCRATCH.with(|cell| match cell.try_borrow_mut() {
-            Ok(mut a) => self.matmul_with(isa, &mut a, x, out),
-            Err(_) => self.matmul_with(isa, &mut Vec::new(), x, out),
+            Ok(mut a) => self.matmul_with(isa, &mut a, x, out, finish),
+            Err(_) => self.matmul_with(isa, &mut Vec::new(), x, out, finish),
         });
         Some(())
     }
 
     /// [`PackedMatrix::matmul_on`] with `a` as the row-tile buffer (grown as needed).
-    fn matmul_with(&self, isa: Isa, a: &mut Vec<f32>, x: &[f32], out: &mut Vec<f32>) {
+    fn matmul_with<F: Finish>(
+        &self,
+        isa: Isa,
+        a: &mut Vec<f32>,
+        x: &[f32],
+        out: &mut Vec<f32>,
+        finish: &F,
+    ) {
         let m = x.len() / self.k;
         // Every element of `out` is stored by the first pass over `k` (below) before anything
         // reads it, so it is not cleared: `clear` keeps the allocation, `reserve` grows it if
@@ -333,10 +362,108 @@ impl PackedMatrix {
                     }
                 }
             }
+            if F::ACTS {
+                let cols = p0 * NR..((p0 + per) * NR).min(n);
+                let r1 = (block.end * tile_rows).min(m);
+                for r in block.start * tile_rows..r1 {
+                    // SAFETY: this task has stored rows `block` × columns `cols` of `out`
+                    // (every pass over `k` is done) and no other task touches them.
+                    let seg = unsafe {
+                        std::slice::from_raw_parts_mut(dst.0.add(r * n + cols.start), cols.len())
+                    };
+                    finish.finish(isa, r, cols.start, seg);
+                }
+            }
         });
         // SAFETY: the pass with `k0 == 0` stored every row `0..m` (all tiles) of every column
         // `0..n` (all panels, `valid` columns each), and the later passes only add to them.
         unsafe { out.set_len(m * self.n) };
+    }
+}
+
+/// Work done on a part of a product's output by the task that computed it
+/// ([`PackedMatrix::matmul_finish`]).
+pub(crate) trait Finish: Sync {
+    /// False for the no-op (the tasks then skip the call).
+    const ACTS: bool = true;
+
+    /// True if this applies to an `[m, n]` output.
+    fn fits(&self, m: usize, n: usize) -> bool;
+
+    /// `seg` is row `row` of the output from column `col0` on.
+    fn finish(&self, isa: Isa, row: usize, col0: usize, seg: &mut [f32]);
+}
+
+impl Finish for () {
+    const ACTS: bool = false;
+
+    fn fits(&self, _: usize, _: usize) -> bool {
+        true
+    }
+
+    fn finish(&self, _: Isa, _: usize, _: usize, _: &mut [f32]) {}
+}
+
+/// An activation applied to every output value, as [`map_in_place`] would.
+pub(crate) struct Activation<F>(pub F);
+
+impl<F: Fn(f32) -> f32 + Sync> Finish for Activation<F> {
+    fn fits(&self, _: usize, _: usize) -> bool {
+        true
+    }
+
+    fn finish(&self, isa: Isa, _: usize, _: usize, seg: &mut [f32]) {
+        on_isa!(Some(isa), map(seg, &self.0))
+    }
+}
+
+/// The gated residual of adaLN-Zero fed by the product, `h += gate_b ⊙ y`, as
+/// [`add_gated_rows`] computes it, with `y` the product's output (which is kept).
+pub(crate) struct GatedResidual<'a> {
+    h: SharedOut,
+    len: usize,
+    gate: &'a [f32],
+    /// Output rows per sample (per row of `gate`).
+    rows: usize,
+    d: usize,
+    _h: std::marker::PhantomData<&'a mut [f32]>,
+}
+
+impl<'a> GatedResidual<'a> {
+    /// `h` is `[batch·rows, d]`, `gate` `[batch, d]`; `None` if those do not fit together.
+    pub(crate) fn new(h: &'a mut [f32], gate: &'a [f32], d: usize) -> Option<Self> {
+        if d == 0 || gate.is_empty() || !gate.len().is_multiple_of(d) {
+            return None;
+        }
+        if !h.len().is_multiple_of(gate.len()) {
+            return None;
+        }
+        Some(GatedResidual {
+            rows: h.len() / gate.len(),
+            len: h.len(),
+            h: SharedOut(h.as_mut_ptr()),
+            gate,
+            d,
+            _h: std::marker::PhantomData,
+        })
+    }
+}
+
+impl Finish for GatedResidual<'_> {
+    fn fits(&self, m: usize, n: usize) -> bool {
+        n == self.d && self.len == m * n
+    }
+
+    fn finish(&self, _: Isa, row: usize, col0: usize, seg: &mut [f32]) {
+        let (d, b) = (self.d, row / self.rows.max(1));
+        let g = &self.gate[b * d + col0..b * d + col0 + seg.len()];
+        // SAFETY: `fits` held (the output is `[len / d, d]`, as `h`), so row `row`, columns
+        // `col0 .. col0 + seg.len()` lie inside `h`; the task calling this is the only one
+        // given these rows and columns of the output, hence of `h`.
+        let hs = unsafe { std::slice::from_raw_parts_mut(self.h.0.add(row * d + col0), seg.len()) };
+        for ((h, g), y) in hs.iter_mut().zip(g).zip(seg.iter()) {
+            *h += g * y;
+        }
     }
 }
 
@@ -1848,7 +1975,7 @@ mod tests {
                 .iter()
                 .map(|&i| {
                     let mut y = vec![f32::NAN; 3];
-                    p.matmul_on(i, &x, &mut y).unwrap();
+                    p.matmul_on(i, &x, &mut y, &()).unwrap();
                     y
                 })
                 .collect();
@@ -1866,10 +1993,53 @@ mod tests {
             // Into a buffer that still holds the previous shape's product (longer or shorter):
             // the same result, nothing stale left.
             if let Some(i) = isa() {
-                assert_eq!(p.matmul_on(i, &x, &mut reused), Some(()));
+                assert_eq!(p.matmul_on(i, &x, &mut reused, &()), Some(()));
                 assert_eq!(reused, ys[0], "reused buffer ({m},{k},{n})");
             }
         }
+    }
+
+    #[test]
+    fn finishing_in_the_tasks_equals_a_pass_after() {
+        if isa().is_none() {
+            return;
+        }
+        let mut s = 7u32;
+        let mut rnd = || {
+            s = s.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+            (s >> 8) as f32 / (1u32 << 24) as f32 - 0.5
+        };
+        // Several row blocks and panel runs; two samples of 150 rows each.
+        let (m, k, n) = (300, 200, 70);
+        let x: Vec<f32> = (0..m * k).map(|_| rnd()).collect();
+        let w: Vec<f32> = (0..k * n).map(|_| rnd()).collect();
+        let b: Vec<f32> = (0..n).map(|_| rnd()).collect();
+        let gate: Vec<f32> = (0..2 * n).map(|_| rnd()).collect();
+        let h0: Vec<f32> = (0..m * n).map(|_| rnd()).collect();
+        let p = PackedMatrix::pack(&w, k, n, Some(&b)).unwrap();
+        let y = p.matmul(&x).unwrap();
+
+        let mut act = Vec::new();
+        p.matmul_finish(&x, &mut act, &Activation(gelu_erf))
+            .unwrap();
+        let mut want = y.clone();
+        map_in_place(&mut want, gelu_erf);
+        assert_eq!(act, want);
+
+        let (mut h, mut out) = (h0.clone(), Vec::new());
+        let g = GatedResidual::new(&mut h, &gate, n).unwrap();
+        p.matmul_finish(&x, &mut out, &g).unwrap();
+        let mut want = h0.clone();
+        add_gated_rows(&mut want, &y, &gate, n).unwrap();
+        assert_eq!(h, want);
+        assert_eq!(out, y);
+
+        // Shapes that do not fit are refused, and `h` is left alone.
+        let mut h = h0.clone();
+        assert!(GatedResidual::new(&mut h, &gate[1..], n).is_none());
+        let g = GatedResidual::new(&mut h, &gate, n).unwrap();
+        assert!(p.matmul_finish(&x[k..], &mut out, &g).is_none());
+        assert_eq!(h, h0);
     }
 
     #[test]

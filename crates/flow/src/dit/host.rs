@@ -21,8 +21,8 @@ use std::sync::Arc;
 use crate::dit::model::{DitInput, EncodedText, FINAL_LN_EPS, HoiDit, Prediction};
 use crate::error::{Error, Result};
 use crate::kernels::{
-    AttentionShape, PackedMatrix, add_gated_rows, attention_rows_into, cross_attention_rows_into,
-    gelu_erf, map_in_place, norm_modulate_rows_into,
+    Activation, AttentionShape, Finish, GatedResidual, PackedMatrix, attention_rows_into,
+    cross_attention_rows_into, gelu_erf, norm_modulate_rows_into,
 };
 use crate::weights::raw;
 
@@ -137,6 +137,33 @@ fn product_into(
     packed(p, what)?
         .matmul_into(x, out)
         .ok_or_else(|| mismatch(what))
+}
+
+/// `x` times a layer's packed weights into `out`, then `finish` on it (an activation, or
+/// the gated residual into `h`), or an error naming `what`.
+fn product_finish(
+    p: &Option<Arc<PackedMatrix>>,
+    x: &[f32],
+    out: &mut Vec<f32>,
+    finish: &impl Finish,
+    what: &str,
+) -> Result<()> {
+    packed(p, what)?
+        .matmul_finish(x, out, finish)
+        .ok_or_else(|| mismatch(what))
+}
+
+/// `h += gate ⊙ (x W + b)` with a layer's packed weights (`out` holds the product), or an
+/// error naming `what`.
+fn product_gated(
+    p: &Option<Arc<PackedMatrix>>,
+    x: &[f32],
+    out: &mut Vec<f32>,
+    (h, gate, d): (&mut [f32], &[f32], usize),
+    what: &str,
+) -> Result<()> {
+    let finish = GatedResidual::new(h, gate, d).ok_or_else(|| mismatch(what))?;
+    product_finish(p, x, out, &finish, what)
 }
 
 /// `(LN(x)·γ + β)·(1 + scale) + shift` over the rows of `x` with `norm`'s parameters (read
@@ -309,14 +336,9 @@ impl HoiDit {
             product_into(&blk.self_attn.packed_qkv, u, w, "self-attention q|k|v")?;
             attention_rows_into(w, shape, scale, &[], &[], a)
                 .ok_or_else(|| mismatch("self-attention"))?;
-            product_into(
-                &blk.self_attn.out_proj.packed,
-                a,
-                o,
-                "self-attention output",
-            )?;
-            add_gated_rows(h, o, &ch(2)[..held * d], d)
-                .ok_or_else(|| mismatch("self-attention gate"))?;
+            let gate = &ch(2)[..held * d];
+            let what = "self-attention output";
+            product_gated(&blk.self_attn.out_proj.packed, a, o, (h, gate, d), what)?;
             if h.len() == one_copy && copies > 1 {
                 repeat_in_place(h, copies);
             }
@@ -349,14 +371,9 @@ impl HoiDit {
                     let kbs: Vec<&[f32]> = kv.iter().map(|p| p.2).collect();
                     cross_attention_rows_into(a, &ks, &vs, &kbs, (heads, dh), scale, u)
                         .ok_or_else(|| mismatch("text keys and values"))?;
-                    product_into(
-                        &blk.cross_attn.out_proj.packed,
-                        u,
-                        o,
-                        "cross-attention output",
-                    )?;
-                    add_gated_rows(&mut h[..rows], o, &gate[..attend * d], d)
-                        .ok_or_else(|| mismatch("cross-attention gate"))?;
+                    let (p, gate) = (&blk.cross_attn.out_proj.packed, &gate[..attend * d]);
+                    let what = "cross-attention output";
+                    product_gated(p, u, o, (&mut h[..rows], gate, d), what)?;
                 }
                 for (s, c) in constant.iter().enumerate().skip(attend) {
                     let o = c.ok_or_else(|| mismatch("a uniform text context"))?;
@@ -370,10 +387,8 @@ impl HoiDit {
             }
             // Feed-forward.
             normed(h, d, &blk.norm2, [&ch(6), &ch(7)], u, "norm2")?;
-            product_into(&blk.linear1.packed, u, w, "linear1")?;
-            map_in_place(w, gelu_erf);
-            product_into(&blk.linear2.packed, w, o, "linear2")?;
-            add_gated_rows(h, o, &ch(8), d).ok_or_else(|| mismatch("feed-forward gate"))?;
+            product_finish(&blk.linear1.packed, u, w, &Activation(gelu_erf), "linear1")?;
+            product_gated(&blk.linear2.packed, w, o, (h, &ch(8), d), "linear2")?;
         }
         if h.len() == one_copy && copies > 1 {
             repeat_in_place(h, copies); // A model without blocks.
