@@ -262,12 +262,8 @@ impl PackedMatrix {
         if !x.len().is_multiple_of(self.k) {
             return None;
         }
-        // The row tiles go in this thread's scratch buffer, kept between calls; a nested call
-        // (a rayon task started while the buffer is in use) brings its own.
-        TILE_SCRATCH.with(|cell| match cell.try_borrow_mut() {
-            Ok(mut a) => self.matmul_with(isa, &mut a, x, out, finish),
-            Err(_) => self.matmul_with(isa, &mut Vec::new(), x, out, finish),
-        });
+        // The row tiles go in this thread's scratch buffer, kept between calls.
+        with_scratch(&TILE_SCRATCH, |a| self.matmul_with(isa, a, x, out, finish));
         Some(())
     }
 
@@ -475,6 +471,18 @@ fn fit(out: &mut Vec<f32>, len: usize) {
     } else {
         out.resize(len, 0.0);
     }
+}
+
+/// Runs `f` on this thread's buffer `key`, kept between calls, or on a fresh one if the
+/// buffer is in use (a nested call: a rayon task started on this thread while it is borrowed).
+pub(crate) fn with_scratch<T: Default + 'static, R>(
+    key: &'static std::thread::LocalKey<std::cell::RefCell<T>>,
+    f: impl FnOnce(&mut T) -> R,
+) -> R {
+    key.with(|cell| match cell.try_borrow_mut() {
+        Ok(mut t) => f(&mut t),
+        Err(_) => f(&mut T::default()),
+    })
 }
 
 thread_local! {
@@ -854,13 +862,7 @@ fn per_head(
     let dst = &dst;
     (0..batch * heads).into_par_iter().for_each(|bh| {
         let (b, h) = (bh / heads, bh % heads);
-        HEAD_BLOCK.with(|cell| {
-            let mut fresh = Vec::new();
-            let mut guard = cell.try_borrow_mut();
-            let blk = match guard.as_deref_mut() {
-                Ok(v) => v,
-                Err(_) => &mut fresh,
-            };
+        with_scratch(&HEAD_BLOCK, |blk| {
             fit(blk, n_q * d_head);
             blk.fill(0.0);
             head(b, h, blk);

@@ -392,8 +392,8 @@ fn the_dit_takes_any_text_encoder() {
     (c.latent_dim, c.ff_size, c.layers, c.text_dim) = (32, 64, 1, 64);
     let dit = HoiDit::from_weights(&c, WeightMap::random(3), &dev).unwrap();
     let (cond, uncond) = dit.encode_prompts(&t5, &["pick up the mug"], &dev).unwrap();
-    assert_eq!(cond.tokens.dims(), [1, 77, 32]);
-    assert!(cond.key_padding.is_some() && uncond.key_padding.is_some());
+    assert_eq!(cond.tokens().dims(), [1, 77, 32]);
+    assert!(cond.key_padding().is_some() && uncond.key_padding().is_some());
     // A width mismatch is a shape error naming the text features.
     c.text_dim = 128;
     let wide = HoiDit::from_weights(&c, WeightMap::random(3), &dev).unwrap();

@@ -22,7 +22,7 @@ use crate::dit::model::{DitInput, EncodedText, FINAL_LN_EPS, HoiDit, Prediction}
 use crate::error::{Error, Result};
 use crate::kernels::{
     Activation, AttentionShape, Finish, GatedResidual, PackedMatrix, attention_rows_into,
-    cross_attention_rows_into, gelu_erf, norm_modulate_rows_into,
+    cross_attention_rows_into, gelu_erf, norm_modulate_rows_into, with_scratch,
 };
 use crate::weights::raw;
 
@@ -270,17 +270,10 @@ impl HoiDit {
         if !self.host_ready() || texts.is_empty() || (with_text != 0 && with_text != texts.len()) {
             return Ok(None);
         }
-        HOST_BUFFERS.with(|cell| {
-            // A nested forward (none runs today) would find the buffers in use and bring its
-            // own.
-            let mut fresh = Buffers::default();
-            let mut guard = cell.try_borrow_mut();
-            let bufs = match guard.as_deref_mut() {
-                Ok(b) => b,
-                Err(_) => &mut fresh,
-            };
-            self.forward_host_in(bufs, input, texts).map(Some)
+        with_scratch(&HOST_BUFFERS, |bufs| {
+            self.forward_host_in(bufs, input, texts)
         })
+        .map(Some)
     }
 
     /// [`HoiDit::forward_host`] on `bufs`.
