@@ -163,11 +163,13 @@ pub struct PackedMatrix {
     bias: Option<Vec<f32>>,
 }
 
-/// The output buffer, shared by the tasks that write its disjoint column ranges.
+/// An output buffer shared by the tasks that write its disjoint parts (the matmul's row
+/// blocks × panel runs, `per_head`'s head columns, `GatedResidual`'s residual stream).
 struct SharedOut(*mut f32);
 
-// SAFETY: tasks write disjoint parts of the buffer (see `PackedMatrix::matmul`), and the
-// buffer outlives them (rayon's `for_each` returns after every task has finished).
+// SAFETY: tasks write disjoint parts of the buffer (see each user), and the buffer outlives
+// them (rayon's `for_each` returns after every task has finished; `GatedResidual` borrows its
+// buffer for its own lifetime).
 unsafe impl Sync for SharedOut {}
 
 impl PackedMatrix {
@@ -457,9 +459,7 @@ impl Finish for GatedResidual<'_> {
         // `col0 .. col0 + seg.len()` lie inside `h`; the task calling this is the only one
         // given these rows and columns of the output, hence of `h`.
         let hs = unsafe { std::slice::from_raw_parts_mut(self.h.0.add(row * d + col0), seg.len()) };
-        for ((h, g), y) in hs.iter_mut().zip(g).zip(seg.iter()) {
-            *h += g * y;
-        }
+        add_gated(hs, seg, g);
     }
 }
 
@@ -1098,11 +1098,18 @@ pub fn add_gated_rows(h: &mut [f32], y: &[f32], gate: &[f32], d: usize) -> Optio
         .enumerate()
         .for_each(|(r, (hr, yr))| {
             let b = r / rows;
-            for ((h, y), g) in hr.iter_mut().zip(yr).zip(&gate[b * d..(b + 1) * d]) {
-                *h += g * y;
-            }
+            add_gated(hr, yr, &gate[b * d..(b + 1) * d]);
         });
     Some(())
+}
+
+/// `h += g ⊙ y` over one row (or part of one): the gated residual's arithmetic, shared by
+/// [`add_gated_rows`] and [`GatedResidual`] so that both give the same bits.
+#[inline(always)]
+fn add_gated(h: &mut [f32], y: &[f32], g: &[f32]) {
+    for ((h, y), g) in h.iter_mut().zip(y).zip(g) {
+        *h += g * y;
+    }
 }
 
 /// Where one head's rows sit in a buffer: row `j` is `data[j·stride + col ..][..d_head]`.

@@ -7,8 +7,9 @@
 //! the activations stay in row-major `[batch·frames, d]` buffers from the first block to the
 //! output: layer norm and adaLN modulation are one pass (`kernels::norm_modulate_rows`),
 //! attention reads heads in place (`kernels::attention_rows`, `cross_attention_rows`), and the
-//! gated residual is added in place (`kernels::add_gated_rows`), all into buffers kept between
-//! forwards ([`Buffers`]). The arithmetic is the burn path's (spec §2.4), to `f32` rounding;
+//! feed-forward's GELU and every gated residual run inside the products' own tasks
+//! (`kernels::Activation`, `kernels::GatedResidual`), all into buffers kept between forwards
+//! ([`Buffers`]). The arithmetic is the burn path's (spec §2.4), to `f32` rounding;
 //! the fixtures hold both paths to the same tolerance.
 //!
 //! Classifier-free guidance stacks the conditional and unconditional passes into one batch:
