@@ -1,10 +1,10 @@
 #!/usr/bin/env bash
 # flowhoi's sampler benchmark and the PyTorch side, alternated in one run:
 #
-#   PYTHON=python3 ROUNDS=3 bash scripts/bench_sampler_side_by_side.sh [--batch N --cfg S --steps N]
+#   PYTHON=python3 ROUNDS=3 bash scripts/bench_sampler_side_by_side.sh [--batch N --cfg S --steps N --reps N --warmup N]
 #
-# Each round runs `bench_sampler` (median of 3 after a warm-up) and then
-# `scripts/bench_sampler_torch.py` (the same), and prints one JSON line with both medians and
+# Each round runs `bench_sampler` (median of 3 after a warm-up, or of `--reps` after
+# `--warmup`) and then `scripts/bench_sampler_torch.py` (the same), and prints one JSON line with both medians and
 # their ratio. On a shared machine whose speed drifts by tens of percent from one minute to the
 # next, only runs alternated like this compare fairly. Needs `pip install torch` for $PYTHON.
 set -euo pipefail

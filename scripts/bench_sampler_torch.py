@@ -4,7 +4,7 @@ spec §2), run the way the released code runs it (eager, no K/V caching, CFG as 
 two-stage 50-step generation at the paper sizes. Prints JSON.
 
     pip install torch
-    python3 scripts/bench_sampler_torch.py [--batch N] [--cfg S] [--steps N]
+    python3 scripts/bench_sampler_torch.py [--batch N] [--cfg S] [--steps N] [--reps N] [--warmup N]
     cargo run --release -p flowhoi-flow --example bench_sampler -- [same flags]
 
 Only the network and the Euler loop are timed here (guidance and inpainting cost little);
@@ -93,6 +93,8 @@ def main():
     p.add_argument("--batch", type=int, default=1)
     p.add_argument("--cfg", type=float, default=2.5)
     p.add_argument("--steps", type=int, default=50)
+    p.add_argument("--reps", type=int, default=3, help="timed runs (the median is reported)")
+    p.add_argument("--warmup", type=int, default=1, help="untimed runs first")
     a = p.parse_args()
     torch.set_num_threads(2)
     torch.manual_seed(0)
@@ -112,10 +114,12 @@ def main():
             sample(inter, torch.randn(200, B, 117), emb, kpm, bps, xs, a.steps, a.cfg)
         return time.perf_counter() - t0
 
-    run()
-    times = sorted(run() for _ in range(3))
+    for _ in range(a.warmup):
+        run()
+    times = sorted(run() for _ in range(max(a.reps, 1)))
     print(json.dumps({"backend": "torch-eager-cpu", "torch": torch.__version__, "threads": 2, "batch": B,
-                      "steps": a.steps, "cfg": a.cfg, "median_s": times[1], "per_sequence_s": times[1] / B,
+                      "steps": a.steps, "cfg": a.cfg, "median_s": times[len(times) // 2],
+                      "per_sequence_s": times[len(times) // 2] / B,
                       "times_s": times}))
 
 

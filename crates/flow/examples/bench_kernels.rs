@@ -1,13 +1,14 @@
 //! Times the host-CPU kernels at the paper-size DiT shapes and prints JSON (GFLOP/s).
 //!
 //! ```text
-//! cargo run --release -p flowhoi-flow --example bench_kernels
+//! cargo run --release -p flowhoi-flow --example bench_kernels -- [--batch N]
 //! ```
 //!
 //! The packed matmul on the interaction model's products (200 frames, CFG-stacked to 400
 //! rows) and the attention of one forward (self-attention over 200 frames, text attention over
 //! 77 tokens, 8 heads of 64), so that a profile of `bench_sampler` can be read against what
-//! each kernel reaches alone.
+//! each kernel reaches alone. `--batch N` (default 1) sizes them for a guided batch of `N`
+//! sequences (`2N × 200` rows).
 
 use std::time::Instant;
 
@@ -41,6 +42,15 @@ fn time(reps: usize, mut f: impl FnMut()) -> f64 {
 }
 
 fn main() {
+    let args: Vec<String> = std::env::args().collect();
+    let batch: usize = args
+        .iter()
+        .position(|a| a == "--batch")
+        .and_then(|i| args.get(i + 1))
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(1)
+        .max(1);
+    let reps = if batch > 1 { 11 } else { 51 };
     if !PackedMatrix::available() {
         println!("{{\"error\": \"the packed kernels need AVX-512F or AVX2, and FMA\"}}");
         return;
@@ -50,11 +60,11 @@ fn main() {
         instruction_set().unwrap_or("portable")
     )];
     for (name, m, k, n) in [
-        ("qkv", 400, 512, 1536),
-        ("out_proj", 400, 512, 512),
-        ("linear1", 400, 512, 1024),
-        ("linear2", 400, 1024, 512),
-        ("qkv_one_pass", 200, 512, 1536),
+        ("qkv", 400 * batch, 512, 1536),
+        ("out_proj", 400 * batch, 512, 512),
+        ("linear1", 400 * batch, 512, 1024),
+        ("linear2", 400 * batch, 1024, 512),
+        ("qkv_one_pass", 200 * batch, 512, 1536),
     ] {
         let w = fill(k * n, 1);
         let b = fill(n, 2);
@@ -63,7 +73,7 @@ fn main() {
         // Into one buffer, as the host forward multiplies (a fresh output would be faulted in
         // page by page on every call).
         let mut out = Vec::new();
-        let s = time(51, || {
+        let s = time(reps, || {
             p.matmul_into(&x, &mut out).expect("shapes match");
             std::hint::black_box(&out);
         });
@@ -73,7 +83,7 @@ fn main() {
             s * 1e3
         ));
     }
-    let (heads, dh, t, s_len, batch) = (8, 64, 200, 77, 2);
+    let (heads, dh, t, s_len, batch) = (8, 64, 200, 77, 2 * batch);
     let inner = heads * dh;
     let qkv = fill(batch * t * 3 * inner, 4);
     let shape = AttentionShape {
@@ -83,7 +93,7 @@ fn main() {
         d_head: dh,
     };
     let mut out = Vec::new();
-    let sec = time(51, || {
+    let sec = time(reps, || {
         attention_rows_into(&qkv, shape, 0.125, &[], &[], &mut out).expect("shapes match");
         std::hint::black_box(&out);
     });
@@ -98,7 +108,7 @@ fn main() {
     let v = fill(heads * s_len * dh, 7);
     let ks = vec![&k[..]; batch];
     let vs = vec![&v[..]; batch];
-    let sec = time(51, || {
+    let sec = time(reps, || {
         cross_attention_rows_into(&q, &ks, &vs, &[], (heads, dh), 0.125, &mut out)
             .expect("shapes match");
         std::hint::black_box(&out);

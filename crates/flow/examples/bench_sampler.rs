@@ -1,8 +1,12 @@
 //! Times the full two-stage, 50-step generation at the paper sizes and prints JSON.
 //!
 //! ```text
-//! cargo run --release -p flowhoi-flow --example bench_sampler -- [--batch N] [--cfg S] [--steps N] [--burn-only]
+//! cargo run --release -p flowhoi-flow --example bench_sampler -- [--batch N] [--cfg S] [--steps N] [--reps N] [--warmup N] [--burn-only]
 //! ```
+//!
+//! The generation runs `--warmup` times (default 1) untimed, then `--reps` times (default 3);
+//! `median_s` is the median of those (`--reps 1 --warmup 0` for one 50-step run of a batch of
+//! 16, which takes minutes on two cores).
 //!
 //! Grasp DiT d = 256 / ff 512 / 8 layers on 50 × 108 frames; interaction DiT d = 512 / ff 1024 /
 //! 8 layers on 200 × 117 frames; 77 text tokens of 1024; BPS 3072; random weights (timing does
@@ -67,6 +71,8 @@ fn main() -> anyhow::Result<()> {
     let batch = arg("--batch", 1.0) as usize;
     let cfg = arg("--cfg", 2.5) as f32;
     let steps = arg("--steps", 50.0) as usize;
+    let reps = (arg("--reps", 3.0) as usize).max(1);
+    let warmup = arg("--warmup", 1.0) as usize;
     let device = Device::default();
     let gc = DitConfig::flowhoi_grasp();
     let ic = DitConfig::flowhoi_interaction();
@@ -124,11 +130,13 @@ fn main() -> anyhow::Result<()> {
         std::hint::black_box(out);
         Ok(start.elapsed().as_secs_f64())
     };
-    run()?; // warm-up
-    let times: Vec<f64> = (0..3).map(|_| run()).collect::<anyhow::Result<_>>()?;
+    for _ in 0..warmup {
+        run()?;
+    }
+    let times: Vec<f64> = (0..reps).map(|_| run()).collect::<anyhow::Result<_>>()?;
     let mut sorted = times.clone();
     sorted.sort_by(f64::total_cmp);
-    let median = sorted[1];
+    let median = sorted[reps / 2];
     // One guided forward (conditional and unconditional pass) of each model alone.
     let mut forward_s = |model: &HoiDit, frames: usize, feats: usize| -> anyhow::Result<f64> {
         let text = model.encode_text(emb.clone(), None, false)?;

@@ -222,7 +222,7 @@ impl PackedMatrix {
     /// nor AVX2.
     pub fn matmul(&self, x: &[f32]) -> Option<Vec<f32>> {
         let mut out = Vec::new();
-        self.matmul_on(isa()?, x, &mut out, &())?;
+        self.matmul_on(isa()?, x, &mut out, &(), &())?;
         Some(out)
     }
 
@@ -234,7 +234,7 @@ impl PackedMatrix {
     /// Returns `None` (and leaves `out` alone) if `x.len()` is not a multiple of `k` or the
     /// CPU has neither AVX-512F nor AVX2.
     pub fn matmul_into(&self, x: &[f32], out: &mut Vec<f32>) -> Option<()> {
-        self.matmul_on(isa()?, x, out, &())
+        self.matmul_on(isa()?, x, out, &(), &())
     }
 
     /// [`PackedMatrix::matmul_into`], then `finish` on every part of the output, by the task
@@ -247,35 +247,58 @@ impl PackedMatrix {
         out: &mut Vec<f32>,
         finish: &impl Finish,
     ) -> Option<()> {
-        if !x.len().is_multiple_of(self.k) || !finish.fits(x.len() / self.k, self.n) {
-            return None;
-        }
-        self.matmul_on(isa()?, x, out, finish)
+        self.matmul_fused(x, out, &(), finish)
     }
 
-    /// [`PackedMatrix::matmul_finish`] on the kernels of `isa`, which the CPU must have.
+    /// [`PackedMatrix::matmul_finish`] of `prepare`'s transform of `x`: each task that packs
+    /// a tile of rows first runs `prepare` on them into a small per-thread buffer (in L1),
+    /// so the transformed input is never written out whole and read back (a layer norm
+    /// before a product). Returns `None` as `matmul_finish`, or if `prepare` does not fit an
+    /// `[m, k]` input ([`Prepare::fits`]).
+    pub(crate) fn matmul_fused(
+        &self,
+        x: &[f32],
+        out: &mut Vec<f32>,
+        prepare: &impl Prepare,
+        finish: &impl Finish,
+    ) -> Option<()> {
+        if !x.len().is_multiple_of(self.k) {
+            return None;
+        }
+        let m = x.len() / self.k;
+        if !prepare.fits(m, self.k) || !finish.fits(m, self.n) {
+            return None;
+        }
+        self.matmul_on(isa()?, x, out, prepare, finish)
+    }
+
+    /// [`PackedMatrix::matmul_fused`] on the kernels of `isa`, which the CPU must have.
     fn matmul_on(
         &self,
         isa: Isa,
         x: &[f32],
         out: &mut Vec<f32>,
+        prepare: &impl Prepare,
         finish: &impl Finish,
     ) -> Option<()> {
         if !x.len().is_multiple_of(self.k) {
             return None;
         }
         // The row tiles go in this thread's scratch buffer, kept between calls.
-        with_scratch(&TILE_SCRATCH, |a| self.matmul_with(isa, a, x, out, finish));
+        with_scratch(&TILE_SCRATCH, |a| {
+            self.matmul_with(isa, a, x, out, prepare, finish)
+        });
         Some(())
     }
 
     /// [`PackedMatrix::matmul_on`] with `a` as the row-tile buffer (grown as needed).
-    fn matmul_with<F: Finish>(
+    fn matmul_with<P: Prepare, F: Finish>(
         &self,
         isa: Isa,
         a: &mut Vec<f32>,
         x: &[f32],
         out: &mut Vec<f32>,
+        prepare: &P,
         finish: &F,
     ) {
         let m = x.len() / self.k;
@@ -300,7 +323,15 @@ impl PackedMatrix {
         a.par_chunks_mut(k * MR).enumerate().for_each(|(t, at)| {
             let rows = tile_rows.min(m - t * tile_rows);
             let x = &x[t * tile_rows * k..(t * tile_rows + rows) * k];
-            on_isa!(Some(isa), pack_tile(at, x, k));
+            if P::ACTS {
+                with_scratch(&PREPARE_SCRATCH, |buf| {
+                    fit(buf, x.len());
+                    prepare.prepare(isa, t * tile_rows, x, buf);
+                    on_isa!(Some(isa), pack_tile(at, buf, k));
+                });
+            } else {
+                on_isa!(Some(isa), pack_tile(at, x, k));
+            }
         });
         let a = &*a;
         let n = self.n;
@@ -463,6 +494,95 @@ impl Finish for GatedResidual<'_> {
     }
 }
 
+/// Work done on the rows of a product's input by the task that packs them
+/// ([`PackedMatrix::matmul_fused`]), before the product reads them.
+pub(crate) trait Prepare: Sync {
+    /// False for the identity (the rows are then packed as they are).
+    const ACTS: bool = true;
+
+    /// True if this applies to an `[m, k]` input.
+    fn fits(&self, m: usize, k: usize) -> bool;
+
+    /// Rows `row0 ..` of the input, `x` (whole rows), transformed into `out` (as long).
+    fn prepare(&self, isa: Isa, row0: usize, x: &[f32], out: &mut [f32]);
+}
+
+impl Prepare for () {
+    const ACTS: bool = false;
+
+    fn fits(&self, _: usize, _: usize) -> bool {
+        true
+    }
+
+    fn prepare(&self, _: Isa, _: usize, _: &[f32], _: &mut [f32]) {}
+}
+
+/// The layer norm and adaLN modulation of [`norm_modulate_rows`] (the same function on each
+/// row, so the same bits) as a [`Prepare`].
+pub(crate) struct NormModulate<'a> {
+    d: usize,
+    affine: Option<(&'a [f32], &'a [f32])>,
+    eps: f32,
+    shift: &'a [f32],
+    scale: &'a [f32],
+    /// Input rows per sample (per row of `shift`).
+    rows: usize,
+    /// Input rows in all.
+    m: usize,
+}
+
+impl<'a> NormModulate<'a> {
+    /// For an input of `m` rows of `d`, with [`norm_modulate_rows`]' arguments; `None` if
+    /// they do not fit together.
+    pub(crate) fn new(
+        m: usize,
+        d: usize,
+        affine: Option<(&'a [f32], &'a [f32])>,
+        eps: f32,
+        [shift, scale]: [&'a [f32]; 2],
+    ) -> Option<Self> {
+        if d == 0
+            || shift.len() != scale.len()
+            || !shift.len().is_multiple_of(d)
+            || shift.is_empty()
+            || !m.is_multiple_of(shift.len() / d)
+            || affine.is_some_and(|(g, b)| g.len() != d || b.len() != d)
+        {
+            return None;
+        }
+        Some(NormModulate {
+            d,
+            affine,
+            eps,
+            shift,
+            scale,
+            rows: m / (shift.len() / d),
+            m,
+        })
+    }
+}
+
+impl Prepare for NormModulate<'_> {
+    fn fits(&self, m: usize, k: usize) -> bool {
+        k == self.d && m == self.m
+    }
+
+    fn prepare(&self, isa: Isa, row0: usize, x: &[f32], out: &mut [f32]) {
+        let d = self.d;
+        for (i, (o, xr)) in out.chunks_exact_mut(d).zip(x.chunks_exact(d)).enumerate() {
+            let b = (row0 + i) / self.rows.max(1);
+            let (sh, sc) = (
+                &self.shift[b * d..(b + 1) * d],
+                &self.scale[b * d..(b + 1) * d],
+            );
+            on_isa!(
+                Some(isa),
+                norm_modulate(o, xr, self.affine, self.eps, sh, sc)
+            );
+        }
+    }
+}
+
 /// Sets `out`'s length to `len`, keeping its allocation; the contents are the caller's to
 /// overwrite (growth is zero-filled, a shrink only truncates).
 fn fit(out: &mut Vec<f32>, len: usize) {
@@ -486,6 +606,8 @@ pub(crate) fn with_scratch<T: Default + 'static, R>(
 }
 
 thread_local! {
+    /// The prepared rows of one tile ([`PackedMatrix::matmul_fused`]), per thread.
+    static PREPARE_SCRATCH: std::cell::RefCell<Vec<f32>> = const { std::cell::RefCell::new(Vec::new()) };
     /// Row tiles of [`PackedMatrix::matmul`], per calling thread.
     static TILE_SCRATCH: std::cell::RefCell<Vec<f32>> = const { std::cell::RefCell::new(Vec::new()) };
 }
@@ -635,34 +757,48 @@ thread_local! {
         std::cell::RefCell::new(AttendScratch::default());
 }
 
+/// `a·b + c`, fused (one rounding) if `FUSED`. The fused form is one instruction, with half
+/// the latency of a multiply and an add, where the calling code is compiled with FMA (the
+/// kernels of [`instruction_set`]), but a libm call elsewhere on baseline x86-64; so the
+/// public functions below use the plain form, and the kernels' own loops the fused one.
+#[inline(always)]
+fn madd<const FUSED: bool>(a: f32, b: f32, c: f32) -> f32 {
+    if FUSED { a.mul_add(b, c) } else { a * b + c }
+}
+
 /// `e^x` in `f32` by Cody–Waite range reduction and a degree-6 polynomial (the Cephes
 /// `expf` coefficients): within 2 ulp on `[-87, 88]`, branch-free so that loops over it
 /// vectorise. Inputs are clamped to that range.
 #[inline(always)]
 pub fn exp_f32(x: f32) -> f32 {
+    exp_with::<false>(x)
+}
+
+/// [`exp_f32`], its polynomial and reduction steps fused if `FUSED` (see [`madd`]).
+#[inline(always)]
+fn exp_with<const FUSED: bool>(x: f32) -> f32 {
     const LOG2E: f32 = std::f32::consts::LOG2_E;
     const LN2_HI: f32 = 0.693_359_4;
     const LN2_LO: f32 = -2.121_944_4e-4;
-    // Round to nearest by the 1.5·2²³ trick (|x·log2 e| < 2²² here), not `round()`, and
-    // plain `*`/`+` rather than `mul_add`: both would be libm calls on baseline x86-64 and
-    // stop the loop from vectorising.
+    // Round to nearest by the 1.5·2²³ trick (|x·log2 e| < 2²² here), not `round()`, which
+    // would be a libm call on baseline x86-64 and stop the loop from vectorising.
     const MAGIC: f32 = 12_582_912.0;
     let x0 = x;
     let x = x.clamp(-87.0, 88.0);
-    let shifted = x * LOG2E + MAGIC;
+    let shifted = madd::<FUSED>(x, LOG2E, MAGIC);
     let n = shifted - MAGIC;
     // The integer `n` is in the low mantissa bits of `shifted` (its ulp is 1): reading it
     // there, rather than by `n as i32` (a saturating cast that LLVM does lane by lane),
     // keeps the whole function in vector registers.
     let ni = (shifted.to_bits() as i32).wrapping_sub(MAGIC.to_bits() as i32);
-    let r = x - n * LN2_HI - n * LN2_LO;
+    let r = madd::<FUSED>(-n, LN2_LO, madd::<FUSED>(-n, LN2_HI, x));
     let mut p = 1.987_569_1e-4f32;
-    p = p * r + 1.398_199_9e-3;
-    p = p * r + 8.333_452e-3;
-    p = p * r + 4.166_579_6e-2;
-    p = p * r + 1.666_666_5e-1;
-    p = p * r + 5e-1;
-    let e = (p * r) * r + r + 1.0;
+    p = madd::<FUSED>(p, r, 1.398_199_9e-3);
+    p = madd::<FUSED>(p, r, 8.333_452e-3);
+    p = madd::<FUSED>(p, r, 4.166_579_6e-2);
+    p = madd::<FUSED>(p, r, 1.666_666_5e-1);
+    p = madd::<FUSED>(p, r, 5e-1);
+    let e = madd::<FUSED>(p * r, r, r) + 1.0;
     let y = e * f32::from_bits((ni.wrapping_add(127) as u32) << 23);
     // Below the clamp (masked attention scores near f32::MIN) the true value is 0 in f32.
     if x0 < -87.0 { 0.0 } else { y }
@@ -688,20 +824,35 @@ pub fn gelu_tanh(x: f32) -> f32 {
 /// `f32`), branch-free.
 #[inline(always)]
 pub fn erf_f32(x: f32) -> f32 {
+    erf_with::<false>(x)
+}
+
+/// [`erf_f32`], fused if `FUSED` (see [`madd`]).
+#[inline(always)]
+fn erf_with<const FUSED: bool>(x: f32) -> f32 {
     let a = x.abs();
-    let t = 1.0 / (1.0 + 0.327_591_1 * a);
+    let t = 1.0 / madd::<FUSED>(0.327_591_1, a, 1.0);
     let mut p = 1.061_405_4f32;
-    p = p * t - 1.453_152_1;
-    p = p * t + 1.421_413_8;
-    p = p * t - 0.284_496_72;
-    p = p * t + 0.254_829_6;
-    (1.0 - p * t * exp_f32(-a * a)).copysign(x)
+    p = madd::<FUSED>(p, t, -1.453_152_1);
+    p = madd::<FUSED>(p, t, 1.421_413_8);
+    p = madd::<FUSED>(p, t, -0.284_496_72);
+    p = madd::<FUSED>(p, t, 0.254_829_6);
+    madd::<FUSED>(-(p * t), exp_with::<FUSED>(-a * a), 1.0).copysign(x)
 }
 
 /// The exact (erf) GELU, `0.5 x (1 + erf(x / √2))`, through [`erf_f32`].
 #[inline(always)]
 pub fn gelu_erf(x: f32) -> f32 {
     0.5 * x * (1.0 + erf_f32(x * std::f32::consts::FRAC_1_SQRT_2))
+}
+
+/// [`gelu_erf`] with fused multiply-adds (see [`madd`]): for code compiled with FMA, such as
+/// the feed-forward's activation inside the product's tasks ([`Activation`]), where it runs
+/// about twice as fast (a shorter dependency chain per vector). Agrees with [`gelu_erf`] to
+/// a few ulp.
+#[inline(always)]
+pub(crate) fn gelu_erf_fused(x: f32) -> f32 {
+    0.5 * x * (1.0 + erf_with::<true>(x * std::f32::consts::FRAC_1_SQRT_2))
 }
 
 /// Applies `act` to every value, in place, on the rayon pool (vectorised where the CPU has
@@ -1166,7 +1317,7 @@ fn attend(
             j0 += 16;
         }
         let sc = &mut scores[..n_k];
-        let inv = softmax_row(sc, scale, bias.get(i * n_k..(i + 1) * n_k), key_bias);
+        let inv = softmax_row::<false>(sc, scale, bias.get(i * n_k..(i + 1) * n_k), key_bias);
         let o = &mut out[i * d_head..(i + 1) * d_head];
         let v_at = |j: usize| v.at(j);
         // The output 64 channels at a time, then 16, accumulated in registers across keys.
@@ -1193,8 +1344,8 @@ fn attend(
 /// [`attend`] through the packed tile kernel: `S = Q Kᵀ` with `Kᵀ` packed, the softmax of
 /// each row, then `P V` with `V` packed. Each key (value) is read once per 12 queries instead
 /// of once per query, so the products run at the matmul's speed. The sums over the head width
-/// and over the keys are accumulated in the same order as in [`attend`]; the CPU must have
-/// `isa`.
+/// and over the keys are accumulated in the same order as in [`attend`], the exponentials
+/// with fused multiply-adds (so the two agree to rounding); the CPU must have `isa`.
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
 fn attend_packed(
@@ -1278,7 +1429,7 @@ fn attend_in(
         n_k,
     )?;
     for (i, sc) in scores.chunks_exact_mut(n_k).enumerate() {
-        let inv = softmax_row(sc, scale, bias.get(i * n_k..(i + 1) * n_k), key_bias);
+        let inv = softmax_row::<true>(sc, scale, bias.get(i * n_k..(i + 1) * n_k), key_bias);
         for s in sc.iter_mut() {
             *s *= inv;
         }
@@ -1288,10 +1439,15 @@ fn attend_in(
 }
 
 /// One row of attention scores in place: `s·x + bias + key_bias` (each bias skipped when
-/// absent or empty), then `exp(x − max)`; returns `1 / Σ exp`, the normalisation left to the
-/// caller.
+/// absent or empty), then `exp(x − max)` (with fused multiply-adds if `FUSED`, see [`madd`]);
+/// returns `1 / Σ exp`, the normalisation left to the caller.
 #[inline(always)]
-fn softmax_row(sc: &mut [f32], scale: f32, bias: Option<&[f32]>, key_bias: &[f32]) -> f32 {
+fn softmax_row<const FUSED: bool>(
+    sc: &mut [f32],
+    scale: f32,
+    bias: Option<&[f32]>,
+    key_bias: &[f32],
+) -> f32 {
     if scale != 1.0 {
         for s in sc.iter_mut() {
             *s *= scale;
@@ -1309,7 +1465,7 @@ fn softmax_row(sc: &mut [f32], scale: f32, bias: Option<&[f32]>, key_bias: &[f32
     }
     let max = lane_reduce(sc, f32::NEG_INFINITY, f32::max);
     for s in sc.iter_mut() {
-        *s = exp_f32(*s - max);
+        *s = exp_with::<FUSED>(*s - max);
     }
     1.0 / lane_reduce(sc, 0.0, |a, b| a + b)
 }
@@ -1984,7 +2140,7 @@ mod tests {
                 .iter()
                 .map(|&i| {
                     let mut y = vec![f32::NAN; 3];
-                    p.matmul_on(i, &x, &mut y, &()).unwrap();
+                    p.matmul_on(i, &x, &mut y, &(), &()).unwrap();
                     y
                 })
                 .collect();
@@ -2002,7 +2158,7 @@ mod tests {
             // Into a buffer that still holds the previous shape's product (longer or shorter):
             // the same result, nothing stale left.
             if let Some(i) = isa() {
-                assert_eq!(p.matmul_on(i, &x, &mut reused, &()), Some(()));
+                assert_eq!(p.matmul_on(i, &x, &mut reused, &(), &()), Some(()));
                 assert_eq!(reused, ys[0], "reused buffer ({m},{k},{n})");
             }
         }
@@ -2049,6 +2205,25 @@ mod tests {
         let g = GatedResidual::new(&mut h, &gate, n).unwrap();
         assert!(p.matmul_finish(&x[k..], &mut out, &g).is_none());
         assert_eq!(h, h0);
+
+        // The layer norm and modulation in the packing tasks: the same bits as the pass
+        // before the product, with and without the affine part, with a finish after.
+        let (shift, scale): (Vec<f32>, Vec<f32>) = (0..2 * k).map(|_| (rnd(), rnd())).unzip();
+        let (gamma, beta): (Vec<f32>, Vec<f32>) = (0..k).map(|_| (rnd() + 1.0, rnd())).unzip();
+        for affine in [None, Some((&gamma[..], &beta[..]))] {
+            let u = norm_modulate_rows(&x, k, affine, 1e-5, &shift, &scale).unwrap();
+            let prep = NormModulate::new(m, k, affine, 1e-5, [&shift, &scale]).unwrap();
+            let mut fused = Vec::new();
+            p.matmul_fused(&x, &mut fused, &prep, &Activation(gelu_erf))
+                .unwrap();
+            let mut want = p.matmul(&u).unwrap();
+            map_in_place(&mut want, gelu_erf);
+            assert_eq!(fused, want);
+        }
+        // An input that does not fit the norm's rows or width is refused.
+        assert!(NormModulate::new(m, k, None, 1e-5, [&shift, &scale[1..]]).is_none());
+        let prep = NormModulate::new(m - 2, k, None, 1e-5, [&shift, &scale]).unwrap();
+        assert!(p.matmul_fused(&x, &mut out, &prep, &()).is_none());
     }
 
     #[test]
@@ -2065,14 +2240,29 @@ mod tests {
             assert_eq!(tanh_f32(u), u.tanh());
         }
         assert!((exp_f32(1.0) - std::f32::consts::E).abs() < 1e-6);
-        let mut worst_erf = 0f64;
+        let (mut worst_erf, mut worst_fused) = (0f64, 0f64);
         for i in -100_000..=100_000 {
             let x = i as f32 * 1e-4;
             // erf from the complementary series is not in std; compare the GELU through f64.
             let want = libm_erf(f64::from(x));
             worst_erf = worst_erf.max((f64::from(erf_f32(x)) - want).abs());
+            worst_fused = worst_fused.max((f64::from(erf_with::<true>(x)) - want).abs());
+            // The fused GELU is the plain one to rounding (of erf's few ulp near 1, which
+            // `1 + erf` keeps absolute as x → −∞).
+            let (plain, fused) = (gelu_erf(x), gelu_erf_fused(x));
+            assert!(
+                (plain - fused).abs() <= 4e-7 * x.abs().max(1.0),
+                "{x}: {plain} vs {fused}"
+            );
+            let e = -x.abs() * 40.0;
+            let (ep, ef) = (exp_f32(e), exp_with::<true>(e));
+            assert!(
+                (ep - ef).abs() <= 4.0 * f32::EPSILON * ep,
+                "exp({e}): {ep} vs {ef}"
+            );
         }
         assert!(worst_erf < 5e-7, "{worst_erf}");
+        assert!(worst_fused < 5e-7, "{worst_fused}");
         let mut v = vec![-1.0f32, 0.0, 2.0];
         map_in_place(&mut v, gelu_erf);
         assert!(

@@ -5,8 +5,8 @@
 //! copies layouts (heads split and merged) and synchronises; at the paper sizes on a 2-core
 //! CPU those made up about a third of the generation time around the matrix products. Here
 //! the activations stay in row-major `[batch·frames, d]` buffers from the first block to the
-//! output: layer norm and adaLN modulation are one pass (`kernels::norm_modulate_rows`),
-//! attention reads heads in place (`kernels::attention_rows`, `cross_attention_rows`), and the
+//! output: layer norm and adaLN modulation run in the packing tasks of the product that
+//! reads them (`kernels::NormModulate`), attention reads heads in place (`kernels::attention_rows`, `cross_attention_rows`), and the
 //! feed-forward's GELU and every gated residual run inside the products' own tasks
 //! (`kernels::Activation`, `kernels::GatedResidual`), all into buffers kept between forwards
 //! ([`Buffers`]). The arithmetic is the burn path's (spec §2.4), to `f32` rounding;
@@ -22,8 +22,8 @@ use std::sync::Arc;
 use crate::dit::model::{DitInput, EncodedText, FINAL_LN_EPS, HoiDit, Prediction};
 use crate::error::{Error, Result};
 use crate::kernels::{
-    Activation, AttentionShape, Finish, GatedResidual, PackedMatrix, attention_rows_into,
-    cross_attention_rows_into, gelu_erf, norm_modulate_rows_into, with_scratch,
+    Activation, AttentionShape, Finish, GatedResidual, NormModulate, PackedMatrix,
+    attention_rows_into, cross_attention_rows_into, gelu_erf_fused, with_scratch,
 };
 use crate::weights::raw;
 
@@ -128,18 +128,6 @@ fn product(p: &Option<Arc<PackedMatrix>>, x: &[f32], what: &str) -> Result<Vec<f
     packed(p, what)?.matmul(x).ok_or_else(|| mismatch(what))
 }
 
-/// `x` times a layer's packed weights into `out`, or an error naming `what`.
-fn product_into(
-    p: &Option<Arc<PackedMatrix>>,
-    x: &[f32],
-    out: &mut Vec<f32>,
-    what: &str,
-) -> Result<()> {
-    packed(p, what)?
-        .matmul_into(x, out)
-        .ok_or_else(|| mismatch(what))
-}
-
 /// `x` times a layer's packed weights into `out`, then `finish` on it (an activation, or
 /// the gated residual into `h`), or an error naming `what`.
 fn product_finish(
@@ -167,14 +155,18 @@ fn product_gated(
     product_finish(p, x, out, &finish, what)
 }
 
-/// `(LN(x)·γ + β)·(1 + scale) + shift` over the rows of `x` with `norm`'s parameters (read
-/// back from the device) and eps, into `out`.
-fn normed(
+/// `finish` on `(LN(x)·γ + β)·(1 + scale) + shift` times a layer's packed weights, into
+/// `out`, with `norm`'s parameters (read back from the device) and eps; the norm runs in the
+/// product's packing tasks ([`NormModulate`]). Or an error naming `what`.
+#[allow(clippy::too_many_arguments)]
+fn normed_product(
+    p: &Option<Arc<PackedMatrix>>,
     x: &[f32],
     d: usize,
     norm: &LayerNorm,
     mods: [&[f32]; 2],
     out: &mut Vec<f32>,
+    finish: &impl Finish,
     what: &str,
 ) -> Result<()> {
     let affine = match (&norm.weight, &norm.bias) {
@@ -182,21 +174,27 @@ fn normed(
         _ => None,
     };
     let affine = affine.as_ref().map(|(g, b)| (&g[..], &b[..]));
-    norm_modulate_rows_into(x, d, affine, norm.eps, mods, out).ok_or_else(|| mismatch(what))
+    let m = x.len().checked_div(d).unwrap_or(0);
+    let prepare = NormModulate::new(m, d, affine, norm.eps, mods).ok_or_else(|| mismatch(what))?;
+    packed(p, what)?
+        .matmul_fused(x, out, &prepare, finish)
+        .ok_or_else(|| mismatch(what))
 }
 
-/// The host forward's working buffers: the residual stream `h`, the normalised rows `u`, the
-/// wide products `w` (q|k|v, the feed-forward's hidden layer), the attention output `a` and a
-/// product `o`. Kept per calling thread between forwards ([`HOST_BUFFERS`]): a sampler runs
+/// The host forward's working buffers: the residual stream `h`, the wide products `w` (q|k|v,
+/// the feed-forward's hidden layer), the self-attention output `a`, the text attention's
+/// queries `tq` and output `ta`, and a product `o` (each used at one length, so that none is
+/// regrown and cleared from block to block). Kept per calling thread between forwards ([`HOST_BUFFERS`]): a sampler runs
 /// the same shapes a hundred times, and at a guided batch of 16 these are 13–39 MB each,
 /// which fresh allocations would fault in page by page on every product (a fifth of the
 /// run's time was the kernel clearing pages).
 #[derive(Default)]
 struct Buffers {
     h: Vec<f32>,
-    u: Vec<f32>,
     w: Vec<f32>,
     a: Vec<f32>,
+    tq: Vec<f32>,
+    ta: Vec<f32>,
     o: Vec<f32>,
 }
 
@@ -287,7 +285,7 @@ impl HoiDit {
         let (h0, c_act) = self.embed(input, None)?;
         let [b, t, d] = h0.dims();
         let copies = texts.len();
-        let Buffers { h, u, w, a, o } = bufs;
+        let Buffers { h, w, a, tq, ta, o } = bufs;
         // Until the first text cross-attention every copy holds the same rows (only the
         // text differs), so `h` starts as one copy: the first block's self-attention runs
         // once, and its result is repeated (every row's products are computed alike whatever
@@ -326,8 +324,8 @@ impl HoiDit {
                 d_head: dh,
             };
             let mods = [&ch(0)[..held * d], &ch(1)[..held * d]];
-            normed(h, d, &blk.norm1, mods, u, "norm1")?;
-            product_into(&blk.self_attn.packed_qkv, u, w, "self-attention q|k|v")?;
+            let (p, what) = (&blk.self_attn.packed_qkv, "norm1 and self-attention q|k|v");
+            normed_product(p, h, d, &blk.norm1, mods, w, &(), what)?;
             attention_rows_into(w, shape, scale, &[], &[], a)
                 .ok_or_else(|| mismatch("self-attention"))?;
             let gate = &ch(2)[..held * d];
@@ -357,17 +355,20 @@ impl HoiDit {
                 if attend > 0 {
                     let (shift_ca, scale_ca) = (ch(3), ch(4));
                     let mods = [&shift_ca[..attend * d], &scale_ca[..attend * d]];
-                    normed(&h[..rows], d, &blk.norm_ca, mods, u, "norm_ca")?;
-                    product_into(&blk.cross_attn.packed_q, u, a, "cross-attention query")?;
+                    let (p, what) = (
+                        &blk.cross_attn.packed_q,
+                        "norm_ca and cross-attention query",
+                    );
+                    normed_product(p, &h[..rows], d, &blk.norm_ca, mods, tq, &(), what)?;
                     let kv: Vec<_> = per[..attend].iter().map(|(x, j)| x.sample(i, *j)).collect();
                     let ks: Vec<&[f32]> = kv.iter().map(|p| p.0).collect();
                     let vs: Vec<&[f32]> = kv.iter().map(|p| p.1).collect();
                     let kbs: Vec<&[f32]> = kv.iter().map(|p| p.2).collect();
-                    cross_attention_rows_into(a, &ks, &vs, &kbs, (heads, dh), scale, u)
+                    cross_attention_rows_into(tq, &ks, &vs, &kbs, (heads, dh), scale, ta)
                         .ok_or_else(|| mismatch("text keys and values"))?;
                     let (p, gate) = (&blk.cross_attn.out_proj.packed, &gate[..attend * d]);
                     let what = "cross-attention output";
-                    product_gated(p, u, o, (&mut h[..rows], gate, d), what)?;
+                    product_gated(p, ta, o, (&mut h[..rows], gate, d), what)?;
                 }
                 for (s, c) in constant.iter().enumerate().skip(attend) {
                     let o = c.ok_or_else(|| mismatch("a uniform text context"))?;
@@ -380,8 +381,9 @@ impl HoiDit {
                 }
             }
             // Feed-forward.
-            normed(h, d, &blk.norm2, [&ch(6), &ch(7)], u, "norm2")?;
-            product_finish(&blk.linear1.packed, u, w, &Activation(gelu_erf), "linear1")?;
+            let (p, gelu) = (&blk.linear1.packed, Activation(gelu_erf_fused));
+            let mods = [&ch(6)[..], &ch(7)[..]];
+            normed_product(p, h, d, &blk.norm2, mods, w, &gelu, "norm2 and linear1")?;
             product_gated(&blk.linear2.packed, w, o, (h, &ch(8), d), "linear2")?;
         }
         if h.len() == one_copy && copies > 1 {
@@ -395,8 +397,9 @@ impl HoiDit {
         )?;
         let plain = LayerNorm::plain(FINAL_LN_EPS);
         let mods = [&chunk(&fm, 2, d, 0)[..], &chunk(&fm, 2, d, 1)[..]];
-        normed(h, d, &plain, mods, u, "final norm")?;
-        let mut out = product(&self.final_linear.packed, u, "final linear")?;
+        let mut out = Vec::new();
+        let (p, what) = (&self.final_linear.packed, "final norm and linear");
+        normed_product(p, h, d, &plain, mods, &mut out, &(), what)?;
         if let Prediction::Velocity { sigma_min } = self.prediction {
             let f = self.config.n_feats;
             let x = raw(&input.x)?.data;
