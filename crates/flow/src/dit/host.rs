@@ -23,7 +23,7 @@ use crate::dit::model::{DitInput, EncodedText, FINAL_LN_EPS, HoiDit, Prediction}
 use crate::error::{Error, Result};
 use crate::kernels::{
     Activation, AttentionShape, Finish, GatedResidual, NormModulate, PackedMatrix,
-    attention_rows_into, cross_attention_rows_into, gelu_erf_fused, with_scratch,
+    attention_rows_into, cross_attention_rows_into, gelu_erf_fused,
 };
 use crate::weights::raw;
 
@@ -184,10 +184,10 @@ fn normed_product(
 /// The host forward's working buffers: the residual stream `h`, the wide products `w` (q|k|v,
 /// the feed-forward's hidden layer), the self-attention output `a`, the text attention's
 /// queries `tq` and output `ta`, and a product `o` (each used at one length, so that none is
-/// regrown and cleared from block to block). Kept per calling thread between forwards ([`HOST_BUFFERS`]): a sampler runs
-/// the same shapes a hundred times, and at a guided batch of 16 these are 13–39 MB each,
-/// which fresh allocations would fault in page by page on every product (a fifth of the
-/// run's time was the kernel clearing pages).
+/// regrown and cleared from block to block). Kept between forwards ([`SPARE_BUFFERS`]): a
+/// sampler runs the same shapes a hundred times, and at a guided batch of 16 these are
+/// 13–39 MB each, which fresh allocations would fault in page by page on every product (a
+/// fifth of the run's time was the kernel clearing pages).
 #[derive(Default)]
 struct Buffers {
     h: Vec<f32>,
@@ -198,20 +198,24 @@ struct Buffers {
     o: Vec<f32>,
 }
 
-thread_local! {
-    /// [`Buffers`] of the host forwards run on this thread.
-    static HOST_BUFFERS: std::cell::RefCell<Buffers> = std::cell::RefCell::new(Buffers::default());
+/// [`Buffers`] not in use. A forward takes one (or starts a fresh one) and puts it back, so
+/// there are as many as forwards have run at once — one for a sampler — whichever pool
+/// thread ran them (a per-thread buffer would have been kept once per worker).
+static SPARE_BUFFERS: std::sync::Mutex<Vec<Buffers>> = std::sync::Mutex::new(Vec::new());
+
+/// The spare buffers, also after a panic elsewhere left the lock poisoned (a `Vec` of
+/// buffers whose contents every forward overwrites cannot be left inconsistent).
+fn spare_buffers() -> std::sync::MutexGuard<'static, Vec<Buffers>> {
+    SPARE_BUFFERS
+        .lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner)
 }
 
-/// Frees the working buffers that host forwards ([`HoiDit::use_cpu_kernels`]) keep on the
-/// calling thread between calls (about 90 MB after a guided batch of 16 at the paper's
-/// interaction size, 5 MB after one sequence). The next forward allocates them again.
+/// Frees the working buffers that host forwards ([`HoiDit::use_cpu_kernels`]) keep between
+/// calls (about 90 MB after a guided batch of 16 at the paper's interaction size, 5 MB after
+/// one sequence). The next forward allocates them again.
 pub fn release_host_buffers() {
-    HOST_BUFFERS.with(|cell| {
-        if let Ok(mut b) = cell.try_borrow_mut() {
-            *b = Buffers::default();
-        }
-    });
+    spare_buffers().clear();
 }
 
 /// Chunk `i` of every sample's modulation row (`[batch, k·d]` → `[batch, d]`).
@@ -269,10 +273,23 @@ impl HoiDit {
         if !self.host_ready() || texts.is_empty() || (with_text != 0 && with_text != texts.len()) {
             return Ok(None);
         }
-        with_scratch(&HOST_BUFFERS, |bufs| {
-            self.forward_host_in(bufs, input, texts)
-        })
-        .map(Some)
+        let run = || {
+            let mut bufs = spare_buffers().pop().unwrap_or_default();
+            let out = self.forward_host_in(&mut bufs, input, texts);
+            spare_buffers().push(bufs);
+            out
+        };
+        // Called from outside the pool (the sampler's thread), every parallel step of the
+        // forward — a dozen per block — would be injected into the pool while this thread
+        // sleeps on a latch, then woken: at one sequence, 5–6% of the run went to the
+        // scheduler (perf). Run the whole forward on a worker instead, which takes part in
+        // its own parallel steps; the caller sleeps once. (A guided grasp forward, one
+        // sequence: 18–27 → 13–14 ms.)
+        if rayon::current_thread_index().is_some() {
+            return run().map(Some);
+        }
+        let (out, ()) = rayon::join(run, || ());
+        out.map(Some)
     }
 
     /// [`HoiDit::forward_host`] on `bufs`.
