@@ -560,6 +560,18 @@ impl<'a> NormModulate<'a> {
             m,
         })
     }
+
+    /// Input row `r`, `x`, normalised and modulated with its sample's shift and scale into
+    /// `o`, on the kernels of `isa` (portable if `None`).
+    #[inline]
+    fn row(&self, isa: Option<Isa>, r: usize, x: &[f32], o: &mut [f32]) {
+        let (d, b) = (self.d, r / self.rows.max(1));
+        let (sh, sc) = (
+            &self.shift[b * d..(b + 1) * d],
+            &self.scale[b * d..(b + 1) * d],
+        );
+        on_isa!(isa, norm_modulate(o, x, self.affine, self.eps, sh, sc));
+    }
 }
 
 impl Prepare for NormModulate<'_> {
@@ -570,15 +582,7 @@ impl Prepare for NormModulate<'_> {
     fn prepare(&self, isa: Isa, row0: usize, x: &[f32], out: &mut [f32]) {
         let d = self.d;
         for (i, (o, xr)) in out.chunks_exact_mut(d).zip(x.chunks_exact(d)).enumerate() {
-            let b = (row0 + i) / self.rows.max(1);
-            let (sh, sc) = (
-                &self.shift[b * d..(b + 1) * d],
-                &self.scale[b * d..(b + 1) * d],
-            );
-            on_isa!(
-                Some(isa),
-                norm_modulate(o, xr, self.affine, self.eps, sh, sc)
-            );
+            self.row(Some(isa), row0 + i, xr, o);
         }
     }
 }
@@ -1162,30 +1166,19 @@ pub fn norm_modulate_rows_into(
     d: usize,
     affine: Option<(&[f32], &[f32])>,
     eps: f32,
-    [shift, scale]: [&[f32]; 2],
+    mods: [&[f32]; 2],
     out: &mut Vec<f32>,
 ) -> Option<()> {
-    if d == 0
-        || shift.len() != scale.len()
-        || !shift.len().is_multiple_of(d)
-        || shift.is_empty()
-        || !x.len().is_multiple_of(shift.len())
-        || affine.is_some_and(|(g, b)| g.len() != d || b.len() != d)
-    {
+    if d == 0 || !x.len().is_multiple_of(d) {
         return None;
     }
-    let batch = shift.len() / d;
-    let rows = x.len() / (batch * d);
+    let norm = NormModulate::new(x.len() / d, d, affine, eps, mods)?;
     fit(out, x.len());
     let wide = isa();
     out.par_chunks_mut(d)
         .zip(x.par_chunks(d))
         .enumerate()
-        .for_each(|(r, (o, xr))| {
-            let b = r / rows.max(1);
-            let (sh, sc) = (&shift[b * d..(b + 1) * d], &scale[b * d..(b + 1) * d]);
-            on_isa!(wide, norm_modulate(o, xr, affine, eps, sh, sc))
-        });
+        .for_each(|(r, (o, xr))| norm.row(wide, r, xr, o));
     Some(())
 }
 

@@ -6,11 +6,12 @@
 //! CPU those made up about a third of the generation time around the matrix products. Here
 //! the activations stay in row-major `[batch·frames, d]` buffers from the first block to the
 //! output: layer norm and adaLN modulation run in the packing tasks of the product that
-//! reads them (`kernels::NormModulate`), attention reads heads in place (`kernels::attention_rows`, `cross_attention_rows`), and the
-//! feed-forward's GELU and every gated residual run inside the products' own tasks
-//! (`kernels::Activation`, `kernels::GatedResidual`), all into buffers kept between forwards
-//! ([`Buffers`]). The arithmetic is the burn path's (spec §2.4), to `f32` rounding;
-//! the fixtures hold both paths to the same tolerance.
+//! reads them (`kernels::NormModulate`), attention reads heads in place
+//! (`kernels::attention_rows`, `cross_attention_rows`), and the feed-forward's GELU and
+//! every gated residual run inside the products' own tasks (`kernels::Activation`,
+//! `kernels::GatedResidual`), all into buffers kept between forwards ([`Buffers`]). The
+//! arithmetic is the burn path's (spec §2.4), to `f32` rounding; the fixtures hold both paths
+//! to the same tolerance.
 //!
 //! Classifier-free guidance stacks the conditional and unconditional passes into one batch:
 //! the embedded input and the time condition are the same for both (only the text differs),
