@@ -23,8 +23,6 @@ use crate::math::Real;
 const NORMALIZE_EPS: Real = 1e-12;
 /// Below this angle (radians) the Rodrigues coefficients are evaluated by their Taylor series.
 const SMALL_ANGLE: f64 = 1e-6;
-/// Above `π − NEAR_PI`, the rotation axis is read from the symmetric part of `R`.
-const NEAR_PI: f64 = 1e-3;
 /// Floats in one 6D rotation.
 pub const ROT6D_DIM: usize = 6;
 /// Floats in one row-major 3 × 3 matrix.
@@ -168,8 +166,9 @@ pub fn rotmat_from_axis_angle(axis_angle: &Vector3<Real>) -> Matrix3<Real> {
 /// Axis-angle vector `θ · axis` of a rotation matrix, with `θ ∈ [0, π]`.
 ///
 /// Stable over the whole range: the angle comes from `atan2(sin, cos)`; near `θ = 0` the axis
-/// scale uses the series of `θ / sin θ`; near `θ = π` the axis is read from the symmetric part
-/// of `R`, with its sign taken from the antisymmetric part. At exactly `π` either sign is valid.
+/// scale uses the series of `θ / sin θ`; past `θ = π/2` the axis is read from the symmetric
+/// part of `R` (whose conditioning does not degrade toward π), with its sign taken from the
+/// antisymmetric part. At exactly `π` either sign is valid.
 ///
 /// # Example
 /// ```
@@ -190,7 +189,12 @@ pub fn axis_angle_from_rotmat(m: &Matrix3<Real>) -> Vector3<Real> {
     ) * 0.5;
     let sin = v.norm();
     let theta = sin.atan2(cos);
-    if theta < std::f64::consts::PI - NEAR_PI {
+    // The antisymmetric part gives `sin θ · a`: dividing by `sin θ` scales the entries'
+    // rounding by `θ / sin θ`, which grows without bound toward π (4.7e-5 of error at
+    // θ = π − 3.2e-3 after a 6D round trip in f32). The symmetric part gives
+    // `(1 − cos θ) a aᵀ`, whose error scales as `1 / (1 − cos θ)` ≤ 1 past π/2, where it is
+    // the better conditioned of the two.
+    if cos >= 0.0 {
         let scale = if sin < SMALL_ANGLE {
             1.0 + theta * theta / 6.0
         } else {
@@ -198,7 +202,7 @@ pub fn axis_angle_from_rotmat(m: &Matrix3<Real>) -> Vector3<Real> {
         };
         return (v * scale).cast::<Real>();
     }
-    // Near π: (R + Rᵀ)/2 − cos θ · I = (1 − cos θ) a aᵀ.
+    // Past π/2: (R + Rᵀ)/2 − cos θ · I = (1 − cos θ) a aᵀ.
     let sym = (r + r.transpose()) * 0.5 - Matrix3::identity() * cos;
     let outer = sym / (1.0 - cos);
     let k = (0..3)
@@ -518,22 +522,30 @@ mod tests {
             .prop_map(|(x, y, z, a)| Vector3::new(x, y, z).normalize() * a)
     }
 
-    /// The tolerance of an axis-angle recovered from an f32 rotation: the matrix entries
-    /// carry ~6e-8 of rounding, and near θ = π the axis is their difference divided by
-    /// 2 sin θ, so the error grows as 1/sin θ (5.4e-5 was seen at θ = π − 1.2e-3).
-    fn axis_angle_tol(w: &Vector3<Real>) -> Real {
-        1e-5 + 1e-7 / w.norm().sin().max(1e-6)
+    /// The tolerance of an axis-angle recovered from an f32 rotation, direct or through the
+    /// 6D form, for θ up to π − 1e-3. While the axis came from the antisymmetric part up to
+    /// π − 1e-3, its error grew as 1/sin θ and this was `1e-5 + 1e-7 / sin θ` (which a 6D
+    /// round trip at θ = π − 3.2e-3 still exceeded); with the symmetric part past π/2 the
+    /// largest error over 200,000 proptest cases of each round trip was below 2e-6.
+    fn axis_angle_tol(_: &Vector3<Real>) -> Real {
+        5e-6
     }
 
     #[test]
     fn near_pi_round_trip_seen_in_ci() {
-        // The input proptest found (θ = π − 1.2e-3); its error was 5.4e-5.
-        let w = Vector3::new(0.472_443, 2.944_428, 0.984_974_86);
-        let back = axis_angle_from_rotmat(&rotmat_from_axis_angle(&w));
-        assert!((back - w).abs().max() < axis_angle_tol(&w), "{back:?}");
-        let d6 = rot6d_from_rotmat(&rotmat_from_axis_angle(&w));
-        let back = axis_angle_from_rotmat(&rotmat_from_rot6d(&d6));
-        assert!((back - w).abs().max() < axis_angle_tol(&w), "{back:?}");
+        // Inputs proptest found: θ = π − 1.2e-3 (error 5.4e-5 when the axis came from the
+        // antisymmetric part up to π − 1e-3) and θ = π − 3.2e-3 (4.7e-5 after the 6D round
+        // trip). Both now go through the symmetric part.
+        for w in [
+            Vector3::new(0.472_443, 2.944_428, 0.984_974_86),
+            Vector3::new(-2.259_418_7, -0.541_254_9, -2.109_937),
+        ] {
+            let back = axis_angle_from_rotmat(&rotmat_from_axis_angle(&w));
+            assert!((back - w).abs().max() < axis_angle_tol(&w), "{back:?}");
+            let d6 = rot6d_from_rotmat(&rotmat_from_axis_angle(&w));
+            let back = axis_angle_from_rotmat(&rotmat_from_rot6d(&d6));
+            assert!((back - w).abs().max() < axis_angle_tol(&w), "{back:?}");
+        }
     }
 
     proptest! {
