@@ -1248,9 +1248,10 @@ pub fn add_gated_rows(h: &mut [f32], y: &[f32], gate: &[f32], d: usize) -> Optio
 }
 
 /// `h += g ⊙ y` over one row (or part of one): the gated residual's arithmetic, shared by
-/// [`add_gated_rows`] and [`GatedResidual`] so that both give the same bits.
+/// [`add_gated_rows`], [`GatedResidual`] and the host forward's constant text output, so
+/// that all give the same bits.
 #[inline(always)]
-fn add_gated(h: &mut [f32], y: &[f32], g: &[f32]) {
+pub(crate) fn add_gated(h: &mut [f32], y: &[f32], g: &[f32]) {
     for ((h, y), g) in h.iter_mut().zip(y).zip(g) {
         *h += g * y;
     }

@@ -23,7 +23,7 @@ use std::sync::Arc;
 use crate::dit::model::{DitInput, EncodedText, FINAL_LN_EPS, HoiDit, Prediction};
 use crate::error::{Error, Result};
 use crate::kernels::{
-    Activation, AttentionShape, Finish, GatedResidual, NormModulate, PackedMatrix,
+    Activation, AttentionShape, Finish, GatedResidual, NormModulate, PackedMatrix, add_gated,
     attention_rows_into, cross_attention_rows_into, gelu_erf_fused,
 };
 use crate::weights::raw;
@@ -392,9 +392,7 @@ impl HoiDit {
                     let o = c.ok_or_else(|| mismatch("a uniform text context"))?;
                     let g = &gate[s * d..(s + 1) * d];
                     for row in h[s * t * d..(s + 1) * t * d].chunks_exact_mut(d) {
-                        for ((h, g), o) in row.iter_mut().zip(g).zip(o) {
-                            *h += g * o;
-                        }
+                        add_gated(row, o, g);
                     }
                 }
             }
