@@ -128,5 +128,6 @@ pub fn tiny(
         use_bps: true,
         bps_dim,
         bps_hidden: 8,
+        bps_encoder_hidden: flowhoi_flow::dit::BPS_ENCODER_HIDDEN,
     }
 }

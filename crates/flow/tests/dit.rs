@@ -309,3 +309,35 @@ fn checkpoint_round_trips_and_mismatches_are_listed() {
     );
     assert!(e.contains("output_process.poseFinal.linear.weight"), "{e}");
 }
+
+#[test]
+fn bps_encoder_width_is_an_option_that_defaults_to_the_released_512() {
+    // A model card written before the option existed has no field: the released width.
+    let mut json = serde_json::to_value(tiny(117, true, PoseCondType::Full, 3)).unwrap();
+    json.as_object_mut().unwrap().remove("bps_encoder_hidden");
+    let old: DitConfig = serde_json::from_value(json).unwrap();
+    assert_eq!(
+        old.bps_encoder_hidden,
+        flowhoi_flow::dit::BPS_ENCODER_HIDDEN
+    );
+
+    let mut narrow = old.clone();
+    narrow.bps_encoder_hidden = 16;
+    let back: DitConfig = serde_json::from_str(&serde_json::to_string(&narrow).unwrap()).unwrap();
+    assert_eq!(back, narrow);
+    let model = HoiDit::from_weights(&narrow, WeightMap::random(5), &device()).unwrap();
+    let w = model.to_weights("narrow").unwrap();
+    assert_eq!(w.get("bps_encoder.0.weight").unwrap().shape, [16, 12]);
+    assert_eq!(w.get("bps_encoder.2.weight").unwrap().shape, [8, 16]);
+    // Those weights do not fit the released width, and the error names both tensors.
+    let e = HoiDit::from_weights(&old, w, &device())
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("bps_encoder.0.weight: expected [512, 12], got [16, 12]")
+            && e.contains("bps_encoder.2.weight"),
+        "{e}"
+    );
+    narrow.bps_encoder_hidden = 0;
+    assert!(narrow.validate().is_err());
+}

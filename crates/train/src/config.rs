@@ -73,6 +73,10 @@ pub struct ModelConfig {
     /// BPS embedding width (256).
     #[serde(default = "default_bps_hidden")]
     pub bps_hidden: usize,
+    /// Hidden width of the BPS encoder (512, hard-coded in the released code; the demo models
+    /// use 128 to stay small).
+    #[serde(default = "default_bps_encoder_hidden")]
+    pub bps_encoder_hidden: usize,
     /// The pose-condition branch (interaction only; on).
     #[serde(default = "yes")]
     pub use_pose_cond: bool,
@@ -100,6 +104,9 @@ fn default_heads() -> usize {
 }
 fn default_bps_hidden() -> usize {
     256
+}
+fn default_bps_encoder_hidden() -> usize {
+    flowhoi_flow::dit::BPS_ENCODER_HIDDEN
 }
 fn yes() -> bool {
     true
@@ -536,6 +543,7 @@ impl TrainConfig {
             use_bps: m.use_bps,
             bps_dim,
             bps_hidden: m.bps_hidden,
+            bps_encoder_hidden: m.bps_encoder_hidden,
         }
     }
 

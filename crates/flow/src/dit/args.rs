@@ -5,7 +5,7 @@ use std::path::Path;
 
 use serde_json::Value;
 
-use crate::dit::config::{DitConfig, PoseCondType};
+use crate::dit::config::{BPS_ENCODER_HIDDEN, DitConfig, PoseCondType};
 use crate::dit::scene::{FusionConfig, SceneConfig, VitConfig};
 use crate::error::{Error, Result};
 use crate::weights::WeightMap;
@@ -229,6 +229,7 @@ fn base_config(v: &Value) -> Result<DitConfig> {
         use_bps: get_bool(v, "use_bps", false),
         bps_dim: get_usize(v, "bps_dim", 3072)?,
         bps_hidden: get_usize(v, "bps_hidden_dim", 256)?,
+        bps_encoder_hidden: BPS_ENCODER_HIDDEN,
     };
     config.validate()?;
     Ok(config)

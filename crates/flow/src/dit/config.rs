@@ -56,10 +56,22 @@ pub struct DitConfig {
     pub bps_dim: usize,
     /// BPS embedding width (`bps_hidden_dim`, 256).
     pub bps_hidden: usize,
+    /// Hidden width of the BPS encoder, between `bps_encoder.0` and `bps_encoder.2`.
+    ///
+    /// The released code hard-codes [`BPS_ENCODER_HIDDEN`] (512), and so do
+    /// [`DitConfig::from_args_json`] and serde when the field is absent. It is a flowhoi
+    /// option for small models: at 512 the first BPS layer alone (`512 × 3072`) is half of
+    /// the embedded demo models' weights.
+    #[serde(default = "default_bps_encoder_hidden")]
+    pub bps_encoder_hidden: usize,
 }
 
 /// Hidden width of the BPS encoder, hard-coded upstream.
 pub const BPS_ENCODER_HIDDEN: usize = 512;
+
+fn default_bps_encoder_hidden() -> usize {
+    BPS_ENCODER_HIDDEN
+}
 
 impl DitConfig {
     /// The paper's interaction model (Sec. V-B: d = 512, ff = 1024, 8 layers; 8 heads, the
@@ -78,6 +90,7 @@ impl DitConfig {
             use_bps: true,
             bps_dim: 3072,
             bps_hidden: 256,
+            bps_encoder_hidden: BPS_ENCODER_HIDDEN,
         }
     }
 
@@ -124,7 +137,9 @@ impl DitConfig {
                 self.heads, self.latent_dim
             ));
         }
-        if self.use_bps && (self.bps_dim == 0 || self.bps_hidden == 0) {
+        if self.use_bps
+            && (self.bps_dim == 0 || self.bps_hidden == 0 || self.bps_encoder_hidden == 0)
+        {
             return bad("BPS widths must be positive".into());
         }
         Ok(())

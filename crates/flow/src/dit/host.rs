@@ -464,6 +464,7 @@ mod tests {
             use_bps: false,
             bps_dim: 12,
             bps_hidden: 8,
+            bps_encoder_hidden: 512,
         };
         HoiDit::from_weights(&config, WeightMap::random(3), &Device::default())
             .expect("a valid configuration")

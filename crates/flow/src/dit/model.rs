@@ -7,7 +7,7 @@ use burn::tensor::{Bool, Device, Tensor, TensorData};
 
 use std::sync::Arc;
 
-use crate::dit::config::{BPS_ENCODER_HIDDEN, DitConfig, PoseCondType};
+use crate::dit::config::{DitConfig, PoseCondType};
 use crate::dit::host::HostText;
 use crate::dit::layers::{KeyValue, LayerNorm, Linear, MultiheadAttention};
 use crate::error::{Error, Result};
@@ -434,13 +434,13 @@ impl HoiDit {
                     w,
                     "bps_encoder.0",
                     c.bps_dim,
-                    BPS_ENCODER_HIDDEN,
+                    c.bps_encoder_hidden,
                     device,
                 )),
                 Some(Linear::load(
                     w,
                     "bps_encoder.2",
-                    BPS_ENCODER_HIDDEN,
+                    c.bps_encoder_hidden,
                     c.bps_hidden,
                     device,
                 )),
