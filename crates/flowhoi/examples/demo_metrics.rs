@@ -22,6 +22,10 @@
 //! `start_jump_cm` / `start_turn_deg`: how far the object moves and turns from the
 //! transition frame (49, the given state) to the next, the start-pose error of a generator
 //! that does not carry the transition state into the manipulation (the data: 0).
+//! `carry_drift_cm`: how far the object moves, on average over frames 50–140 (before any
+//! synthetic action lets go of it), in the frame of the wrist that holds it at the transition:
+//! 0 when the hand carries it rigidly, as in the data; a generator whose object floats away
+//! from the hand scores centimetres.
 //!
 //! With an ablation grasp model (e.g. `[model] prediction = "velocity"`, otherwise trained as
 //! the demo's grasp model), the grasp stage (frames 0..=49) of both grasp models is compared
@@ -32,7 +36,7 @@
 use std::path::PathBuf;
 
 use flowhoi::data::dataset::{Dataset, Part, Sample};
-use flowhoi::eval::{evaluate_prepared, prepare};
+use flowhoi::eval::{carry_drift, evaluate_prepared, prepare};
 use flowhoi::flow::pipeline::GenerationConfig;
 use flowhoi::generate::{Generator, InitialState, Request, StageModel, trained_config};
 use flowhoi::hoi_repr::canonical::uncanonicalize;
@@ -77,6 +81,7 @@ struct Agg {
     acc_local: f64,
     start_jump: f64,
     start_turn: f64,
+    carry_drift: f64,
     predicted: std::collections::BTreeMap<String, usize>,
     predicted_smoothed: std::collections::BTreeMap<String, usize>,
 }
@@ -100,12 +105,27 @@ fn start_jump(seq: &HoiSequence) -> (f64, f64) {
     )
 }
 
+/// Frames 50..141: after the transition and before any synthetic action lets go of the object
+/// (`pass` releases at frame 49 + 92, `place` at 49 + 115); the data carries it rigidly there.
+const CARRIED: std::ops::Range<usize> = 50..141;
+
 impl Agg {
+    /// `seq` is canonical (wrists relative to the object at frame 49).
     fn add(&mut self, row: &SequenceRow, verdicts: Option<Verdicts<'_>>, seq: &HoiSequence) {
         self.n += 1;
         let (jump, turn) = start_jump(seq);
         self.start_jump += jump;
         self.start_turn += turn;
+        // The anchor of a canonical sequence is its own object position at frame 49 (the test
+        // sequence's for a generated one, clamped there; the training window's for a
+        // retrieved one).
+        let anchor = seq
+            .frame(49)
+            .and_then(|f| f.object_translation())
+            .expect("117-D");
+        let carried = CARRIED.start..CARRIED.end.min(seq.frames());
+        self.carry_drift +=
+            carry_drift("", &uncanonicalize(seq, &anchor), 49, carried).expect("a 117-D sequence");
         if let Some([(name, correct), (name_s, correct_s), (_, correct_u)]) = verdicts {
             self.correct += usize::from(correct);
             self.correct_smoothed += usize::from(correct_s);
@@ -141,6 +161,7 @@ impl Agg {
             "acc_local_m_s2": self.acc_local / n,
             "start_jump_cm": 100.0 * self.start_jump / n,
             "start_turn_deg": self.start_turn / n,
+            "carry_drift_cm": 100.0 * self.carry_drift / n,
             "predicted_actions": self.predicted,
             "predicted_actions_smoothed": self.predicted_smoothed,
         })

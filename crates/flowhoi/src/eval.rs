@@ -8,6 +8,7 @@
 //! plane of each sequence (for Phy's lift test) is the lowest point of the object at frame 0,
 //! where it rests.
 
+use std::ops::Range;
 use std::path::{Path, PathBuf};
 
 use flowhoi_data::dataset::{Dataset, Part, Sample};
@@ -16,7 +17,7 @@ use flowhoi_hoi_repr::mesh::ObjectMesh;
 use flowhoi_hoi_repr::object_pose::ObjectPose;
 use flowhoi_hoi_repr::rotation::rotmat_from_axis_angle;
 use flowhoi_hoi_repr::sdf::{SignMode, joint_distances};
-use flowhoi_hoi_repr::{FrameLayout, HoiSequence};
+use flowhoi_hoi_repr::{FrameLayout, Hand, HoiSequence};
 use flowhoi_mano::HandModel;
 use flowhoi_mano::joints::WRIST_RING;
 use flowhoi_metrics::evaluate::{
@@ -313,6 +314,60 @@ fn read_generated(dir: &Path, id: &str) -> Result<HoiSequence, EvalError> {
     })
 }
 
+/// How far the object drifts in the hand that holds it, in metres: the mean over `frames` of
+/// `|R(t)ᵀ (o(t) − w(t)) − R(g)ᵀ (o(g) − w(g))|`, where `w` and `R` are the wrist position
+/// and orientation of the hand whose wrist is nearer the object at the grasp frame `g`, and
+/// `o` is the object's position.
+///
+/// It is 0 for an object the hand carries rigidly, as the synthetic data's grasping hand does
+/// until it lets go. A generator whose object floats away from the hand scores centimetres.
+/// `seq` is in world coordinates: canonicalisation (paper Eq. 5) moves only the wrists, so
+/// uncanonicalise a canonical sequence first. This is a flowhoi diagnostic, not one of the
+/// paper's metrics.
+///
+/// # Errors
+/// [`EvalError`] (naming `name`) for a layout without an object, or for an empty `frames` or
+/// one (or `grasp_frame`) past the end of the sequence.
+pub fn carry_drift(
+    name: &str,
+    seq: &HoiSequence,
+    grasp_frame: usize,
+    frames: Range<usize>,
+) -> Result<f64, EvalError> {
+    let at = |reason: String| EvalError {
+        path: name.into(),
+        reason,
+    };
+    if frames.is_empty() || frames.end > seq.frames() || grasp_frame >= seq.frames() {
+        return Err(at(format!(
+            "carry drift over frames {frames:?} from grasp frame {grasp_frame}: the sequence \
+             has {} frames",
+            seq.frames()
+        )));
+    }
+    // The object's position in the wrist frame of `hand` at frame `t`.
+    let held = |t: usize, hand: Hand| -> Result<Vector3<f32>, EvalError> {
+        let f = seq.frame(t).map_err(|e| at(e.to_string()))?;
+        let o = f.object_translation().map_err(|e| at(e.to_string()))?;
+        Ok(f.orientation(hand).transpose() * (o - f.wrist_position(hand)))
+    };
+    // A rotation keeps lengths: the norm is the wrist-to-object distance.
+    let (left, right) = (
+        held(grasp_frame, Hand::Left)?,
+        held(grasp_frame, Hand::Right)?,
+    );
+    let (hand, at_grasp) = if left.norm() < right.norm() {
+        (Hand::Left, left)
+    } else {
+        (Hand::Right, right)
+    };
+    let mut sum = 0.0;
+    for t in frames.clone() {
+        sum += f64::from((held(t, hand)? - at_grasp).norm());
+    }
+    Ok(sum / frames.len() as f64)
+}
+
 /// Action-recognition accuracy (AR, paper Sec. V-A): the fraction of sequences that
 /// `classifier` labels with their dataset action (`intent`) — the generated sequences in
 /// `generated` (see the [module docs](self)), or the dataset's own for `None`. Each is judged
@@ -389,4 +444,83 @@ pub fn plot_distributions(report: &EvalReport) -> Result<flowhoi_export::sheet::
         path: "report".into(),
         reason: e.to_string(),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use flowhoi_hoi_repr::object_pose::ObjectPose;
+    use flowhoi_hoi_repr::rotation::rot6d_from_rotmat;
+    use nalgebra::Rotation3;
+
+    use super::*;
+
+    /// A right wrist that moves and turns; the object where `object(t, w, r)` puts it; the
+    /// left hand 1 m away.
+    fn sequence(object: impl Fn(usize, Vector3<f32>, Matrix3<f32>) -> Vector3<f32>) -> HoiSequence {
+        let mut seq = HoiSequence::zeros(&FrameLayout::GRAB_117, 30).unwrap();
+        for t in 0..30 {
+            let s = t as f32 / 29.0;
+            let w = Vector3::new(0.3 * s, 0.1 * s * s, -0.05 * s);
+            let r = *Rotation3::from_euler_angles(1.2 * s, -0.4 * s, 0.7 * s).matrix();
+            let mut f = seq.frame_mut(t).unwrap();
+            f.set_wrist_position(Hand::Right, w);
+            f.set_orientation_6d(Hand::Right, &rot6d_from_rotmat(&r));
+            f.set_wrist_position(Hand::Left, Vector3::new(-1.0, 0.0, 0.0));
+            f.set_orientation_6d(Hand::Left, &rot6d_from_rotmat(&Matrix3::identity()));
+            f.set_object_pose(&ObjectPose::from_column_rotation(
+                &Matrix3::identity(),
+                object(t, w, r),
+            ))
+            .unwrap();
+        }
+        seq
+    }
+
+    #[test]
+    fn carry_drift_is_zero_for_a_carried_object_and_the_wrist_path_for_a_still_one() {
+        // Carried: a fixed point of the hand's frame.
+        let offset = Vector3::new(0.02, -0.07, 0.04);
+        let carried = sequence(|_, w, r| w + r * offset);
+        let d = carry_drift("carried", &carried, 5, 5..30).unwrap();
+        assert!(d < 1e-6, "{d}");
+        // Left where it was at the grasp frame while the hand moves on: the distance of the
+        // object from its held position, in closed form from the same poses.
+        let still = sequence(|_, _, _| Vector3::new(0.0, 0.0, 0.05));
+        let pose = |t: usize| {
+            let f = still.frame(t).unwrap();
+            (f.wrist_position(Hand::Right), f.orientation(Hand::Right))
+        };
+        let o = Vector3::new(0.0, 0.0, 0.05);
+        let (w5, r5) = pose(5);
+        let want = (10..20)
+            .map(|t| {
+                let (w, r) = pose(t);
+                f64::from((r.transpose() * (o - w) - r5.transpose() * (o - w5)).norm())
+            })
+            .sum::<f64>()
+            / 10.0;
+        let got = carry_drift("still", &still, 5, 10..20).unwrap();
+        assert!((got - want).abs() < 1e-6 && want > 0.05, "{got} vs {want}");
+        // The hand nearer the object at the grasp frame is the one measured: next to the
+        // left wrist, an object that stays put is carried by nothing that moves.
+        let by_left = sequence(|_, _, _| Vector3::new(-1.0, 0.03, 0.0));
+        assert!(carry_drift("left", &by_left, 5, 5..30).unwrap() < 1e-6);
+    }
+
+    #[test]
+    fn carry_drift_names_frames_past_the_end() {
+        let seq = sequence(|_, w, _| w);
+        for (g, frames) in [(5, 10..31), (30, 0..5), (5, 7..7)] {
+            let e = carry_drift("synth/7", &seq, g, frames.clone())
+                .unwrap_err()
+                .to_string();
+            assert!(
+                e.starts_with("synth/7: ") && e.contains("30 frames"),
+                "{frames:?}: {e}"
+            );
+        }
+        let grasp = HoiSequence::zeros(&FrameLayout::GRASP_108, 30).unwrap();
+        assert!(carry_drift("g", &grasp, 5, 5..30).is_err());
+    }
 }
