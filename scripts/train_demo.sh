@@ -4,7 +4,7 @@
 #   2. the grasp model (configs/demo_grasp.toml) and the interaction model
 #      (configs/demo_interaction.toml),
 #   3. the compact half-float copies and the demo inputs (a held-out "pour from the mug").
-# Every step is deterministic (seeded); on a 2-core machine it takes about an hour.
+# Every step is deterministic (seeded); on a 2-core machine it takes about 80 minutes.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 cargo build --release -p flowhoi --bin flowhoi -p flowhoi-train --example pack_demo

@@ -979,4 +979,40 @@ mod tests {
         let err = Generator::from_dir(dir.path(), Some(&tiny_t5())).unwrap_err();
         assert!(err.to_string().contains("model000001000.pt"), "{err}");
     }
+
+    /// What the README's contact sheet shows: the embedded demo grasps the mug and carries it.
+    /// Over frames 50..141 (after the transition; the synthetic data carries the object
+    /// rigidly there) the mug moves by more than 10 cm, and on average it stays within
+    /// 10.5 cm of where it sat in the grasping hand at the transition
+    /// ([`crate::eval::carry_drift`]; the data: 0; the embedded models before 2026-12-20:
+    /// 12.4 cm on this input, 9.0 cm now; 50 steps give the same).
+    #[test]
+    fn the_embedded_demo_carries_the_object() {
+        let generator = Generator::demo().unwrap();
+        let inputs = DemoInputs::embedded().unwrap();
+        let object = inputs.object().unwrap();
+        let request = Request {
+            text: &inputs.text,
+            object: &object,
+            state: &inputs.state,
+            batch: 1,
+            seed: 0,
+            scene: None,
+        };
+        let config = GenerationConfig {
+            steps: 12,
+            ..trained_config()
+        };
+        let canonical = generator.generate(&request, &config).unwrap().remove(0);
+        let world = inputs.state.to_world(&canonical);
+        let at = |t: usize| world.frame(t).unwrap().object_translation().unwrap();
+        let travel = (50..141)
+            .map(|t| (at(t) - at(49)).norm())
+            .fold(0.0, f32::max);
+        let drift = crate::eval::carry_drift("demo", &world, 49, 50..141).unwrap();
+        assert!(
+            travel > 0.10 && drift < 0.105,
+            "the mug moves {travel} m and drifts {drift} m in the hand"
+        );
+    }
 }
