@@ -194,10 +194,24 @@ fn check_case(model: &SceneHoiDit, c: &Cases, case: &str, f: &Flags) {
     eprintln!("{case}: x1_hat max error {err:.2e} (max |ref| {max:.2e})");
 }
 
+/// The fixture's model on the host path (the default where the packed kernels run) and,
+/// with `host` false, on the all-burn path.
+fn load_on(file: &str, hidden: usize, host: bool) -> SceneHoiDit {
+    let mut model = load(file, hidden);
+    model.use_cpu_kernels(host).unwrap();
+    model
+}
+
 #[test]
 fn scene_forwards_match_reference() {
+    for host in [true, false] {
+        scene_forwards_match_reference_on(host);
+    }
+}
+
+fn scene_forwards_match_reference_on(host: bool) {
     let c = Cases::open("C_scene_dit", "cases.safetensors");
-    let model = load("weights.safetensors", 16);
+    let model = load_on("weights.safetensors", 16, host);
     let all = Flags {
         uncond: false,
         occ: true,
@@ -230,15 +244,21 @@ fn scene_forwards_match_reference() {
         "c4_no_point_mask",
         &Flags { mask: false, ..all },
     );
-    let same = load("weights_hs_eq_d.safetensors", 32);
+    let same = load_on("weights_hs_eq_d.safetensors", 32, host);
     assert!(same.scene_encoder.as_ref().unwrap().input_proj.is_none());
     check_case(&same, &c, "c6_hs_eq_d", &all);
 }
 
 #[test]
 fn scene_cfg_matches_reference() {
+    for host in [true, false] {
+        scene_cfg_matches_reference_on(host);
+    }
+}
+
+fn scene_cfg_matches_reference_on(host: bool) {
     let c = Cases::open("C_scene_dit", "cases.safetensors");
-    let model = load("weights.safetensors", 16);
+    let model = load_on("weights.safetensors", 16, host);
     let f = Flags {
         uncond: false,
         occ: true,
@@ -340,7 +360,7 @@ fn scene_checkpoint_round_trips_and_bad_inputs_are_errors() {
     assert!(model.encode_scene(&s2).is_err());
     s2.occupancy = None;
     s2.mask = Some(Tensor::<2, Bool>::empty([2, 7], &device()));
-    assert!(model.encode_scene(&s2).unwrap().tokens.is_none());
+    assert!(model.encode_scene(&s2).unwrap().tokens().is_none());
     // A checkpoint without the ViT, loaded as a model with one, lists the missing keys.
     let mut cfg = config(16);
     cfg.vit = None;
@@ -452,8 +472,8 @@ fn a_hot3d_style_scene_model_generates_from_a_ply_scene() {
         )),
     };
     let scene = model.encode_scene(&scene_in).unwrap();
-    assert_eq!(scene.tokens.as_ref().unwrap().dims(), [b, 4, 32]);
-    assert!(scene.global.is_some());
+    assert_eq!(scene.tokens().unwrap().dims(), [b, 4, 32]);
+    assert!(scene.global().is_some());
 
     let mut gc = common::tiny(108, None, 49, 64, 30);
     gc.layers = 1;
@@ -521,7 +541,7 @@ fn perceiver_tokens_do_not_depend_on_point_order() {
         mask: true,
     };
     let s = scene_inputs(&c, &f);
-    let base = model.encode_scene(&s).unwrap().tokens.unwrap();
+    let base = model.encode_scene(&s).unwrap().tokens().unwrap().clone();
     // Reverse the points (and their mask) of both samples.
     let rev = |t: &Tensor<3>| t.clone().flip([1]);
     let permuted = SceneInputs {
@@ -531,7 +551,12 @@ fn perceiver_tokens_do_not_depend_on_point_order() {
         mask: s.mask.as_ref().map(|m| m.clone().flip([1])),
         occupancy: None,
     };
-    let other = model.encode_scene(&permuted).unwrap().tokens.unwrap();
+    let other = model
+        .encode_scene(&permuted)
+        .unwrap()
+        .tokens()
+        .unwrap()
+        .clone();
     assert_close("permuted tokens", &vec(&other), &vec(&base), 1e-6, 1e-5);
     // Masked points do not matter at all: change them.
     let mut s2 = s.clone();
@@ -539,7 +564,7 @@ fn perceiver_tokens_do_not_depend_on_point_order() {
     let noise = Tensor::<3>::ones([1, 2, 12], &device()).mul_scalar(7.0);
     let b1 = sp.clone().slice([1..2, 5..7, 0..12]);
     s2.spatial = Some(sp.slice_assign([1..2, 5..7, 0..12], b1 + noise));
-    let changed = model.encode_scene(&s2).unwrap().tokens.unwrap();
+    let changed = model.encode_scene(&s2).unwrap().tokens().unwrap().clone();
     assert_close(
         "masked points ignored",
         &vec(&changed),

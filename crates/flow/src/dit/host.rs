@@ -17,8 +17,11 @@
 //! the embedded input and the time condition are the same for both (only the text differs),
 //! so they are computed once, and every product sees twice the rows.
 
-use crate::dit::layers::LayerNorm;
 use std::sync::Arc;
+
+use burn::tensor::Tensor;
+
+use crate::dit::layers::{KeyValue, LayerNorm};
 
 use crate::dit::model::{DitInput, EncodedText, FINAL_LN_EPS, HoiDit, Prediction};
 use crate::error::{Error, Result};
@@ -110,6 +113,57 @@ impl HostText {
             self.key_bias.get(b * keys..(b + 1) * keys).unwrap_or(&[]),
         )
     }
+}
+
+/// The scene keys and values of every scene block on the host, per sample (the scene
+/// model, `SceneHoiDit::encode_scene`).
+pub(crate) struct HostScene {
+    /// Per scene block, `[batch, heads, keys, d_head]`.
+    k: Vec<Vec<f32>>,
+    /// Per scene block, `[batch, heads, keys, d_head]`.
+    v: Vec<Vec<f32>>,
+    batch: usize,
+}
+
+impl std::fmt::Debug for HostScene {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("HostScene")
+            .field("blocks", &self.k.len())
+            .field("batch", &self.batch)
+            .finish_non_exhaustive()
+    }
+}
+
+impl HostScene {
+    /// The keys and values `kv` (one per scene block) of `batch` samples, read back from the
+    /// device.
+    pub(crate) fn new(kv: &[KeyValue], batch: usize) -> Result<Self> {
+        let mut k = Vec::with_capacity(kv.len());
+        let mut v = Vec::with_capacity(kv.len());
+        for kv in kv {
+            k.push(raw(&kv.k)?.data);
+            v.push(raw(&kv.v)?.data);
+        }
+        Ok(HostScene { k, v, batch })
+    }
+
+    /// Sample `b`'s slice of scene block `block`'s keys and values.
+    fn sample(&self, block: usize, b: usize) -> Option<(&[f32], &[f32])> {
+        let (k, v) = (self.k.get(block)?, self.v.get(block)?);
+        let per = k.len() / self.batch.max(1);
+        Some((
+            k.get(b * per..(b + 1) * per)?,
+            v.get(b * per..(b + 1) * per)?,
+        ))
+    }
+}
+
+/// What one copy of a stacked host forward attends to beyond the input: its text (absent
+/// for none), and whether the scene model's global token joins its time condition.
+#[derive(Clone, Copy)]
+pub(crate) struct Pass<'a> {
+    pub(crate) text: Option<&'a EncodedText>,
+    pub(crate) global: Option<&'a Tensor<2>>,
 }
 
 fn mismatch(what: &str) -> Error {
@@ -244,13 +298,16 @@ impl HoiDit {
             .collect()
     }
 
-    /// True if every layer the host forward uses is packed (and the model has no scene
-    /// blocks).
+    /// True if every layer the host forward uses is packed (scene blocks' scene attention
+    /// included).
     pub(crate) fn host_ready(&self) -> bool {
         self.final_linear.packed.is_some()
             && self.final_ada_ln_modulation.packed.is_some()
             && self.blocks.iter().all(|b| {
-                b.scene_cross_attn.is_none()
+                b.scene_cross_attn
+                    .as_ref()
+                    .is_none_or(|a| a.packed_q.is_some() && a.out_proj.packed.is_some())
+                    && b.norm_scene.is_some() == b.scene_cross_attn.is_some()
                     && b.self_attn.packed_qkv.is_some()
                     && b.self_attn.out_proj.packed.is_some()
                     && b.cross_attn.packed_q.is_some()
@@ -270,13 +327,30 @@ impl HoiDit {
         input: &DitInput<'_>,
         texts: &[Option<&EncodedText>],
     ) -> Result<Option<Vec<f32>>> {
-        let with_text = texts.iter().filter(|t| t.is_some()).count();
-        if !self.host_ready() || texts.is_empty() || (with_text != 0 && with_text != texts.len()) {
+        let passes: Vec<Pass<'_>> = texts
+            .iter()
+            .map(|&text| Pass { text, global: None })
+            .collect();
+        self.forward_host_with(input, &passes, None)
+    }
+
+    /// [`HoiDit::forward_host`] for the scene model's trunk: each copy with its text and
+    /// (optionally) the global token added to its time condition, and every copy attending
+    /// to `scene`'s tokens in the scene blocks (none without `scene`, as the burn path).
+    pub(crate) fn forward_host_with(
+        &self,
+        input: &DitInput<'_>,
+        passes: &[Pass<'_>],
+        scene: Option<&HostScene>,
+    ) -> Result<Option<Vec<f32>>> {
+        let with_text = passes.iter().filter(|c| c.text.is_some()).count();
+        if !self.host_ready() || passes.is_empty() || (with_text != 0 && with_text != passes.len())
+        {
             return Ok(None);
         }
         let run = || {
             let mut bufs = spare_buffers().pop().unwrap_or_default();
-            let out = self.forward_host_in(&mut bufs, input, texts);
+            let out = self.forward_host_in(&mut bufs, input, passes, scene);
             spare_buffers().push(bufs);
             out
         };
@@ -298,22 +372,45 @@ impl HoiDit {
         &self,
         bufs: &mut Buffers,
         input: &DitInput<'_>,
-        texts: &[Option<&EncodedText>],
+        copy_of: &[Pass<'_>],
+        scene: Option<&HostScene>,
     ) -> Result<Vec<f32>> {
-        let (h0, c_act) = self.embed(input, None)?;
+        let (h0, c_plain) = self.embed(input, None)?;
         let [b, t, d] = h0.dims();
-        let copies = texts.len();
+        let copies = copy_of.len();
         let Buffers { h, w, a, tq, ta, o } = bufs;
         // Until the first text cross-attention every copy holds the same rows (only the
         // text differs), so `h` starts as one copy: the first block's self-attention runs
         // once, and its result is repeated (every row's products are computed alike whatever
-        // the other rows, so this is the same, bit for bit, as running every copy).
+        // the other rows, so this is the same, bit for bit, as running every copy). Not so
+        // when a global token changes some copies' time condition (the scene model's
+        // conditional pass): then every copy runs from the start.
+        let c_plain = raw(&c_plain)?.data;
+        let mut c_act = Vec::with_capacity(copies * c_plain.len());
+        for c in copy_of {
+            match c.global {
+                Some(g) => c_act.extend(raw(&self.condition(&input.t, Some(g.clone()))?)?.data),
+                None => c_act.extend_from_slice(&c_plain),
+            }
+        }
+        let shared = copy_of.iter().all(|c| c.global.is_none());
+        let h0 = raw(&h0)?.data;
         h.clear();
-        h.extend_from_slice(&raw(&h0)?.data);
-        let c_act = raw(&c_act)?.data.repeat(copies);
-        let hosts = texts
+        for _ in 0..if shared { 1 } else { copies } {
+            h.extend_from_slice(&h0);
+        }
+        if let Some(s) = scene
+            && s.batch != b
+        {
+            return Err(Error::TensorShape {
+                what: "scene batch".into(),
+                expected: vec![b],
+                got: vec![s.batch],
+            });
+        }
+        let hosts = copy_of
             .iter()
-            .flatten()
+            .filter_map(|c| c.text)
             .map(|tx| match &tx.host {
                 Some(x) if x.k.len() == self.blocks.len() => Ok(Arc::clone(x)),
                 _ => HostText::new(self, tx).map(Arc::new),
@@ -330,9 +427,15 @@ impl HoiDit {
         let dh = d / heads;
         let scale = 1.0 / (dh as f32).sqrt();
         let one_copy = b * t * d;
+        let mut scene_block = 0;
         for (i, blk) in self.blocks.iter().enumerate() {
             let m = product(&blk.ada_ln_modulation.packed, &c_act, "adaLN modulation")?;
-            let ch = |j: usize| chunk(&m, 9, d, j);
+            let k = if blk.scene_cross_attn.is_some() {
+                12
+            } else {
+                9
+            };
+            let ch = |j: usize| chunk(&m, k, d, j);
             // Self-attention, over the samples `h` holds (one copy in the first block).
             let held = h.len() / (t * d).max(1);
             let shape = AttentionShape {
@@ -396,11 +499,31 @@ impl HoiDit {
                     }
                 }
             }
+            // Scene cross-attention (scene blocks, with scene tokens): every copy attends to
+            // its sample's tokens, without padding.
+            if let (Some(attn), Some(norm)) = (&blk.scene_cross_attn, &blk.norm_scene) {
+                if let Some(s) = scene {
+                    let mods = [&ch(6)[..], &ch(7)[..]];
+                    let (p, what) = (&attn.packed_q, "norm_scene and scene query");
+                    normed_product(p, h, d, norm, mods, tq, &(), what)?;
+                    let kv = (0..copies * b)
+                        .map(|r| s.sample(scene_block, r % b))
+                        .collect::<Option<Vec<_>>>()
+                        .ok_or_else(|| mismatch("scene keys and values (blocks)"))?;
+                    let ks: Vec<&[f32]> = kv.iter().map(|p| p.0).collect();
+                    let vs: Vec<&[f32]> = kv.iter().map(|p| p.1).collect();
+                    cross_attention_rows_into(tq, &ks, &vs, &[], (heads, dh), scale, ta)
+                        .ok_or_else(|| mismatch("scene keys and values"))?;
+                    let what = "scene cross-attention output";
+                    product_gated(&attn.out_proj.packed, ta, o, (h, &ch(8), d), what)?;
+                }
+                scene_block += 1;
+            }
             // Feed-forward.
             let (p, gelu) = (&blk.linear1.packed, Activation(gelu_erf_fused));
-            let mods = [&ch(6)[..], &ch(7)[..]];
+            let mods = [&ch(k - 3)[..], &ch(k - 2)[..]];
             normed_product(p, h, d, &blk.norm2, mods, w, &gelu, "norm2 and linear1")?;
-            product_gated(&blk.linear2.packed, w, o, (h, &ch(8), d), "linear2")?;
+            product_gated(&blk.linear2.packed, w, o, (h, &ch(k - 1), d), "linear2")?;
         }
         if h.len() == one_copy && copies > 1 {
             repeat_in_place(h, copies); // A model without blocks.

@@ -677,14 +677,7 @@ impl HoiDit {
             });
         }
         let device = self.device();
-        let c_time = self.time_condition(&input.t);
-        let c_act = silu(match c_extra {
-            Some(g) => {
-                check_dims("global scene token", &g.dims(), &[b, c.latent_dim])?;
-                c_time + g
-            }
-            None => c_time,
-        });
+        let c_act = self.condition(&input.t, c_extra)?;
         let mut parts = vec![input.x.clone()];
         if c.use_pose_cond {
             let pose_cond = match &input.x_start {
@@ -735,6 +728,23 @@ impl HoiDit {
         Ok((h, c_act))
     }
 
+    /// `SiLU(c)` for flow times `t`: the time condition, with `c_extra` (the scene model's
+    /// global token, `[t.len(), d]`) added first.
+    pub(crate) fn condition(&self, t: &[f32], c_extra: Option<Tensor<2>>) -> Result<Tensor<2>> {
+        let c_time = self.time_condition(t);
+        Ok(silu(match c_extra {
+            Some(g) => {
+                check_dims(
+                    "global scene token",
+                    &g.dims(),
+                    &[t.len(), self.config.latent_dim],
+                )?;
+                c_time + g
+            }
+            None => c_time,
+        }))
+    }
+
     /// The final layer (spec §2.3 step 8): `Linear(LN(h)·(1 + scale) + shift)`.
     pub(crate) fn head(&self, h: Tensor<3>, c_act: Tensor<2>) -> Tensor<3> {
         let [b, _, d] = h.dims();
@@ -762,19 +772,8 @@ impl HoiDit {
             && scales.iter().any(|&s| s != 1.0)
             && let Some(out) = self.forward_host(input, &[input.text, uncond_text])?
         {
-            // The released combination `f_u + s·(f_c − f_u)`, in the same order.
-            let (cond, uncond) = out.split_at(b * t * f);
-            let mut x = Vec::with_capacity(cond.len());
-            for (j, (c, u)) in cond
-                .chunks_exact(t * f)
-                .zip(uncond.chunks_exact(t * f))
-                .enumerate()
-            {
-                let s = scales[j];
-                x.extend(c.iter().zip(u).map(|(c, u)| u + s * (c - u)));
-            }
             return Ok(Tensor::from_data(
-                TensorData::new(x, [b, t, f]),
+                TensorData::new(combine_guided(&out, scales, t * f), [b, t, f]),
                 &self.device(),
             ));
         }
@@ -788,6 +787,21 @@ impl HoiDit {
             || self.forward(&u_in),
         )
     }
+}
+
+/// The released CFG combination `f_u + s·(f_c − f_u)`, in the same order, of a stacked host
+/// forward's output (`[2·batch, per]`: the conditional samples, then the unconditional).
+pub(crate) fn combine_guided(out: &[f32], scales: &[f32], per: usize) -> Vec<f32> {
+    let (cond, uncond) = out.split_at(scales.len() * per);
+    let mut x = Vec::with_capacity(cond.len());
+    for ((c, u), s) in cond
+        .chunks_exact(per)
+        .zip(uncond.chunks_exact(per))
+        .zip(scales)
+    {
+        x.extend(c.iter().zip(u).map(|(c, u)| u + s * (c - u)));
+    }
+    x
 }
 
 /// The released CFG combination `f_u + s·(f_c − f_u)` per sample (spec §2.5), shared by the

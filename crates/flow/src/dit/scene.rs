@@ -16,10 +16,14 @@ use burn::tensor::{Bool, Device, Tensor, TensorData};
 
 use flowhoi_scene_tokens::fourier::fourier_features;
 
+use std::sync::Arc;
+
 use crate::dit::config::DitConfig;
+use crate::dit::host::{HostScene, Pass};
 use crate::dit::layers::{KeyValue, LayerNorm, Linear, MultiheadAttention};
 use crate::dit::model::{
-    DitBlock, DitInput, EncodedText, HoiDit, LN_EPS, check_dims, feed_forward, guided,
+    DitBlock, DitInput, EncodedText, HoiDit, LN_EPS, check_dims, combine_guided, feed_forward,
+    guided,
 };
 use crate::error::{Error, Result};
 use crate::weights::{WeightMap, param, raw};
@@ -698,15 +702,38 @@ pub struct SceneInputs {
     pub occupancy: Option<Tensor<4>>,
 }
 
-/// Scene conditioning computed once per batch and reused across sampling steps.
+/// Scene conditioning computed once per batch and reused across sampling steps
+/// ([`SceneHoiDit::encode_scene`]). Read-only: the host forward keeps a copy of the keys and
+/// values made with it.
 #[derive(Debug, Clone)]
 pub struct EncodedScene {
     /// Scene tokens `[B, K, D]` (absent without point features).
-    pub tokens: Option<Tensor<3>>,
-    /// Per block, the scene cross-attention keys and values.
-    pub kv: Vec<KeyValue>,
+    pub(crate) tokens: Option<Tensor<3>>,
+    /// Per scene block, the scene cross-attention keys and values.
+    pub(crate) kv: Vec<KeyValue>,
     /// The ViT's global token `[B, D]` (absent without an occupancy grid).
-    pub global: Option<Tensor<2>>,
+    pub(crate) global: Option<Tensor<2>>,
+    /// `kv` on host buffers for the host forward, made once by `encode_scene` where that
+    /// forward applies and there are scene tokens.
+    pub(crate) host: Option<Arc<HostScene>>,
+}
+
+impl EncodedScene {
+    /// Scene tokens `[B, K, D]` (`None` without point features).
+    pub fn tokens(&self) -> Option<&Tensor<3>> {
+        self.tokens.as_ref()
+    }
+
+    /// Per scene block, the scene cross-attention keys and values (empty without scene
+    /// tokens).
+    pub fn key_values(&self) -> &[KeyValue] {
+        &self.kv
+    }
+
+    /// The ViT's global token `[B, D]` (`None` without an occupancy grid).
+    pub fn global(&self) -> Option<&Tensor<2>> {
+        self.global.as_ref()
+    }
 }
 
 /// The scene-conditioned HOIDiT (spec §3).
@@ -895,7 +922,49 @@ impl SceneHoiDit {
             (Some(v), Some(occ)) => Some(v.forward(occ.clone())?.1),
             _ => None,
         };
-        Ok(EncodedScene { tokens, kv, global })
+        let host = match &tokens {
+            Some(t) if self.trunk.host_ready() => Some(Arc::new(HostScene::new(&kv, t.dims()[0])?)),
+            _ => None,
+        };
+        Ok(EncodedScene {
+            tokens,
+            kv,
+            global,
+            host,
+        })
+    }
+
+    /// The host forward ([`HoiDit::use_cpu_kernels`]) of `passes` stacked (see
+    /// `HoiDit::forward_host_with`), every pass attending to `scene`'s tokens, or `None`
+    /// where it does not apply.
+    fn forward_host(
+        &self,
+        input: &DitInput<'_>,
+        scene: Option<&EncodedScene>,
+        passes: &[Pass<'_>],
+    ) -> Result<Option<Vec<f32>>> {
+        if !self.trunk.host_ready() {
+            return Ok(None);
+        }
+        let host;
+        let tokens = match scene.and_then(|s| s.tokens.as_ref().map(|t| (s, t))) {
+            Some((s, t)) => {
+                check_dims(
+                    "scene tokens",
+                    &t.dims(),
+                    &[input.x.dims()[0], 0, self.config.base.latent_dim],
+                )?;
+                Some(match &s.host {
+                    Some(h) => &**h,
+                    None => {
+                        host = HostScene::new(&s.kv, t.dims()[0])?;
+                        &host
+                    }
+                })
+            }
+            None => None,
+        };
+        self.trunk.forward_host_with(input, passes, tokens)
     }
 
     /// The predicted clean sample `x̂₁`, `[batch, frames, F]` (spec §3.7). With `uncond`, the
@@ -910,8 +979,18 @@ impl SceneHoiDit {
         scene: Option<&EncodedScene>,
         uncond: bool,
     ) -> Result<Tensor<3>> {
-        let global = scene.and_then(|s| s.global.clone()).filter(|_| !uncond);
-        let (mut h, c_act) = self.trunk.embed(input, global)?;
+        let global = scene.and_then(|s| s.global.as_ref()).filter(|_| !uncond);
+        let pass = Pass {
+            text: input.text,
+            global,
+        };
+        if let Some(out) = self.forward_host(input, scene, &[pass])? {
+            return Ok(Tensor::from_data(
+                TensorData::new(out, input.x.dims()),
+                &self.trunk.device(),
+            ));
+        }
+        let (mut h, c_act) = self.trunk.embed(input, global.cloned())?;
         let scene_kv = scene.filter(|s| s.tokens.is_some()).map(|s| &s.kv);
         if let Some(s) = scene.and_then(|s| s.tokens.as_ref()) {
             check_dims(
@@ -940,6 +1019,28 @@ impl SceneHoiDit {
         scene: Option<&EncodedScene>,
         scales: &[f32],
     ) -> Result<Tensor<3>> {
+        let [b, t, f] = input.x.dims();
+        if scales.len() == b && scales.iter().any(|&s| s != 1.0) {
+            // Both passes stacked on the host: the conditional with text and global token,
+            // the unconditional without either.
+            let global = scene.and_then(|s| s.global.as_ref());
+            let passes = [
+                Pass {
+                    text: input.text,
+                    global,
+                },
+                Pass {
+                    text: uncond_text,
+                    global: None,
+                },
+            ];
+            if let Some(out) = self.forward_host(input, scene, &passes)? {
+                return Ok(Tensor::from_data(
+                    TensorData::new(combine_guided(&out, scales, t * f), [b, t, f]),
+                    &self.trunk.device(),
+                ));
+            }
+        }
         let mut u_in = input.clone();
         u_in.text = uncond_text;
         guided(
