@@ -293,6 +293,62 @@ fn scene_cfg_matches_reference_on(host: bool) {
 }
 
 #[test]
+fn scene_host_forward_matches_burn_path_off_the_fixture_cases() {
+    // Inputs the fixtures do not cover, host forward against the all-burn path: CFG with no
+    // text at all (the passes differ only in the global token), CFG with scene tokens but no
+    // occupancy grid (so no global token: the first self-attention is shared) and no
+    // unconditional text, and a scene encoded for another batch (an error on both paths).
+    let c = Cases::open("C_scene_dit", "cases.safetensors");
+    let host = load_on("weights.safetensors", 16, true);
+    let burn = load_on("weights.safetensors", 16, false);
+    let all = Flags {
+        uncond: false,
+        occ: true,
+        points: true,
+        mask: true,
+    };
+    let x = c.motion("in/x");
+    let b = x.dims()[0];
+    let t = c.raw("in/t").1;
+    let raw_bps: Tensor<4> = c.tensor("in/object_bps");
+    let bps = raw_bps.reshape([b, 12]);
+    let base = DitInput::new(x.clone(), t.clone())
+        .x_start(c.motion("in/x_start"))
+        .bps(bps);
+    let run = |m: &SceneHoiDit, f: &Flags, with_text: bool| {
+        let scene = m.encode_scene(&scene_inputs(&c, f)).unwrap();
+        let text = m
+            .encode_text(c.tensor("in/t5_emb"), Some(c.tensor("in/t5_mask")), false)
+            .unwrap();
+        let input = if with_text {
+            base.clone().text(&text)
+        } else {
+            base.clone()
+        };
+        to_released(
+            &m.forward_cfg(&input, None, Some(&scene), &[2.5, 1.5])
+                .unwrap(),
+        )
+    };
+    let no_occ = Flags { occ: false, ..all };
+    for (name, f, with_text) in [
+        ("no text, global token", &all, false),
+        ("scene tokens, no global token", &no_occ, true),
+    ] {
+        let (a, z) = (run(&host, f, with_text), run(&burn, f, with_text));
+        let err = assert_close(name, &a, &z, ATOL, RTOL);
+        eprintln!("{name}: host vs burn {err:.2e}");
+    }
+    // The fixture's scene (batch 2) for one sample.
+    let one = DitInput::new(x.clone().narrow(0, 0, 1), t[..1].to_vec());
+    for m in [&host, &burn] {
+        let scene = m.encode_scene(&scene_inputs(&c, &all)).unwrap();
+        let e = m.forward_cfg(&one, None, Some(&scene), &[2.5]).unwrap_err();
+        assert!(e.to_string().contains("scene"), "{e}");
+    }
+}
+
+#[test]
 fn vit_on_the_released_grid_matches_reference() {
     let c = Cases::open("C_scene_dit", "vit_realgrid_cases.safetensors");
     let w = WeightMap::from_safetensors(
