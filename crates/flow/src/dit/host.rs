@@ -1,5 +1,7 @@
 //! The HOIDiT's blocks and final layer on host buffers, for inference on a host-CPU device
-//! with the packed kernels ([`HoiDit::use_cpu_kernels`]).
+//! with the packed kernels ([`HoiDit::use_cpu_kernels`]); the scene model's 12-chunk blocks
+//! too (`SceneHoiDit`: the scene cross-attention after the text one, the global token in the
+//! time condition of the passes that take it).
 //!
 //! The burn path runs each block as a chain of tensor operations, each of which allocates,
 //! copies layouts (heads split and merged) and synchronises; at the paper sizes on a 2-core
