@@ -24,7 +24,6 @@ use std::sync::Arc;
 use burn::tensor::Tensor;
 
 use crate::dit::layers::{KeyValue, LayerNorm};
-
 use crate::dit::model::{DitInput, EncodedText, FINAL_LN_EPS, HoiDit, Prediction};
 use crate::error::{Error, Result};
 use crate::kernels::{
@@ -160,8 +159,8 @@ impl HostScene {
     }
 }
 
-/// What one copy of a stacked host forward attends to beyond the input: its text (absent
-/// for none), and whether the scene model's global token joins its time condition.
+/// One pass (copy of the batch) of a stacked host forward: its text (absent for none), and
+/// the scene model's global token if it joins this pass's time condition.
 #[derive(Clone, Copy)]
 pub(crate) struct Pass<'a> {
     pub(crate) text: Option<&'a EncodedText>,
@@ -374,12 +373,12 @@ impl HoiDit {
         &self,
         bufs: &mut Buffers,
         input: &DitInput<'_>,
-        copy_of: &[Pass<'_>],
+        passes: &[Pass<'_>],
         scene: Option<&HostScene>,
     ) -> Result<Vec<f32>> {
         let (h0, c_plain) = self.embed(input, None)?;
         let [b, t, d] = h0.dims();
-        let copies = copy_of.len();
+        let copies = passes.len();
         let Buffers { h, w, a, tq, ta, o } = bufs;
         // Until the first text cross-attention every copy holds the same rows (only the
         // text differs), so `h` starts as one copy: the first block's self-attention runs
@@ -387,20 +386,6 @@ impl HoiDit {
         // the other rows, so this is the same, bit for bit, as running every copy). Not so
         // when a global token changes some copies' time condition (the scene model's
         // conditional pass): then every copy runs from the start.
-        let c_plain = raw(&c_plain)?.data;
-        let mut c_act = Vec::with_capacity(copies * c_plain.len());
-        for c in copy_of {
-            match c.global {
-                Some(g) => c_act.extend(raw(&self.condition(&input.t, Some(g.clone()))?)?.data),
-                None => c_act.extend_from_slice(&c_plain),
-            }
-        }
-        let shared = copy_of.iter().all(|c| c.global.is_none());
-        let h0 = raw(&h0)?.data;
-        h.clear();
-        for _ in 0..if shared { 1 } else { copies } {
-            h.extend_from_slice(&h0);
-        }
         if let Some(s) = scene
             && s.batch != b
         {
@@ -410,7 +395,21 @@ impl HoiDit {
                 got: vec![s.batch],
             });
         }
-        let hosts = copy_of
+        let c_plain = raw(&c_plain)?.data;
+        let mut c_act = Vec::with_capacity(copies * c_plain.len());
+        for c in passes {
+            match c.global {
+                Some(g) => c_act.extend(raw(&self.condition(&input.t, Some(g.clone()))?)?.data),
+                None => c_act.extend_from_slice(&c_plain),
+            }
+        }
+        let shared = passes.iter().all(|c| c.global.is_none());
+        let h0 = raw(&h0)?.data;
+        h.clear();
+        for _ in 0..if shared { 1 } else { copies } {
+            h.extend_from_slice(&h0);
+        }
+        let hosts = passes
             .iter()
             .filter_map(|c| c.text)
             .map(|tx| match &tx.host {

@@ -9,14 +9,14 @@
 //! The paper's supplementary Sec. A describes the scene fusion as bidirectional cross-attention;
 //! the released code (and so the released checkpoint) uses the gated fusion + Perceiver here.
 
+use std::sync::Arc;
+
 use burn::module::{Module, Param};
 use burn::tensor::activation::{gelu, sigmoid, softmax};
 use burn::tensor::module::linear;
 use burn::tensor::{Bool, Device, Tensor, TensorData};
 
 use flowhoi_scene_tokens::fourier::fourier_features;
-
-use std::sync::Arc;
 
 use crate::dit::config::DitConfig;
 use crate::dit::host::{HostScene, Pass};
