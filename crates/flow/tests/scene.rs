@@ -62,6 +62,14 @@ struct Flags {
     mask: bool,
 }
 
+/// Every input the fixture has: the conditional pass with occupancy grid, points and mask.
+const ALL: Flags = Flags {
+    uncond: false,
+    occ: true,
+    points: true,
+    mask: true,
+};
+
 fn scene_inputs(c: &Cases, f: &Flags) -> SceneInputs {
     let mut s = SceneInputs::default();
     if f.points {
@@ -212,12 +220,7 @@ fn scene_forwards_match_reference() {
 fn scene_forwards_match_reference_on(host: bool) {
     let c = Cases::open("C_scene_dit", "cases.safetensors");
     let model = load_on("weights.safetensors", 16, host);
-    let all = Flags {
-        uncond: false,
-        occ: true,
-        points: true,
-        mask: true,
-    };
+    let all = ALL;
     check_case(&model, &c, "c0_full", &all);
     check_case(
         &model,
@@ -259,12 +262,7 @@ fn scene_cfg_matches_reference() {
 fn scene_cfg_matches_reference_on(host: bool) {
     let c = Cases::open("C_scene_dit", "cases.safetensors");
     let model = load_on("weights.safetensors", 16, host);
-    let f = Flags {
-        uncond: false,
-        occ: true,
-        points: true,
-        mask: true,
-    };
+    let f = ALL;
     let scene = model.encode_scene(&scene_inputs(&c, &f)).unwrap();
     let x = c.motion("in/x");
     let b = x.dims()[0];
@@ -301,12 +299,7 @@ fn scene_host_forward_matches_burn_path_off_the_fixture_cases() {
     let c = Cases::open("C_scene_dit", "cases.safetensors");
     let host = load_on("weights.safetensors", 16, true);
     let burn = load_on("weights.safetensors", 16, false);
-    let all = Flags {
-        uncond: false,
-        occ: true,
-        points: true,
-        mask: true,
-    };
+    let all = ALL;
     let x = c.motion("in/x");
     let b = x.dims()[0];
     let t = c.raw("in/t").1;
@@ -398,15 +391,7 @@ fn scene_checkpoint_round_trips_and_bad_inputs_are_errors() {
     }
     // A wrong width of the point features is a shape error, not a panic.
     let c = Cases::open("C_scene_dit", "cases.safetensors");
-    let mut s = scene_inputs(
-        &c,
-        &Flags {
-            uncond: false,
-            occ: true,
-            points: true,
-            mask: true,
-        },
-    );
+    let mut s = scene_inputs(&c, &ALL);
     s.spatial = Some(Tensor::zeros([2, 7, 11], &device()));
     assert!(model.encode_scene(&s).is_err());
     let mut s2 = SceneInputs {
