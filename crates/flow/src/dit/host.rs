@@ -380,12 +380,6 @@ impl HoiDit {
         let [b, t, d] = h0.dims();
         let copies = passes.len();
         let Buffers { h, w, a, tq, ta, o } = bufs;
-        // Until the first text cross-attention every copy holds the same rows (only the
-        // text differs), so `h` starts as one copy: the first block's self-attention runs
-        // once, and its result is repeated (every row's products are computed alike whatever
-        // the other rows, so this is the same, bit for bit, as running every copy). Not so
-        // when a global token changes some copies' time condition (the scene model's
-        // conditional pass): then every copy runs from the start.
         if let Some(s) = scene
             && s.batch != b
         {
@@ -403,11 +397,16 @@ impl HoiDit {
                 None => c_act.extend_from_slice(&c_plain),
             }
         }
-        let shared = passes.iter().all(|c| c.global.is_none());
-        let h0 = raw(&h0)?.data;
+        // Until the first text cross-attention every copy holds the same rows (only the
+        // text differs), so `h` starts as one copy: the first block's self-attention runs
+        // once, and its result is repeated (every row's products are computed alike whatever
+        // the other rows, so this is the same, bit for bit, as running every copy). Not so
+        // when a global token changes some copies' time condition (the scene model's
+        // conditional pass): then every copy runs from the start.
         h.clear();
-        for _ in 0..if shared { 1 } else { copies } {
-            h.extend_from_slice(&h0);
+        h.extend_from_slice(&raw(&h0)?.data);
+        if passes.iter().any(|c| c.global.is_some()) {
+            repeat_in_place(h, copies);
         }
         let hosts = passes
             .iter()
