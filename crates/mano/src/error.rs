@@ -78,6 +78,30 @@ pub enum Error {
         reason: String,
     },
 
+    /// Data (a dataset, a model card) was made with other hand models than the ones given.
+    #[error(
+        "{what} was made with {recorded}, but the hand models given are {given}: pass \
+         --mano DIR (or set FLOWHOI_MANO_DIR) with the models the data was made with, or \
+         --allow-hand-mismatch if you know the two agree"
+    )]
+    HandModelsMismatch {
+        /// The data, e.g. `dataset target/grab`.
+        what: String,
+        /// What the data records ([`crate::hands::HandModelsRecord::describe`]).
+        recorded: String,
+        /// What was given.
+        given: String,
+    },
+
+    /// A directory holds no MANO model files.
+    #[error("{}: no MANO model files; looked for {}", dir.display(), tried.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", "))]
+    HandModelsNotFound {
+        /// The directory.
+        dir: PathBuf,
+        /// The paths tried, in order.
+        tried: Vec<PathBuf>,
+    },
+
     /// An error from reading an `.npz` file.
     #[error(transparent)]
     Npy(#[from] flowhoi_hoi_repr::Error),

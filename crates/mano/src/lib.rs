@@ -7,12 +7,15 @@
 pub mod embedded;
 mod error;
 pub mod frame;
+pub mod hands;
 pub mod joints;
 pub mod lbs;
 pub mod load;
 pub mod model;
 pub mod pickle;
+pub mod smplx;
 
 pub use error::{Error, Result};
+pub use hands::{HandModels, HandModelsRecord};
 pub use lbs::{HandOutput, HandParams, HandPose};
 pub use model::{HandModel, HandModelParts};

@@ -21,9 +21,13 @@ use crate::pickle::Pickle;
 /// ```
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct LoadOptions {
-    /// Negate `shapedirs[:, 0, :]` of a **left** model: the fix smplx applies to the official
-    /// `MANO_LEFT.pkl`, whose first shape direction has the wrong sign along x. Off by default;
-    /// ignored for right hands.
+    /// Negate `shapedirs[:, 0, :]` (the x component of every shape direction) of a **left**
+    /// model. The official `MANO_LEFT.pkl` has the right hand's x components there, so shape
+    /// changes along x go the wrong way for the left hand (smplx issue #48); several HOI code
+    /// bases negate them after loading. **Off by default, which is what smplx 0.1.28 does**
+    /// (it loads the file as it is), so that data made with smplx decodes the same here.
+    /// Ignored for right hands. The choice is part of [`crate::hands::HandModelsRecord`] (and of
+    /// its digest), so datasets record it.
     pub fix_left_shapedirs: bool,
 }
 
@@ -128,8 +132,10 @@ fn assemble(
 
 impl HandModel {
     /// Loads an official MANO `.pkl` (`MANO_RIGHT.pkl`, `MANO_LEFT.pkl`, or any file in that
-    /// structure) without Python: a latin-1 pickle of chumpy `Ch` objects, numpy arrays and a
-    /// scipy CSC `J_regressor`. The side is not stored in the file, so it is given.
+    /// structure) without Python: a Python 2 protocol-2 pickle (strings read as latin-1) of
+    /// numpy arrays, a chumpy `reordering.Select` over a `Ch` for `shapedirs` (evaluated as
+    /// chumpy does, see [`crate::pickle::Pickle::dense`]), a scipy CSC `J_regressor` and two
+    /// strings. The side is not stored in the file, so it is given.
     ///
     /// # Errors
     /// [`Error::Io`] if unreadable; [`Error::UnsupportedOpcode`] / [`Error::Pickle`] with the

@@ -447,6 +447,22 @@ impl Pickle {
         self.objs.get(id).unwrap_or(&Obj::None)
     }
 
+    /// The distinct globals (`module.name`) the pickle names, sorted: the classes and
+    /// functions it would import.
+    pub fn globals(&self) -> Vec<String> {
+        let mut g: Vec<String> = self
+            .objs
+            .iter()
+            .filter_map(|o| match o {
+                Obj::Global(m, n) => Some(format!("{m}.{n}")),
+                _ => None,
+            })
+            .collect();
+        g.sort_unstable();
+        g.dedup();
+        g
+    }
+
     /// The root value (what `pickle.load` returns).
     pub fn root(&self) -> Id {
         self.root
@@ -658,26 +674,39 @@ impl Pickle {
         Ok((kind, size, little))
     }
 
-    /// Decodes a numpy array (or a chumpy `Ch`, via its `x`) into a dense f64 array; `key`
-    /// names the value in errors.
+    /// Decodes a numpy array, or a chumpy object the official MANO files hold, into a dense f64
+    /// array; `key` names the value in errors.
+    ///
+    /// chumpy objects are evaluated the way chumpy evaluates them, without running chumpy:
+    /// - `chumpy.ch.Ch`: its value `x`;
+    /// - `chumpy.reordering.Select` (what indexing a `Ch` gives; the official `shapedirs` is
+    ///   one, over a `Ch` with 20 shape components): `a.ravel()[idxs].reshape(preferred_shape)`,
+    ///   `a` evaluated recursively.
     ///
     /// # Errors
-    /// [`Error::UnsupportedValue`] naming `key` for anything that is not a numeric array.
+    /// [`Error::UnsupportedValue`] naming `key` for anything that is not a numeric array, for
+    /// any other chumpy class (named), and for a `Select` whose indices or shape do not fit
+    /// its operand.
     pub fn dense(&self, key: &str, id: Id) -> Result<Dense> {
-        let (class, args, state) = self
+        self.dense_at(key, id, 0)
+    }
+
+    fn dense_at(&self, key: &str, id: Id, depth: usize) -> Result<Dense> {
+        // Chains of chumpy objects are short in real files (Select over Ch); the bound keeps a
+        // self-referencing pickle (the memo allows cycles) from recursing without end.
+        const MAX_DEPTH: usize = 8;
+        if depth > MAX_DEPTH {
+            return Err(self.err(
+                key,
+                format!("chumpy objects nested more than {MAX_DEPTH} deep (or a cycle)"),
+            ));
+        }
+        let (class, _, state) = self
             .class_of(id)
             .ok_or_else(|| self.err(key, format!("not an array: {:?}", self.get(id))))?;
         if !is_reconstruct(&class) {
-            // chumpy objects keep their value in the state dict under `x`.
-            if let Some(x) = state
-                .and_then(|s| self.str_dict(s))
-                .and_then(|d| d.iter().find(|(k, _)| *k == "x").map(|&(_, v)| v))
-            {
-                return self.dense(key, x);
-            }
-            return Err(self.err(key, format!("unsupported object {class}")));
+            return self.chumpy(key, &class, state, depth);
         }
-        let _ = args;
         let state = state.ok_or_else(|| self.err(key, "ndarray without state"))?;
         let Obj::Tuple(st) = self.get(state) else {
             return Err(self.err(key, "ndarray state is not a tuple"));
@@ -704,8 +733,11 @@ impl Pickle {
         let raw = self
             .raw_bytes(st[4])
             .ok_or_else(|| self.err(key, "array data is not a byte string"))?;
-        let n: usize = shape.iter().product();
-        if raw.len() != n * size {
+        let n = shape
+            .iter()
+            .try_fold(1usize, |acc, &d| acc.checked_mul(d))
+            .ok_or_else(|| self.err(key, format!("shape {shape:?} overflows")))?;
+        if n.checked_mul(size) != Some(raw.len()) {
             return Err(self.err(
                 key,
                 format!("{} data bytes for {n} values of {size} bytes", raw.len()),
@@ -719,6 +751,75 @@ impl Pickle {
             data
         };
         Ok(Dense { shape, data })
+    }
+
+    /// The value of a chumpy object (see [`Pickle::dense`]); `state` is its `__dict__`.
+    fn chumpy(&self, key: &str, class: &str, state: Option<Id>, depth: usize) -> Result<Dense> {
+        let fields = state.and_then(|s| self.str_dict(s));
+        let field = |name: &str| -> Result<Id> {
+            fields
+                .as_ref()
+                .and_then(|d| d.iter().find(|(k, _)| *k == name).map(|&(_, v)| v))
+                .ok_or_else(|| self.err(key, format!("{class} without `{name}` in its state")))
+        };
+        match class {
+            "chumpy.ch.Ch" => self.dense_at(key, field("x")?, depth + 1),
+            "chumpy.reordering.Select" => {
+                let a = self.dense_at(key, field("a")?, depth + 1)?;
+                let idxs = self.dense_at(key, field("idxs")?, depth + 1)?;
+                let shape: Vec<usize> = match self.get(field("preferred_shape")?) {
+                    Obj::Tuple(dims) => dims
+                        .iter()
+                        .map(|&d| self.int(d).and_then(|v| usize::try_from(v).ok()))
+                        .collect::<Option<_>>()
+                        .ok_or_else(|| self.err(key, "Select: bad preferred_shape"))?,
+                    other => {
+                        return Err(self.err(
+                            key,
+                            format!("Select: preferred_shape is not a tuple: {other:?}"),
+                        ));
+                    }
+                };
+                let n = shape.iter().try_fold(1usize, |acc, &d| acc.checked_mul(d));
+                if n != Some(idxs.data.len()) {
+                    return Err(self.err(
+                        key,
+                        format!(
+                            "Select: {} indices for preferred_shape {shape:?}",
+                            idxs.data.len()
+                        ),
+                    ));
+                }
+                let data = idxs
+                    .data
+                    .iter()
+                    .enumerate()
+                    .map(|(i, &x)| {
+                        let ok = x >= 0.0 && x.fract() == 0.0 && (x as usize) < a.data.len();
+                        if ok {
+                            Ok(a.data[x as usize])
+                        } else {
+                            Err(self.err(
+                                key,
+                                format!(
+                                    "Select: index {i} is {x}, outside the {} values of `a`",
+                                    a.data.len()
+                                ),
+                            ))
+                        }
+                    })
+                    .collect::<Result<Vec<f64>>>()?;
+                Ok(Dense { shape, data })
+            }
+            c if c.starts_with("chumpy.") => Err(self.err(
+                key,
+                format!(
+                    "unsupported chumpy object {c}: flowhoi evaluates chumpy.ch.Ch and \
+                     chumpy.reordering.Select, what the official MANO files hold"
+                ),
+            )),
+            c => Err(self.err(key, format!("unsupported object {c}"))),
+        }
     }
 
     /// Decodes a scipy sparse matrix in CSC or CSR form into a dense array (anything else as
@@ -756,6 +857,15 @@ impl Pickle {
         };
         let (indices, indptr, values) = (get("indices")?, get("indptr")?, get("data")?);
         let (rows, cols) = (shape[0], shape[1]);
+        // The dense copy is sized by the declared shape, not by the data: bound it, so that a
+        // small file cannot ask for terabytes (MANO's J_regressor is 16 × 778).
+        const MAX_DENSE: usize = 1 << 24;
+        if rows.checked_mul(cols).is_none_or(|n| n > MAX_DENSE) {
+            return Err(self.err(
+                key,
+                format!("sparse shape {rows} × {cols} is over {MAX_DENSE} dense values"),
+            ));
+        }
         let outer = if is_csc { cols } else { rows };
         if indptr.len() != outer + 1 || indices.len() != values.len() {
             return Err(self.err(key, "inconsistent sparse index arrays"));

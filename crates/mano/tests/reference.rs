@@ -220,3 +220,178 @@ fn replace(hay: &[u8], from: &[u8], to: &[u8]) -> Vec<u8> {
     out[at..at + from.len()].copy_from_slice(to);
     out
 }
+
+#[test]
+fn fixtures_are_pickled_the_way_the_official_files_are() {
+    use flowhoi_mano::pickle::{Obj, Pickle};
+    for name in ["MANO_RIGHT.pkl", "MANO_LEFT.pkl"] {
+        let bytes = std::fs::read(fixture(name)).unwrap();
+        let p = Pickle::parse(&fixture(name), &bytes).unwrap();
+        let d = p.str_dict(p.root()).unwrap();
+        let mut keys: Vec<&str> = d.iter().map(|(k, _)| *k).collect();
+        keys.sort_unstable();
+        assert_eq!(
+            keys,
+            [
+                "J",
+                "J_regressor",
+                "bs_style",
+                "bs_type",
+                "f",
+                "hands_coeffs",
+                "hands_components",
+                "hands_mean",
+                "kintree_table",
+                "posedirs",
+                "shapedirs",
+                "v_template",
+                "weights"
+            ]
+        );
+        let id = |k: &str| d.iter().find(|(n, _)| *n == k).unwrap().1;
+        let (class, _, state) = p.class_of(id("shapedirs")).unwrap();
+        assert_eq!(class, "chumpy.reordering.Select", "{name}");
+        let st = p.str_dict(state.unwrap()).unwrap();
+        let a = st.iter().find(|(k, _)| *k == "a").unwrap().1;
+        assert_eq!(p.class_of(a).unwrap().0, "chumpy.ch.Ch");
+        assert_eq!(p.dense("a", a).unwrap().shape, [778, 3, 20]);
+        assert_eq!(
+            p.dense("shapedirs", id("shapedirs")).unwrap().shape,
+            [778, 3, 10]
+        );
+        assert!(
+            p.class_of(id("J_regressor"))
+                .unwrap()
+                .0
+                .ends_with("csc_matrix")
+        );
+        assert!(matches!(p.get(id("bs_type")), Obj::Str(s) if s == "lrotmin"));
+        // Protocol 2, naming exactly the official files' seven globals.
+        assert_eq!(&bytes[..2], b"\x80\x02");
+        assert_eq!(
+            p.globals(),
+            [
+                "__builtin__.set",
+                "chumpy.ch.Ch",
+                "chumpy.reordering.Select",
+                "numpy.core.multiarray._reconstruct",
+                "numpy.dtype",
+                "numpy.ndarray",
+                "scipy.sparse.csc.csc_matrix"
+            ]
+        );
+    }
+}
+
+#[test]
+fn chumpy_objects_evaluate_as_chumpy_does() {
+    use flowhoi_mano::pickle::Pickle;
+    let path = fixture("chumpy_small.pkl");
+    let bytes = std::fs::read(&path).unwrap();
+    let p = Pickle::parse(&path, &bytes).unwrap();
+    let d = p.str_dict(p.root()).unwrap();
+    for (key, id) in &d {
+        if *key == "add" {
+            match p.dense(key, *id) {
+                Err(Error::UnsupportedValue { reason, .. }) => {
+                    assert!(reason.contains("chumpy.ch_ops.add"), "{reason}")
+                }
+                other => panic!("{other:?}"),
+            }
+            continue;
+        }
+        let want: NpyArray<f64> =
+            read_npz_array(fixture("chumpy_small_expected.npz"), key).unwrap();
+        let got = p.dense(key, *id).unwrap();
+        assert_eq!(got.shape, want.shape(), "{key}");
+        assert_eq!(got.data, want.data(), "{key}");
+    }
+    assert_eq!(d.len(), 5);
+}
+
+#[test]
+fn smplx_keyword_arguments_give_smplx_hands() {
+    use flowhoi_mano::smplx::SmplxMano;
+    let o = LoadOptions::default();
+    let right = HandModel::from_pkl(fixture("MANO_RIGHT.pkl"), Hand::Right, &o).unwrap();
+    let left = HandModel::from_pkl(fixture("MANO_LEFT.pkl"), Hand::Left, &o).unwrap();
+    let f32s = |v: Vec<f64>| -> Vec<f32> { v.into_iter().map(|x| x as f32).collect() };
+    let mut axis_angle_45 = 0;
+    for case in 0..6 {
+        let p = |k: &str| get(&format!("smplx{case}/{k}"));
+        let meta = p("meta");
+        let kw = SmplxMano {
+            use_pca: meta[1] == 1.0,
+            num_pca_comps: meta[2] as usize,
+            flat_hand_mean: meta[3] == 1.0,
+        };
+        let model = if meta[0] == 1.0 { &right } else { &left };
+        let params = kw
+            .params(
+                f32s(p("betas")).try_into().unwrap(),
+                Vector3::from_vec(f32s(p("global_orient"))),
+                &f32s(p("hand_pose")),
+                Vector3::from_vec(f32s(p("transl"))),
+            )
+            .unwrap();
+        let out = model.forward(&params).unwrap();
+        let (ev, ej) = (
+            max_err(&out.vertices, &p("vertices")),
+            max_err(&out.joints, &p("joints")),
+        );
+        eprintln!("smplx case {case} {kw:?}: vertices {ev:.2e} m, joints {ej:.2e} m");
+        assert!(
+            ev <= 1e-6 && ej <= 1e-6,
+            "case {case} {kw:?}: {ev:e} {ej:e}"
+        );
+        if kw.use_pca && kw.num_pca_comps == 45 {
+            axis_angle_45 += 1;
+            // The trap the mapping avoids: the same 45 numbers as PCA coefficients.
+            let pca = HandParams {
+                pose: HandPose::Pca(f32s(p("hand_pose"))),
+                ..params.clone()
+            };
+            let wrong = max_err(&model.forward(&pca).unwrap().vertices, &p("vertices"));
+            assert!(wrong > 1e-3, "case {case}: PCA(45) is {wrong:e} m away");
+        }
+    }
+    assert_eq!(axis_angle_45, 2);
+}
+
+#[test]
+fn hand_models_read_a_mano_directory_in_both_layouts() {
+    use flowhoi_mano::hands::{HandModels, HandModelsKind};
+    let o = LoadOptions::default();
+    let dir = tempfile::tempdir().unwrap();
+    let smplx_layout = dir.path().join("mano");
+    std::fs::create_dir_all(&smplx_layout).unwrap();
+    for name in ["MANO_RIGHT.pkl", "MANO_LEFT.pkl"] {
+        std::fs::copy(fixture(name), smplx_layout.join(name)).unwrap();
+    }
+    let a = HandModels::from_dir(&fixture(""), &o).unwrap();
+    let b = HandModels::from_dir(dir.path(), &o).unwrap();
+    assert_eq!(a.record().kind, HandModelsKind::Mano);
+    assert_eq!(a.record().digest, b.record().digest);
+    assert!(b.record().source.contains("mano/MANO_RIGHT.pkl"));
+    assert_eq!(
+        a.right(),
+        &HandModel::from_pkl(fixture("MANO_RIGHT.pkl"), Hand::Right, &o).unwrap()
+    );
+    // Not the embedded hand: a dataset made with one refuses the other.
+    let e = HandModels::embedded();
+    assert!(e.record().check(a.record(), "d").is_err());
+    // The left fix is recorded and changes the digest.
+    let fixed = HandModels::from_dir(&fixture(""), &o.fix_left_shapedirs(true)).unwrap();
+    assert!(fixed.record().fix_left_shapedirs);
+    assert_ne!(fixed.record().digest, a.record().digest);
+    // A .npz conversion of the same (float32) model has the same digest as its pickle.
+    let conv = tempfile::tempdir().unwrap();
+    a.right()
+        .write_npz(conv.path().join("MANO_RIGHT.npz"))
+        .unwrap();
+    a.left()
+        .write_npz(conv.path().join("MANO_LEFT.npz"))
+        .unwrap();
+    let c = HandModels::from_dir(conv.path(), &o).unwrap();
+    assert_eq!(c.record().digest, a.record().digest);
+}
