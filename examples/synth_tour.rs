@@ -13,6 +13,7 @@ use flowhoi::export::write_all;
 use flowhoi::hoi_repr::Hand;
 use flowhoi::hoi_repr::canonical::uncanonicalize;
 use flowhoi::hoi_repr::mesh::ObjectMesh;
+use flowhoi::mano::HandModels;
 use flowhoi::mano::embedded::embedded_hand;
 use flowhoi::scene_tokens::ply::read_ply_mesh;
 
@@ -28,7 +29,7 @@ fn main() -> anyhow::Result<()> {
         ..SynthConfig::default()
     };
     let t = std::time::Instant::now();
-    let report = synthesize(&data, left, right, &cfg)?;
+    let report = synthesize(&data, &HandModels::embedded(), &cfg)?;
     println!(
         "{} sequences in {:.1} s; grasps meeting the contact hypotheses: {}/{}",
         report.manifest.sequences.len(),

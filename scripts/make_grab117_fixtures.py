@@ -14,7 +14,10 @@ Writes crates/data/tests/fixtures/grab117/:
 - grab/s1/ellipsoid_lift_1.npz: 360 frames at 120 Hz; object at rest, then lifted; contact
   labels that pass 6 vertices before the lift does (the contact rule decides);
 - grab/s1/ellipsoid_pass_1.npz: 420 frames, no contact entry, the object slides sideways;
-- grab/s2/*.npz: bad files (corrupt bytes, a missing mesh, 100 Hz, too short);
+- grab/s1/ellipsoid_brief_1.npz: 180 frames (30 at 20 Hz, fewer than the 50 grasp frames),
+  lifted at frame 60;
+- grab/s2/*.npz: bad files (corrupt bytes, a missing mesh, 90 Hz, 19 frames at 20 Hz: under
+  the 20-frame minimum of the released loader);
 - tools/...: the object mesh (an ellipsoid, watertight) and the subject templates;
 - expected.npz: per good file, `<name>_full` [T20, 117] (world frame), `<name>_window`
   [200, 117] (canonicalised), `<name>_meta` = [transition, start, length], `<name>_anchor`.
@@ -184,6 +187,9 @@ def main():
     cases = {
         "ellipsoid_lift_1": sequence(rng, 360, 240, 150, "ellipsoid", "lift", "lift"),
         "ellipsoid_pass_1": sequence(rng, 420, 300, None, "ellipsoid", "pass", "slide"),
+        # 1.5 s: shorter than the 50 grasp frames, longer than the loader's 20-frame minimum;
+        # the window repeats frame 0 before the source starts.
+        "ellipsoid_brief_1": sequence(rng, 180, 60, None, "ellipsoid", "lift", "lift"),
     }
     for name, seq in cases.items():
         save(os.path.join(OUT, "grab", "s1", f"{name}.npz"), seq)
@@ -204,7 +210,8 @@ def main():
     s = sequence(np.random.default_rng(2), 120, 60, None, "ellipsoid", "lift", "lift")
     s["framerate"] = 90.0
     save(os.path.join(OUT, "grab", "s2", "ellipsoid_rate_1.npz"), s)
-    s = sequence(np.random.default_rng(3), 120, 60, None, "ellipsoid", "lift", "lift")
+    # 114 frames at 120 Hz: 19 at 20 Hz, one under the 20-frame minimum.
+    s = sequence(np.random.default_rng(3), 114, 60, None, "ellipsoid", "lift", "lift")
     save(os.path.join(OUT, "grab", "s2", "ellipsoid_short_1.npz"), s)
 
 

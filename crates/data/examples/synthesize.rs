@@ -9,7 +9,7 @@ use std::time::Instant;
 use flowhoi_data::dataset::Dataset;
 use flowhoi_data::synth::{SynthConfig, synthesize};
 use flowhoi_hoi_repr::Hand;
-use flowhoi_mano::embedded::embedded_hand;
+use flowhoi_mano::HandModels;
 
 fn main() -> anyhow::Result<()> {
     let mut args = std::env::args().skip(1);
@@ -22,12 +22,7 @@ fn main() -> anyhow::Result<()> {
         cfg.seed = s.parse()?;
     }
     let t = Instant::now();
-    let report = synthesize(
-        dir.as_ref(),
-        embedded_hand(Hand::Left),
-        embedded_hand(Hand::Right),
-        &cfg,
-    )?;
+    let report = synthesize(dir.as_ref(), &HandModels::embedded(), &cfg)?;
     let secs = t.elapsed().as_secs_f64();
     // Contact at the transition frame: fingertip joint distances (OpenPose 4, 8, 12, 16, 20)
     // of the hand closest to the object; penetration: the deepest joint over all frames.

@@ -4,7 +4,7 @@
 //!
 //! ```text
 //! <dir>/manifest.json            format, layout, frames, sequences, splits, statistics, objects
-//! <dir>/shards/shard_00000.npz   motion [n, N, 117] float32, anchor [n, 3] float32
+//! <dir>/shards/shard_00000.npz   motion [n, N, F] float32 (F: the layout's width, 117), anchor [n, 3] float32
 //! <dir>/bps/<object>.npy         [1024, 3] float32 BPS deltas of each object mesh
 //! <dir>/meshes/<object>.ply      the object meshes (binary PLY)
 //! <dir>/scenes/<scene>.ply       scenes as 3DGS-style PLY (when there are any)
@@ -30,6 +30,7 @@ use flowhoi_hoi_repr::npy::{
     NpyArray, atomic_write, read_npy, read_npz_array, write_npy, write_npz,
 };
 use flowhoi_hoi_repr::{Field, FrameLayout, HoiSequence};
+use flowhoi_mano::hands::{HandModels, HandModelsRecord};
 use flowhoi_scene_tokens::ply::{GaussianSplats, write_splats_ply};
 use serde::{Deserialize, Serialize};
 
@@ -231,7 +232,7 @@ pub struct Manifest {
     pub format: String,
     /// [`VERSION`].
     pub version: u32,
-    /// Frame layout name (`grab_117`).
+    /// Frame layout name ([`FrameLayout::name`]: `grab117`, `hot3d117`).
     pub layout: String,
     /// Frames per window.
     pub frames: usize,
@@ -258,6 +259,10 @@ pub struct Manifest {
     pub scenes: BTreeMap<String, String>,
     /// Files that failed to convert, with the error.
     pub failures: Vec<(String, String)>,
+    /// The hand models the sequences were made with (their PCA coefficients are in those
+    /// models' bases). `None` only in manifests written before flowhoi recorded it.
+    #[serde(default)]
+    pub hands: Option<HandModelsRecord>,
 }
 
 /// Builds a dataset directory; nothing is visible there until [`DatasetWriter::finish`]
@@ -276,6 +281,8 @@ pub struct DatasetWriter {
     objects: BTreeMap<String, ObjectEntry>,
     scenes: BTreeMap<String, String>,
     failures: Vec<(String, String)>,
+    hands: HandModelsRecord,
+    layout: &'static FrameLayout,
     /// Per-sequence sums for the statistics, kept so that a split can be chosen at the end.
     sums: Vec<Moments>,
 }
@@ -290,7 +297,8 @@ struct Moments {
 
 impl DatasetWriter {
     /// A writer into `dir` (created), statistics named `name` (e.g. `grab`, `synth`),
-    /// `shard_size` sequences per shard, windows of `frames` with `grasp_frames`, at `fps`.
+    /// `shard_size` sequences per shard, windows of `frames` with `grasp_frames`, at `fps`,
+    /// made with the hand models `hands` (recorded in the manifest).
     ///
     /// # Errors
     /// [`Error::Io`] if the directories cannot be created; [`Error::Dataset`] for a zero
@@ -302,6 +310,7 @@ impl DatasetWriter {
         frames: usize,
         grasp_frames: usize,
         fps: f64,
+        hands: &HandModelsRecord,
     ) -> Result<Self> {
         let dir = dir.as_ref().to_path_buf();
         if shard_size == 0 || frames == 0 || grasp_frames == 0 || grasp_frames > frames {
@@ -329,8 +338,27 @@ impl DatasetWriter {
             objects: BTreeMap::new(),
             scenes: BTreeMap::new(),
             failures: Vec::new(),
+            hands: hands.clone(),
+            layout: &FrameLayout::GRAB_117,
             sums: Vec::new(),
         })
+    }
+
+    /// The frame layout of the windows (default [`FrameLayout::GRAB_117`]; e.g.
+    /// [`FrameLayout::HOT3D_117`]). The grasp statistics cover its hand part
+    /// ([`FrameLayout::grasp_part`]).
+    ///
+    /// # Errors
+    /// [`Error::Dataset`] for a layout without the object pose.
+    pub fn with_layout(mut self, layout: &'static FrameLayout) -> Result<Self> {
+        if !layout.has_object() {
+            return Err(self.bad(format!(
+                "layout {} has no object pose; datasets hold whole frames",
+                layout.name()
+            )));
+        }
+        self.layout = layout;
+        Ok(self)
     }
 
     /// Whether an object has been added.
@@ -389,12 +417,13 @@ impl DatasetWriter {
     /// [`Error::Dataset`] for a sequence of the wrong layout or length, an unknown object, a
     /// length out of range or a duplicate id; [`Error::Io`] when a full shard is written.
     pub fn push(&mut self, mut meta: SequenceMeta, sequence: HoiSequence) -> Result<()> {
-        if sequence.layout() != &FrameLayout::GRAB_117 || sequence.frames() != self.frames {
+        if sequence.layout() != self.layout || sequence.frames() != self.frames {
             return Err(self.bad(format!(
-                "{}: a {} sequence of {} frames, expected grab_117 × {}",
+                "{}: a {} sequence of {} frames, expected {} × {}",
                 meta.id,
                 sequence.layout().name(),
                 sequence.frames(),
+                self.layout.name(),
                 self.frames
             )));
         }
@@ -446,7 +475,7 @@ impl DatasetWriter {
         Moments {
             full: sum(0..length, dim),
             full_n: length,
-            grasp: sum(0..g, FrameLayout::GRASP_108.dim()),
+            grasp: sum(0..g, self.layout.grasp_part().dim()),
             grasp_n: g,
         }
     }
@@ -464,13 +493,14 @@ impl DatasetWriter {
         }
         let n = self.pending.len();
         let rel = format!("shards/shard_{:05}.npz", self.shards.len());
-        let mut motion = Vec::with_capacity(n * self.frames * 117);
+        let dim = self.layout.dim();
+        let mut motion = Vec::with_capacity(n * self.frames * dim);
         let mut anchor = Vec::with_capacity(n * 3);
         for (m, s) in &self.pending {
             motion.extend_from_slice(s.as_slice());
             anchor.extend_from_slice(&m.anchor);
         }
-        let motion = NpyArray::new(vec![n, self.frames, 117], motion)
+        let motion = NpyArray::new(vec![n, self.frames, dim], motion)
             .map_err(|e| self.bad(e.to_string()))?;
         let anchor = NpyArray::new(vec![n, 3], anchor).map_err(|e| self.bad(e.to_string()))?;
         write_npz(
@@ -521,8 +551,8 @@ impl DatasetWriter {
             return Err(self.bad("no training sequences for the statistics".into()));
         }
         for (suffix, layout, grasp) in [
-            ("full", &FrameLayout::GRAB_117, false),
-            ("grasp", &FrameLayout::GRASP_108, true),
+            ("full", self.layout, false),
+            ("grasp", self.layout.grasp_part(), true),
         ] {
             let (mean, std) = statistics(&picked, layout, grasp, std_mode);
             for (kind, v) in [("Mean", mean), ("Std", std)] {
@@ -537,7 +567,7 @@ impl DatasetWriter {
         let manifest = Manifest {
             format: FORMAT.into(),
             version: VERSION,
-            layout: FrameLayout::GRAB_117.name().into(),
+            layout: self.layout.name().into(),
             frames: self.frames,
             grasp_frames: self.grasp_frames,
             fps: self.fps,
@@ -550,6 +580,7 @@ impl DatasetWriter {
             objects: self.objects.clone(),
             scenes: self.scenes.clone(),
             failures: self.failures.clone(),
+            hands: Some(self.hands.clone()),
         };
         let json = serde_json::to_vec_pretty(&manifest).map_err(|e| self.bad(e.to_string()))?;
         let path = self.dir.join("manifest.json");
@@ -696,6 +727,8 @@ impl Dataset {
                 manifest.format, manifest.version
             )));
         }
+        FrameLayout::by_name(&manifest.layout)
+            .map_err(|e| bad(format!("layout {:?}: {e}", manifest.layout)))?;
         let n = manifest.sequences.len();
         if let Some((s, p)) = manifest.splits.iter().find(|(_, p)| p.len() != n) {
             return Err(bad(format!(
@@ -723,6 +756,53 @@ impl Dataset {
     /// The directory.
     pub fn dir(&self) -> &Path {
         &self.dir
+    }
+
+    /// The frame layout of the sequences (the manifest's `layout`).
+    ///
+    /// # Errors
+    /// [`Error::Dataset`] for a layout name flowhoi does not know.
+    pub fn layout(&self) -> Result<&'static FrameLayout> {
+        FrameLayout::by_name(&self.manifest.layout).map_err(|e| Error::Dataset {
+            path: self.dir.join("manifest.json"),
+            reason: e.to_string(),
+        })
+    }
+
+    /// The hand models the data was made with. A manifest written before flowhoi recorded
+    /// them reads as the embedded hand if the synthesiser wrote it (it only ever used that
+    /// hand), and as unknown (`None`) otherwise.
+    pub fn hands(&self) -> Option<HandModelsRecord> {
+        match &self.manifest.hands {
+            Some(r) => Some(r.clone()),
+            None if self.manifest.stats_name == "synth" => {
+                Some(HandModels::embedded().record().clone())
+            }
+            None => None,
+        }
+    }
+
+    /// Checks that `given` are the hand models this dataset was made with; `allow_mismatch`
+    /// skips the check.
+    ///
+    /// # Errors
+    /// [`Error::Hands`] with [`flowhoi_mano::Error::HandModelsMismatch`] naming both; an
+    /// [`Error::Dataset`] for a manifest that records no hand models (written before flowhoi
+    /// recorded them).
+    pub fn check_hands(&self, given: &HandModelsRecord, allow_mismatch: bool) -> Result<()> {
+        if allow_mismatch {
+            return Ok(());
+        }
+        match self.hands() {
+            Some(r) => Ok(r.check(given, &format!("dataset {}", self.dir.display()))?),
+            None => Err(Error::Dataset {
+                path: self.dir.join("manifest.json"),
+                reason: "the manifest records no hand models (it was written before flowhoi \
+                         recorded them): re-run the conversion, or pass --allow-hand-mismatch \
+                         if you know which models made it"
+                    .into(),
+            }),
+        }
     }
 
     /// The sequences of `part` of split `split` (all sequences for `None`), in manifest order.
@@ -761,7 +841,8 @@ impl Dataset {
             .collect();
         let mut out = Vec::with_capacity(want.len());
         let mut cache: Option<(usize, Vec<f32>)> = None;
-        let f = self.manifest.frames * 117;
+        let layout = self.layout()?;
+        let f = self.manifest.frames * layout.dim();
         for m in want {
             if cache.as_ref().is_none_or(|(s, _)| *s != m.shard) {
                 let (rel, rows) = &self.manifest.shards[m.shard];
@@ -770,13 +851,15 @@ impl Dataset {
                     path: path.clone(),
                     reason: e.to_string(),
                 })?;
-                if arr.shape() != [*rows, self.manifest.frames, 117] {
+                if arr.shape() != [*rows, self.manifest.frames, layout.dim()] {
                     return Err(Error::Dataset {
                         path,
                         reason: format!(
-                            "motion has shape {:?}, the manifest says [{rows}, {}, 117]",
+                            "motion has shape {:?}, the manifest says [{rows}, {}, {}] ({})",
                             arr.shape(),
-                            self.manifest.frames
+                            self.manifest.frames,
+                            layout.dim(),
+                            layout.name()
                         ),
                     });
                 }
@@ -786,13 +869,10 @@ impl Dataset {
                 .as_ref()
                 .map(|(_, d)| &d[m.row * f..(m.row + 1) * f])
                 .unwrap_or(&[]);
-            let sequence =
-                HoiSequence::new(&FrameLayout::GRAB_117, data.to_vec()).map_err(|e| {
-                    Error::Dataset {
-                        path: self.dir.join(&self.manifest.shards[m.shard].0),
-                        reason: e.to_string(),
-                    }
-                })?;
+            let sequence = HoiSequence::new(layout, data.to_vec()).map_err(|e| Error::Dataset {
+                path: self.dir.join(&self.manifest.shards[m.shard].0),
+                reason: e.to_string(),
+            })?;
             out.push(Sample {
                 meta: m.clone(),
                 sequence,

@@ -105,6 +105,11 @@ pub enum Error {
         /// What is wrong.
         reason: String,
     },
+
+    /// The hand models given do not match the ones the data was made with (or a hand model
+    /// failed to load).
+    #[error(transparent)]
+    Hands(#[from] flowhoi_mano::Error),
 }
 
 /// The result type of this crate.

@@ -114,9 +114,25 @@ fn parse_npy(path: &Path, name: &str, b: &[u8]) -> Result<NpzValue> {
         .get(start..start + len)
         .and_then(|h| std::str::from_utf8(h).ok())
         .ok_or_else(|| bad("truncated or non-text header".into()))?;
-    let h = parse_header(text).ok_or_else(|| bad(format!("malformed header {text:?}")))?;
+    // The format ends the header with a newline after the dict and its space padding; a
+    // header length that points anywhere else (a corrupted length) would read padding or
+    // dict bytes as data.
+    let dict = text
+        .strip_suffix('\n')
+        .map(str::trim_end)
+        .filter(|d| d.starts_with('{') && d.ends_with('}'))
+        .ok_or_else(|| {
+            bad(format!(
+                "header of {len} bytes does not end in its dict and a newline: {text:?}"
+            ))
+        })?;
+    let h = parse_header(dict).ok_or_else(|| bad(format!("malformed header {text:?}")))?;
     let data = &b[start + len..];
-    let n: usize = h.shape.iter().product();
+    let n = h
+        .shape
+        .iter()
+        .try_fold(1usize, |acc, &d| acc.checked_mul(d))
+        .ok_or_else(|| bad(format!("shape {:?} overflows", h.shape)))?;
     let descr = h.descr.as_str();
     if descr == "|O" {
         let p = Pickle::parse(&PathBuf::from(format!("{}:{name}", path.display())), data)
@@ -137,8 +153,11 @@ fn parse_npy(path: &Path, name: &str, b: &[u8]) -> Result<NpzValue> {
     let little = order != Some('>');
     if let Some(chars) = kind.strip_prefix('U') {
         let k: usize = chars.parse().map_err(|_| bad(format!("dtype {descr}")))?;
-        if data.len() < n * k * 4 {
-            return Err(bad("truncated string data".into()));
+        if n.checked_mul(k).and_then(|x| x.checked_mul(4)) != Some(data.len()) {
+            return Err(bad(format!(
+                "{} bytes of string data for {n} items of {k} characters",
+                data.len()
+            )));
         }
         let strings = (0..n)
             .map(|i| {
@@ -163,9 +182,11 @@ fn parse_npy(path: &Path, name: &str, b: &[u8]) -> Result<NpzValue> {
         .get(1..)
         .and_then(|s| s.parse().ok())
         .ok_or_else(|| bad(format!("unsupported dtype {descr}")))?;
-    if data.len() < n * size {
+    // Exactly the bytes the shape holds: fewer is a truncated entry, more a header length
+    // that stops short of the data.
+    if n.checked_mul(size) != Some(data.len()) {
         return Err(bad(format!(
-            "truncated data: {} bytes for {n} values of {size}",
+            "{} data bytes for {n} values of {size} bytes",
             data.len()
         )));
     }
@@ -200,5 +221,56 @@ mod tests {
         let h = parse_header("{'descr': '<U5', 'fortran_order': True, 'shape': (7,), }").unwrap();
         assert_eq!((h.fortran, h.shape), (true, vec![7]));
         assert!(parse_header("{'descr': '<f8'}").is_none());
+    }
+
+    /// An `.npy` entry as numpy writes it: magic, version 1, the header padded with spaces
+    /// to a multiple of 64 bytes and ended by a newline.
+    fn npy(header: &str, data: &[u8]) -> Vec<u8> {
+        let mut h = header.to_string();
+        while !(10 + h.len() + 1).is_multiple_of(64) {
+            h.push(' ');
+        }
+        h.push('\n');
+        let mut b = b"\x93NUMPY\x01\x00".to_vec();
+        b.extend((h.len() as u16).to_le_bytes());
+        b.extend(h.as_bytes());
+        b.extend(data);
+        b
+    }
+
+    #[test]
+    fn a_corrupted_header_length_is_an_error_not_garbage() {
+        // GRAB's `framerate`: a 0-d float64.
+        let header = "{'descr': '<f8', 'fortran_order': False, 'shape': (), }";
+        let good = npy(header, &120.0f64.to_le_bytes());
+        let p = Path::new("s1/x.npz");
+        match parse_npy(p, "framerate", &good).unwrap() {
+            NpzValue::Array(d) => assert_eq!(d.data, [120.0]),
+            other => panic!("{other:?}"),
+        }
+        // A header length 8 bytes short: the padding would be read as the value (6e-154).
+        for delta in [-8i32, -1, 1, 8] {
+            let mut bad = good.clone();
+            let len = i32::from(u16::from_le_bytes([bad[8], bad[9]])) + delta;
+            bad[8..10].copy_from_slice(&(len as u16).to_le_bytes());
+            match parse_npy(p, "framerate", &bad) {
+                Err(Error::Npz { entry, reason, .. }) => {
+                    assert_eq!(entry, "framerate");
+                    assert!(!reason.is_empty());
+                }
+                other => panic!("delta {delta}: {other:?}"),
+            }
+        }
+        // Trailing or missing data bytes are errors too.
+        let mut long = good.clone();
+        long.extend([0u8; 8]);
+        assert!(parse_npy(p, "framerate", &long).is_err());
+        assert!(parse_npy(p, "framerate", &good[..good.len() - 1]).is_err());
+        // A shape whose product overflows.
+        let huge = npy(
+            "{'descr': '<f8', 'fortran_order': False, 'shape': (4294967296, 4294967296, 2), }",
+            &[],
+        );
+        assert!(parse_npy(p, "x", &huge).is_err());
     }
 }

@@ -32,7 +32,7 @@ use flowhoi_hoi_repr::object_pose::ObjectPose;
 use flowhoi_hoi_repr::rotation::{rot6d_from_rotmat, rotmat_from_axis_angle};
 use flowhoi_hoi_repr::sdf::{SignMode, joint_distances_into};
 use flowhoi_hoi_repr::{FrameLayout, Hand, HoiSequence};
-use flowhoi_mano::{HandModel, HandParams, HandPose};
+use flowhoi_mano::{HandModel, HandModels, HandParams, HandPose};
 use nalgebra::{Point3, Vector3};
 
 use crate::error::{Error, Result};
@@ -124,6 +124,14 @@ pub struct PreprocessConfig {
     /// Whether an open object mesh falls back to unsigned distances (recorded per sequence)
     /// instead of failing.
     pub unsigned_fallback: bool,
+    /// The fewest frames (after resampling) a sequence may have: 20, the minimum of the
+    /// DiffH2O-lineage loader the released code keeps (`MotionDataset` skips motions shorter
+    /// than 20 frames; 8 for its hands-only grasp data). A shorter sequence is
+    /// [`Error::TooShort`]. The window does not need `grasp_frames` of source: before the
+    /// source's first frame it repeats frame 0 (the object at rest), so a transition at frame
+    /// 10 of a 30-frame sequence still gives a 200-frame window whose frame 49 is the
+    /// transition.
+    pub min_frames: usize,
 }
 
 impl Default for PreprocessConfig {
@@ -136,6 +144,7 @@ impl Default for PreprocessConfig {
             canonicalize: true,
             sign: SignMode::Signed,
             unsigned_fallback: true,
+            min_frames: 20,
         }
     }
 }
@@ -300,9 +309,9 @@ pub struct Window {
 /// The `frames`-frame window of `full` with `transition` at `grasp_frames − 1`.
 ///
 /// # Errors
-/// [`Error::TooShort`] (naming `path`) if `full` has fewer than `grasp_frames` frames, or
-/// [`Error::Process`] if `transition` is not a frame of `full` or `grasp_frames` is 0 or
-/// exceeds `frames`.
+/// [`Error::TooShort`] (naming `path`) if `full` has no frames, or [`Error::Process`] if
+/// `transition` is not a frame of `full` or `grasp_frames` is 0 or exceeds `frames`. A
+/// source shorter than `grasp_frames` is fine: the frames before its start repeat frame 0.
 ///
 /// # Example
 /// ```
@@ -324,11 +333,11 @@ pub fn cut_window(
     path: &Path,
 ) -> Result<Window> {
     let n = full.frames();
-    if n < grasp_frames {
+    if n == 0 {
         return Err(Error::TooShort {
             path: path.to_path_buf(),
-            frames: n,
-            needed: grasp_frames,
+            frames: 0,
+            needed: 1,
         });
     }
     if transition >= n || grasp_frames == 0 || grasp_frames > frames {
@@ -359,16 +368,6 @@ pub fn cut_window(
         length,
         start,
     })
-}
-
-/// The MANO models GRAB's hands are posed with (the official `MANO_LEFT.pkl` /
-/// `MANO_RIGHT.pkl`, or any model in their format); subject templates replace `v_template`.
-#[derive(Debug, Clone)]
-pub struct BaseHands {
-    /// Left model.
-    pub left: HandModel,
-    /// Right model.
-    pub right: HandModel,
 }
 
 /// One GRAB sequence, converted.
@@ -423,15 +422,16 @@ fn contact_counts(seq: &GrabSequence, frames: &[usize]) -> Option<Vec<usize>> {
 pub fn preprocess_sequence(
     seq: &GrabSequence,
     root: &Path,
-    hands: &BaseHands,
+    hands: &HandModels,
     config: &PreprocessConfig,
 ) -> Result<Processed> {
     let frames = resample_indices(&seq.path, seq.framerate, seq.n_frames, config.target_fps)?;
-    if frames.len() < config.grasp_frames {
+    let needed = config.min_frames.max(1);
+    if frames.len() < needed {
         return Err(Error::TooShort {
             path: seq.path.clone(),
             frames: frames.len(),
-            needed: config.grasp_frames,
+            needed,
         });
     }
     let mesh = seq.object_mesh(root)?;
@@ -444,12 +444,12 @@ pub fn preprocess_sequence(
         reason: e.to_string(),
     })?;
     let left = subject_hand(
-        &hands.left,
+        hands.left(),
         &seq.hand_template(root, Hand::Left)?,
         &seq.path,
     )?;
     let right = subject_hand(
-        &hands.right,
+        hands.right(),
         &seq.hand_template(root, Hand::Right)?,
         &seq.path,
     )?;
@@ -554,7 +554,7 @@ pub fn grab_files(root: &Path) -> Result<Vec<PathBuf>> {
 /// [`DirReport::failures`].
 pub fn preprocess_dir(
     root: &Path,
-    hands: &BaseHands,
+    hands: &HandModels,
     config: &PreprocessConfig,
 ) -> Result<DirReport> {
     let files = grab_files(root)?;

@@ -29,7 +29,7 @@ use flowhoi_hoi_repr::object_pose::ObjectPose;
 use flowhoi_hoi_repr::rotation::rot6d_from_rotmat;
 use flowhoi_hoi_repr::sdf::{SignMode, joint_distances_into};
 use flowhoi_hoi_repr::{FrameLayout, Hand, HoiSequence};
-use flowhoi_mano::{HandModel, HandParams, HandPose};
+use flowhoi_mano::{HandModel, HandModels, HandParams, HandPose};
 use flowhoi_scene_tokens::ply::{GaussianSplats, SH_C0};
 use nalgebra::{Matrix3, Point3, Rotation3, UnitQuaternion, Vector3};
 
@@ -950,18 +950,15 @@ pub struct SynthReport {
     pub grasps_ok: (usize, usize),
 }
 
-/// Writes a synthetic dataset to `dir` with the given hand models (e.g. the embedded hands).
+/// Writes a synthetic dataset to `dir` with the given hand models (e.g.
+/// [`HandModels::embedded`]), which the manifest records.
 ///
 /// # Errors
 /// [`Error::Process`] for settings with no grasp frames or fewer than
 /// `grasp_frames + MANIPULATION_FRAMES` frames, or if generation fails; [`Error::Io`] /
 /// [`Error::Dataset`] on write.
-pub fn synthesize(
-    dir: &Path,
-    left: &HandModel,
-    right: &HandModel,
-    cfg: &SynthConfig,
-) -> Result<SynthReport> {
+pub fn synthesize(dir: &Path, hands: &HandModels, cfg: &SynthConfig) -> Result<SynthReport> {
+    let (left, right) = (hands.left(), hands.right());
     if cfg.grasp_frames == 0 || cfg.frames < cfg.grasp_frames + MANIPULATION_FRAMES {
         return Err(Error::Process {
             path: dir.to_path_buf(),
@@ -1051,6 +1048,7 @@ pub fn synthesize(
         cfg.frames,
         cfg.grasp_frames,
         20.0,
+        hands.record(),
     )?;
     for o in &objects {
         w.add_object(&o.name, &o.mesh)?;

@@ -7,11 +7,11 @@ use std::path::{Path, PathBuf};
 use flowhoi_data::Error;
 use flowhoi_data::dataset::{Dataset, DatasetWriter, Part, SequenceMeta, SplitRule, StdMode};
 use flowhoi_data::grab::GrabSequence;
-use flowhoi_data::preprocess::{BaseHands, PreprocessConfig, preprocess_dir, preprocess_sequence};
+use flowhoi_data::preprocess::{PreprocessConfig, preprocess_dir, preprocess_sequence};
 use flowhoi_hoi_repr::Hand;
 use flowhoi_hoi_repr::mesh::ObjectMesh;
 use flowhoi_hoi_repr::npy::{read_npy, read_npz_array};
-use flowhoi_mano::HandModel;
+use flowhoi_mano::HandModels;
 use flowhoi_mano::load::LoadOptions;
 
 fn root() -> PathBuf {
@@ -20,13 +20,9 @@ fn root() -> PathBuf {
 
 /// The MANO-format test models of flowhoi-mano (random, not MANO), which the script posed
 /// with smplx.
-fn hands() -> BaseHands {
+fn hands() -> HandModels {
     let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../mano/tests/fixtures");
-    let o = LoadOptions::default();
-    BaseHands {
-        left: HandModel::from_pkl(dir.join("MANO_LEFT.pkl"), Hand::Left, &o).unwrap(),
-        right: HandModel::from_pkl(dir.join("MANO_RIGHT.pkl"), Hand::Right, &o).unwrap(),
-    }
+    HandModels::from_dir(&dir, &LoadOptions::default()).unwrap()
 }
 
 fn expected(name: &str) -> (Vec<usize>, Vec<f64>) {
@@ -50,7 +46,8 @@ fn convert(name: &str) -> flowhoi_data::preprocess::Processed {
 
 #[test]
 fn grab_fixtures_convert_to_the_reference_117d_frames() {
-    for name in ["ellipsoid_lift_1", "ellipsoid_pass_1"] {
+    let mut sdf: Vec<f32> = Vec::new();
+    for name in ["ellipsoid_brief_1", "ellipsoid_lift_1", "ellipsoid_pass_1"] {
         let p = convert(name);
         let (shape, full) = expected(&format!("{name}_full"));
         assert_eq!(shape, [p.full.frames(), 117], "{name}");
@@ -87,12 +84,13 @@ fn grab_fixtures_convert_to_the_reference_117d_frames() {
             (p.id.as_str(), p.object.as_str()),
             (format!("s1/{name}").as_str(), "ellipsoid")
         );
-        // Both signs occur, so the inside test is exercised.
-        let sdf: Vec<f32> = (0..p.full.frames())
-            .flat_map(|t| p.full.frame(t).unwrap().as_slice()[66..108].to_vec())
-            .collect();
-        assert!(sdf.iter().any(|&v| v < 0.0) && sdf.iter().any(|&v| v > 0.0));
+        sdf.extend(
+            (0..p.full.frames())
+                .flat_map(|t| p.full.frame(t).unwrap().as_slice()[66..108].to_vec()),
+        );
     }
+    // Both signs occur over the fixtures, so the inside test is exercised.
+    assert!(sdf.iter().any(|&v| v < 0.0) && sdf.iter().any(|&v| v > 0.0));
 }
 
 #[test]
@@ -108,7 +106,14 @@ fn the_contact_rule_fires_before_the_lift_and_six_contacts_are_not_enough() {
 fn a_directory_run_reports_every_bad_file_and_keeps_every_good_one() {
     let report = preprocess_dir(&root(), &hands(), &PreprocessConfig::default()).unwrap();
     let ids: Vec<&str> = report.processed.iter().map(|p| p.id.as_str()).collect();
-    assert_eq!(ids, ["s1/ellipsoid_lift_1", "s1/ellipsoid_pass_1"]);
+    assert_eq!(
+        ids,
+        [
+            "s1/ellipsoid_brief_1",
+            "s1/ellipsoid_lift_1",
+            "s1/ellipsoid_pass_1"
+        ]
+    );
     let names: Vec<String> = report
         .failures
         .iter()
@@ -138,8 +143,8 @@ fn a_directory_run_reports_every_bad_file_and_keeps_every_good_one() {
         matches!(
             errs[2],
             Error::TooShort {
-                frames: 20,
-                needed: 50,
+                frames: 19,
+                needed: 20,
                 ..
             }
         ),
@@ -170,7 +175,9 @@ fn mesh_of(root: &Path) -> ObjectMesh {
 fn a_written_dataset_reads_back_with_splits_statistics_and_bps() {
     let dir = tempfile::tempdir().unwrap();
     let report = preprocess_dir(&root(), &hands(), &PreprocessConfig::default()).unwrap();
-    let mut w = DatasetWriter::create(dir.path(), "grab", 1, 200, 50, 20.0).unwrap();
+    let hands = hands();
+    let mut w =
+        DatasetWriter::create(dir.path(), "grab", 1, 200, 50, 20.0, hands.record()).unwrap();
     w.add_object("ellipsoid", &mesh_of(&root())).unwrap();
     for p in &report.processed {
         let mut m = SequenceMeta::new(&p.id, &p.object, &p.intent, &p.subject);
@@ -193,18 +200,34 @@ fn a_written_dataset_reads_back_with_splits_statistics_and_bps() {
             StdMode::Grouped,
         )
         .unwrap();
-    assert_eq!(manifest.shards.len(), 2);
+    assert_eq!(manifest.shards.len(), 3);
     assert_eq!(manifest.failures.len(), 4);
     let ds = Dataset::open(dir.path()).unwrap();
+    // The manifest records the hand models; others are refused with both named.
+    assert_eq!(ds.hands().as_ref(), Some(hands.record()));
+    ds.check_hands(hands.record(), false).unwrap();
+    let e = ds
+        .check_hands(HandModels::embedded().record(), false)
+        .unwrap_err();
+    assert!(
+        matches!(
+            &e,
+            Error::Hands(flowhoi_mano::Error::HandModelsMismatch { .. })
+        ) && e.to_string().contains("embedded")
+            && e.to_string().contains("MANO_RIGHT.pkl"),
+        "{e}"
+    );
+    ds.check_hands(HandModels::embedded().record(), true)
+        .unwrap();
     let all = ds.load(None).unwrap();
-    assert_eq!(all.len(), 2);
+    assert_eq!(all.len(), 3);
     assert_eq!(all[1].sequence, report.processed[1].window.sequence);
     assert_eq!(all[0].meta.text, "lift the ellipsoid");
     assert_eq!(
         ds.load(Some(("objects_unseen", Part::Train)))
             .unwrap()
             .len(),
-        2
+        3
     );
     assert!(ds.load(Some(("nope", Part::Train))).is_err());
     assert_eq!(ds.object_bps("ellipsoid").unwrap().len(), 1024 * 3);

@@ -4,7 +4,7 @@
 use flowhoi_data::dataset::{Dataset, Part};
 use flowhoi_data::synth::{ACTIONS, SynthConfig, synthesize};
 use flowhoi_hoi_repr::Hand;
-use flowhoi_mano::embedded::embedded_hand;
+use flowhoi_mano::HandModels;
 
 fn small() -> SynthConfig {
     SynthConfig {
@@ -20,9 +20,9 @@ fn small() -> SynthConfig {
 #[test]
 fn the_synthesiser_is_deterministic_and_writes_a_loadable_dataset() {
     let (a, b) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
-    let (l, r) = (embedded_hand(Hand::Left), embedded_hand(Hand::Right));
-    let ra = synthesize(a.path(), l, r, &small()).unwrap();
-    let rb = synthesize(b.path(), l, r, &small()).unwrap();
+    let hands = HandModels::embedded();
+    let ra = synthesize(a.path(), &hands, &small()).unwrap();
+    let rb = synthesize(b.path(), &hands, &small()).unwrap();
     assert_eq!(ra.manifest, rb.manifest);
     // Every grasp the optimiser found meets the contact hypotheses.
     assert_eq!(ra.grasps_ok.0, ra.grasps_ok.1);
@@ -80,14 +80,14 @@ fn the_synthesiser_is_deterministic_and_writes_a_loadable_dataset() {
 #[test]
 fn settings_too_short_for_the_actions_are_a_typed_error() {
     let dir = tempfile::tempdir().unwrap();
-    let (l, r) = (embedded_hand(Hand::Left), embedded_hand(Hand::Right));
+    let hands = HandModels::embedded();
     for (frames, grasp) in [(100, 50), (200, 0)] {
         let cfg = SynthConfig {
             frames,
             grasp_frames: grasp,
             ..small()
         };
-        let e = synthesize(dir.path(), l, r, &cfg).unwrap_err();
+        let e = synthesize(dir.path(), &hands, &cfg).unwrap_err();
         assert!(
             matches!(e, flowhoi_data::Error::Process { .. }) && e.to_string().contains("frames"),
             "{e}"

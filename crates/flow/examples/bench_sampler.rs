@@ -119,7 +119,7 @@ fn main() -> anyhow::Result<()> {
             inter.encode_text(emb.clone(), None, true)?,
         );
         let request = GenerationRequest {
-            keyframes: keyframes.clone(),
+            keyframes: flowhoi_flow::pipeline::Keyframes::Raw(keyframes.clone()),
             grasp_text: (&g_text.0, &g_text.1),
             interaction_text: (&i_text.0, &i_text.1),
             bps: bps.clone(),

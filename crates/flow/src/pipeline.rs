@@ -15,15 +15,16 @@ use crate::dit::{DitInput, EncodedScene, EncodedText, HoiDit, SceneHoiDit};
 use crate::error::{Error, Result};
 use crate::sampler::{
     Constraints, EulerSampler, FrameClamp, GuidanceLoss, InpaintPhase, Inpainting,
-    KeyframeGuidance, XPredictor,
+    KeyframeGuidance, StepRecord, XPredictor,
 };
 
 /// Frames of the grasp stage, `N_g`.
 pub const GRASP_FRAMES: usize = 50;
 /// The transition frame `t_g = N_g − 1`.
 pub const TRANSITION_FRAME: usize = GRASP_FRAMES - 1;
-const GRASP_DIM: usize = 108;
-const FULL_DIM: usize = 117;
+/// The two stages' frame layouts: stage 1 generates the hand part of stage 2's frame.
+const GRASP_LAYOUT: &FrameLayout = &FrameLayout::GRASP_108;
+const FULL_LAYOUT: &FrameLayout = &FrameLayout::GRAB_117;
 
 /// How the grasp prefix is inpainted into stage 2 (and the keyframes into stage 1).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -102,12 +103,38 @@ impl GenerationConfig {
     }
 }
 
+/// The keyframes of a request: per sample frame 0 (initial hands and object) and frame 49
+/// (the grasp keyframe; its hand part is what stage 1 reaches), physical, `[batch, 2, 117]`.
+///
+/// The released sampler does not use a dataset's frames as they are stored: it takes its
+/// ground-truth keyframes from the normalised batch, un-normalised again (spec §5.2,
+/// `Inv_I(Tf_I(raw))`). [`Keyframes::Raw`] makes the pipeline do that round trip
+/// ([`Normalizer::round_trip`] with the interaction transform), so that frames read from a
+/// dataset land where the released pipeline's do; without a projection it moves them by
+/// float32 rounding, with the shipped projection by up to ~5e-4.
+#[derive(Debug, Clone)]
+pub enum Keyframes {
+    /// Frames as a dataset stores them (an `.npy` row, an initial-state file): round-tripped
+    /// through the interaction transform first.
+    Raw(Tensor<3>),
+    /// Frames that already went through that round trip (or are wanted exactly as given):
+    /// used as they are.
+    RoundTripped(Tensor<3>),
+}
+
+impl Keyframes {
+    fn tensor(&self) -> &Tensor<3> {
+        match self {
+            Keyframes::Raw(t) | Keyframes::RoundTripped(t) => t,
+        }
+    }
+}
+
 /// Conditioning of one batch.
 #[derive(Debug, Clone)]
 pub struct GenerationRequest<'a> {
-    /// Physical keyframes per sample: frame 0 (initial hands and object) and frame 49 (the
-    /// grasp keyframe; its hand part is what stage 1 reaches), `[batch, 2, 117]`.
-    pub keyframes: Tensor<3>,
+    /// The keyframes, `[batch, 2, 117]`.
+    pub keyframes: Keyframes,
     /// Grasp caption, encoded by the grasp model (conditional and unconditional).
     pub grasp_text: (&'a EncodedText, &'a EncodedText),
     /// Interaction caption, encoded by the interaction model.
@@ -116,17 +143,18 @@ pub struct GenerationRequest<'a> {
     pub bps: Tensor<2>,
 }
 
-/// The random inputs of a run: initial noises and the fixed inpainting noises.
+/// The random inputs of a run: the initial noises, and the fixed inpainting noises that only
+/// [`InpaintStyle::Noised`] uses.
 #[derive(Debug, Clone)]
 pub struct GenerationNoise {
     /// Stage-1 `x₀`, `[batch, 50, 108]`.
     pub grasp: Tensor<3>,
-    /// Stage-1 inpainting noises (phase 1, phase 2).
-    pub grasp_inpaint: (Tensor<3>, Tensor<3>),
+    /// Stage-1 inpainting noises (phase 1, phase 2), `[batch, 50, 108]` each.
+    pub grasp_inpaint: Option<(Tensor<3>, Tensor<3>)>,
     /// Stage-2 `x₀`, `[batch, T₂, 117]`.
     pub interaction: Tensor<3>,
-    /// Stage-2 inpainting noise.
-    pub interaction_inpaint: Tensor<3>,
+    /// Stage-2 inpainting noise, `[batch, T₂, 117]`.
+    pub interaction_inpaint: Option<Tensor<3>>,
 }
 
 fn normal(rng: &mut LegacyRandomState, shape: [usize; 3], device: &Device) -> Tensor<3> {
@@ -136,20 +164,152 @@ fn normal(rng: &mut LegacyRandomState, shape: [usize; 3], device: &Device) -> Te
 }
 
 impl GenerationNoise {
+    /// The initial noises alone: enough for every configuration but noised inpainting.
+    pub fn new(grasp: Tensor<3>, interaction: Tensor<3>) -> Self {
+        GenerationNoise {
+            grasp,
+            grasp_inpaint: None,
+            interaction,
+            interaction_inpaint: None,
+        }
+    }
+
     /// Standard normal noises from a seed, identical on every backend (drawn on the CPU with
-    /// numpy's legacy generator, in field order).
+    /// numpy's legacy generator, in field order). All four are drawn, so that a seed gives
+    /// the same `x₀` whichever phases are on.
     pub fn from_seed(seed: u32, batch: usize, interaction_frames: usize, device: &Device) -> Self {
         let mut rng = LegacyRandomState::new(seed);
-        let g = [batch, GRASP_FRAMES, GRASP_DIM];
-        let i = [batch, interaction_frames, FULL_DIM];
+        let g = [batch, GRASP_FRAMES, GRASP_LAYOUT.dim()];
+        let i = [batch, interaction_frames, FULL_LAYOUT.dim()];
         GenerationNoise {
             grasp: normal(&mut rng, g, device),
-            grasp_inpaint: (normal(&mut rng, g, device), normal(&mut rng, g, device)),
+            grasp_inpaint: Some((normal(&mut rng, g, device), normal(&mut rng, g, device))),
             interaction: normal(&mut rng, i, device),
-            interaction_inpaint: normal(&mut rng, i, device),
+            interaction_inpaint: Some(normal(&mut rng, i, device)),
         }
     }
 }
+
+/// Which stage a recorded value belongs to.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Stage {
+    /// Stage 1, the grasp (108-D, 50 frames).
+    Grasp,
+    /// Stage 2, the manipulation (117-D, `T₂` frames).
+    Interaction,
+}
+
+/// Observes a run of [`generate_recorded`]: each stage's constraints (targets, masks, the
+/// clamped state, `x_start`) before its first step, and every Euler step. All values are in
+/// the model's (normalised) space, as the sampler sees them.
+pub trait GenerationRecorder {
+    /// A stage's constraints and the model's `x_start` (stage 2 with pose conditioning).
+    fn constraints(
+        &mut self,
+        stage: Stage,
+        constraints: &Constraints<'_>,
+        x_start: Option<&Tensor<3>>,
+    ) {
+        let _ = (stage, constraints, x_start);
+    }
+
+    /// One Euler step (`index` from 0) of a stage.
+    fn step(&mut self, stage: Stage, index: usize, record: &StepRecord) {
+        let _ = (stage, index, record);
+    }
+}
+
+/// A recorder that keeps everything: per stage the guidance target and mask, the inpainting
+/// phases' targets and masks, the clamped state, `x_start`, and every step's record.
+///
+/// # Example
+/// ```no_run
+/// # fn run(grasp: &flowhoi_flow::dit::HoiDit, inter: &flowhoi_flow::dit::HoiDit,
+/// #        tg: &flowhoi_hoi_repr::normalize::Normalizer, ti: &flowhoi_hoi_repr::normalize::Normalizer,
+/// #        req: &flowhoi_flow::pipeline::GenerationRequest<'_>,
+/// #        noise: &flowhoi_flow::pipeline::GenerationNoise) -> flowhoi_flow::Result<()> {
+/// use flowhoi_flow::pipeline::{GenerationConfig, GenerationTrace, Stage, generate_recorded};
+/// let mut trace = GenerationTrace::default();
+/// generate_recorded(grasp, inter, tg, ti, &GenerationConfig::paper(), req, noise, &mut trace)?;
+/// let stage2 = trace.stage(Stage::Interaction);
+/// println!("{} steps, inpainting target {:?}", stage2.steps.len(), stage2.inpainting[0].0.dims());
+/// # Ok(()) }
+/// ```
+#[derive(Debug, Clone, Default)]
+pub struct GenerationTrace {
+    /// Stage 1.
+    pub grasp: StageTrace,
+    /// Stage 2.
+    pub interaction: StageTrace,
+}
+
+/// One stage of a [`GenerationTrace`].
+#[derive(Debug, Clone, Default)]
+pub struct StageTrace {
+    /// Keyframe guidance `(target, mask)` (physical target), if on.
+    pub guidance: Option<(Tensor<3>, Tensor<3>)>,
+    /// Inpainting phases `(target, mask, until)`: one, or two for stage 1; empty if off.
+    pub inpainting: Vec<(Tensor<3>, Tensor<3>, f64)>,
+    /// The clamped frame and its state, if on.
+    pub clamp: Option<(usize, Tensor<3>)>,
+    /// The model's `x_start`, if it takes one.
+    pub x_start: Option<Tensor<3>>,
+    /// Every Euler step, in order.
+    pub steps: Vec<StepRecord>,
+}
+
+impl GenerationTrace {
+    /// The trace of `stage`.
+    pub fn stage(&self, stage: Stage) -> &StageTrace {
+        match stage {
+            Stage::Grasp => &self.grasp,
+            Stage::Interaction => &self.interaction,
+        }
+    }
+
+    fn stage_mut(&mut self, stage: Stage) -> &mut StageTrace {
+        match stage {
+            Stage::Grasp => &mut self.grasp,
+            Stage::Interaction => &mut self.interaction,
+        }
+    }
+}
+
+impl GenerationRecorder for GenerationTrace {
+    fn constraints(
+        &mut self,
+        stage: Stage,
+        constraints: &Constraints<'_>,
+        x_start: Option<&Tensor<3>>,
+    ) {
+        let s = self.stage_mut(stage);
+        s.guidance = constraints
+            .guidance
+            .map(|g| (g.target.clone(), g.mask.clone()));
+        s.inpainting = constraints
+            .inpainting
+            .map(|i| {
+                std::iter::once(&i.first)
+                    .chain(i.second.as_ref())
+                    .map(|(p, until)| (p.target.clone(), p.mask.clone(), *until))
+                    .collect()
+            })
+            .unwrap_or_default();
+        s.clamp = constraints.clamp.map(|c| (c.frame, c.state.clone()));
+        s.x_start = x_start.cloned();
+        s.steps.clear();
+    }
+
+    fn step(&mut self, stage: Stage, _index: usize, record: &StepRecord) {
+        self.stage_mut(stage).steps.push(record.clone());
+    }
+}
+
+/// A recorder that keeps nothing (what [`generate`] uses).
+#[derive(Debug, Clone, Copy, Default)]
+pub struct NoRecorder;
+
+impl GenerationRecorder for NoRecorder {}
 
 /// What a run produced.
 #[derive(Debug, Clone)]
@@ -242,11 +402,13 @@ fn norm_err(e: flowhoi_hoi_repr::Error) -> Error {
 ///
 /// `grasp_transform` is the 108-D grasp dataset transform (its projection is never used,
 /// spec §1.5); `interaction_transform` the 117-D interaction transform (with its projection,
-/// if the dataset has one).
+/// if the dataset has one). [`Keyframes::Raw`] keyframes are round-tripped through
+/// `interaction_transform` first (spec §5.2).
 ///
 /// # Errors
 /// [`Error::TensorShape`] for inputs that do not match the batch; [`Error::InvalidConfig`] for
-/// transforms of the wrong width or a `T₂` outside `50..=200`; model errors.
+/// transforms of the wrong width, a `T₂` outside `50..=200`, or noised inpainting without its
+/// noises; model errors.
 pub fn generate<'m>(
     grasp_model: &HoiDit,
     interaction_model: impl Into<InteractionModel<'m>>,
@@ -256,36 +418,87 @@ pub fn generate<'m>(
     request: &GenerationRequest<'_>,
     noise: &GenerationNoise,
 ) -> Result<GenerationOutput> {
+    generate_recorded(
+        grasp_model,
+        interaction_model,
+        grasp_transform,
+        interaction_transform,
+        config,
+        request,
+        noise,
+        &mut NoRecorder,
+    )
+}
+
+/// [`generate`], reporting each stage's constraints and steps to `recorder` (a
+/// [`GenerationTrace`] keeps them all).
+///
+/// # Errors
+/// As [`generate`].
+#[allow(clippy::too_many_arguments)]
+pub fn generate_recorded<'m>(
+    grasp_model: &HoiDit,
+    interaction_model: impl Into<InteractionModel<'m>>,
+    grasp_transform: &Normalizer,
+    interaction_transform: &Normalizer,
+    config: &GenerationConfig,
+    request: &GenerationRequest<'_>,
+    noise: &GenerationNoise,
+    recorder: &mut dyn GenerationRecorder,
+) -> Result<GenerationOutput> {
     let interaction_model = interaction_model.into();
-    let [b, two, f] = request.keyframes.dims();
-    check("keyframes", &[two, f], &[2, FULL_DIM])?;
+    let (tg, gd, fd) = (GRASP_FRAMES, GRASP_LAYOUT.dim(), FULL_LAYOUT.dim());
+    let [b, two, f] = request.keyframes.tensor().dims();
+    check("keyframes", &[two, f], &[2, fd])?;
     let t2 = config.interaction_frames;
     if !(GRASP_FRAMES..=200).contains(&t2) {
         return Err(Error::InvalidConfig {
             reason: format!("interaction_frames {t2} outside 50..=200"),
         });
     }
-    if grasp_transform.dim() != GRASP_DIM || interaction_transform.dim() != FULL_DIM {
+    if grasp_transform.dim() != gd || interaction_transform.dim() != fd {
         return Err(Error::InvalidConfig {
-            reason: "transforms must be 108-D (grasp) and 117-D (interaction)".into(),
+            reason: format!(
+                "transforms must be {gd}-D ({}) and {fd}-D ({})",
+                GRASP_LAYOUT.name(),
+                FULL_LAYOUT.name()
+            ),
         });
     }
-    check(
-        "grasp noise",
-        &noise.grasp.dims(),
-        &[b, GRASP_FRAMES, GRASP_DIM],
-    )?;
-    check(
-        "interaction noise",
-        &noise.interaction.dims(),
-        &[b, t2, FULL_DIM],
-    )?;
+    check("grasp noise", &noise.grasp.dims(), &[b, tg, gd])?;
+    check("interaction noise", &noise.interaction.dims(), &[b, t2, fd])?;
+    let noised = config.inpainting == Some(InpaintStyle::Noised);
+    let (grasp_inpaint, interaction_inpaint) =
+        match (noised, &noise.grasp_inpaint, &noise.interaction_inpaint) {
+            (false, _, _) => (None, None),
+            (true, Some((a, c)), Some(d)) => {
+                for (what, n, shape) in [
+                    ("grasp inpainting noise 1", a, [b, tg, gd]),
+                    ("grasp inpainting noise 2", c, [b, tg, gd]),
+                    ("interaction inpainting noise", d, [b, t2, fd]),
+                ] {
+                    check(what, &n.dims(), &shape)?;
+                }
+                (Some((a, c)), Some(d))
+            }
+            (true, _, _) => {
+                return Err(Error::InvalidConfig {
+                    reason: "noised inpainting needs GenerationNoise::grasp_inpaint and \
+                         interaction_inpaint (GenerationNoise::from_seed draws them)"
+                        .into(),
+                });
+            }
+        };
     let device = request.bps.device();
-    let kf = values(&request.keyframes)?;
-    let kf0 = |s: usize| &kf[s * 2 * FULL_DIM..s * 2 * FULL_DIM + FULL_DIM];
-    let kf49 = |s: usize| &kf[s * 2 * FULL_DIM + FULL_DIM..(s + 1) * 2 * FULL_DIM];
+    let kf = match &request.keyframes {
+        Keyframes::Raw(t) => interaction_transform
+            .round_trip(&values(t)?)
+            .map_err(norm_err)?,
+        Keyframes::RoundTripped(t) => values(t)?,
+    };
+    let kf0 = |s: usize| &kf[s * 2 * fd..s * 2 * fd + fd];
+    let kf49 = |s: usize| &kf[s * 2 * fd + fd..(s + 1) * 2 * fd];
     let sampler = EulerSampler::new(config.steps, config.sigma_min)?;
-    let (tg, gd) = (GRASP_FRAMES, GRASP_DIM);
 
     // Stage 1 references (spec §5.3).
     let mut g1 = vec![0.0f32; b * tg * gd];
@@ -335,12 +548,12 @@ pub fn generate<'m>(
     });
     let inpaint1 = match config.inpainting {
         None => None,
-        Some(style) => Some(Inpainting {
+        Some(_) => Some(Inpainting {
             first: (
                 InpaintPhase {
                     target: tensor3(tf_g(&r1)?, grasp_shape, &device),
                     mask: tensor3(vec![1.0; b * tg * gd], grasp_shape, &device),
-                    noise: (style == InpaintStyle::Noised).then(|| noise.grasp_inpaint.0.clone()),
+                    noise: grasp_inpaint.map(|n| n.0.clone()),
                 },
                 config.impute_until_grasp,
             ),
@@ -348,7 +561,7 @@ pub fn generate<'m>(
                 InpaintPhase {
                     target: tensor3(tf_g(&r2)?, grasp_shape, &device),
                     mask: tensor3(mr2, grasp_shape, &device),
-                    noise: (style == InpaintStyle::Noised).then(|| noise.grasp_inpaint.1.clone()),
+                    noise: grasp_inpaint.map(|n| n.1.clone()),
                 },
                 config.cond_until,
             )),
@@ -361,21 +574,22 @@ pub fn generate<'m>(
         bps: request.bps.clone(),
         scales: vec![config.grasp_cfg; b],
     };
-    let x1 = sampler.sample(
-        &p1,
-        noise.grasp.clone(),
-        &Constraints {
-            guidance: guidance1.as_ref(),
-            inpainting: inpaint1.as_ref(),
-            clamp: None,
-        },
-    )?;
+    let constraints1 = Constraints {
+        guidance: guidance1.as_ref(),
+        inpainting: inpaint1.as_ref(),
+        clamp: None,
+    };
+    recorder.constraints(Stage::Grasp, &constraints1, None);
+    let mut k = 0;
+    let x1 = sampler.sample_recorded(&p1, noise.grasp.clone(), &constraints1, |r| {
+        recorder.step(Stage::Grasp, k, &r);
+        k += 1;
+    })?;
     let s1 = grasp_transform
         .inverse(&values(&x1)?, ProjectionUse::Off)
         .map_err(norm_err)?;
 
     // Stage 2 (spec §5.5).
-    let fd = FULL_DIM;
     let mut q = vec![0.0f32; b * t2 * fd];
     let mut mq = vec![0.0f32; b * t2 * fd];
     let mut x0c = vec![0.0f32; b * t2 * fd];
@@ -422,12 +636,12 @@ pub fn generate<'m>(
         cut_frame: t2,
         stop_from: config.cond_until,
     });
-    let inpaint2 = config.inpainting.map(|style| Inpainting {
+    let inpaint2 = config.inpainting.map(|_| Inpainting {
         first: (
             InpaintPhase {
                 target: tensor3(q_norm.clone(), inter_shape, &device),
                 mask: tensor3(mq.clone(), inter_shape, &device),
-                noise: (style == InpaintStyle::Noised).then(|| noise.interaction_inpaint.clone()),
+                noise: interaction_inpaint.cloned(),
             },
             config.impute_until_interaction,
         ),
@@ -456,15 +670,17 @@ pub fn generate<'m>(
         bps: request.bps.clone(),
         scales: vec![config.interaction_cfg; b],
     };
-    let x2 = sampler.sample(
-        &p2,
-        noise.interaction.clone(),
-        &Constraints {
-            guidance: guidance2.as_ref(),
-            inpainting: inpaint2.as_ref(),
-            clamp: clamp.as_ref(),
-        },
-    )?;
+    let constraints2 = Constraints {
+        guidance: guidance2.as_ref(),
+        inpainting: inpaint2.as_ref(),
+        clamp: clamp.as_ref(),
+    };
+    recorder.constraints(Stage::Interaction, &constraints2, p2.x_start.as_ref());
+    let mut k = 0;
+    let x2 = sampler.sample_recorded(&p2, noise.interaction.clone(), &constraints2, |r| {
+        recorder.step(Stage::Interaction, k, &r);
+        k += 1;
+    })?;
     let p2_phys = interaction_transform
         .inverse(&values(&x2)?, ProjectionUse::Default)
         .map_err(norm_err)?;
@@ -475,14 +691,11 @@ pub fn generate<'m>(
         })
     };
     let grasp = (0..b)
-        .map(|s| to_seq(&s1[s * tg * gd..(s + 1) * tg * gd], &FrameLayout::GRASP_108))
+        .map(|s| to_seq(&s1[s * tg * gd..(s + 1) * tg * gd], GRASP_LAYOUT))
         .collect::<Result<Vec<_>>>()?;
     let interaction = (0..b)
         .map(|s| {
-            let mut seq = to_seq(
-                &p2_phys[s * t2 * fd..(s + 1) * t2 * fd],
-                &FrameLayout::GRAB_117,
-            )?;
+            let mut seq = to_seq(&p2_phys[s * t2 * fd..(s + 1) * t2 * fd], FULL_LAYOUT)?;
             seq.reorthonormalize_hand_orientations();
             Ok(seq)
         })

@@ -341,6 +341,59 @@ fn scene_host_forward_matches_burn_path_off_the_fixture_cases() {
     }
 }
 
+/// The scene model converts a velocity network's output to `x̂₁` on both paths, in the one
+/// place the base model does: host and burn agree for both prediction targets, and the
+/// velocity output is the closed form `(1 − (1 − σ)t)·out + (1 − σ)·x` of the same head.
+#[test]
+fn scene_forwards_agree_on_both_paths_for_both_prediction_targets() {
+    use flowhoi_flow::dit::Prediction;
+    let c = Cases::open("C_scene_dit", "cases.safetensors");
+    let x = c.motion("in/x");
+    let b = x.dims()[0];
+    let t = c.raw("in/t").1;
+    let raw_bps: Tensor<4> = c.tensor("in/object_bps");
+    let sigma_min = 1e-4;
+    let velocity = Prediction::Velocity { sigma_min };
+    let mut outs = Vec::new();
+    for prediction in [Prediction::X1, velocity] {
+        let mut per_path = Vec::new();
+        for host in [true, false] {
+            let mut m = load_on("weights.safetensors", 16, host);
+            m.trunk.prediction = prediction;
+            let scene = m.encode_scene(&scene_inputs(&c, &ALL)).unwrap();
+            let text = m
+                .encode_text(c.tensor("in/t5_emb"), Some(c.tensor("in/t5_mask")), false)
+                .unwrap();
+            let input = DitInput::new(x.clone(), t.clone())
+                .text(&text)
+                .x_start(c.motion("in/x_start"))
+                .bps(raw_bps.clone().reshape([b, 12]));
+            let single = to_released(&m.forward(&input, Some(&scene), false).unwrap());
+            let guided = to_released(
+                &m.forward_cfg(&input, None, Some(&scene), &[2.5, 1.5])
+                    .unwrap(),
+            );
+            per_path.push((single, guided));
+        }
+        let (h, z) = (&per_path[0], &per_path[1]);
+        let e1 = assert_close("single pass, host vs burn", &h.0, &z.0, ATOL, RTOL);
+        let e2 = assert_close("CFG, host vs burn", &h.1, &z.1, ATOL, RTOL);
+        eprintln!("{prediction:?}: host vs burn {e1:.2e} (one pass), {e2:.2e} (CFG)");
+        outs.push(per_path.swap_remove(0).0);
+    }
+    // The velocity model's x̂₁ from the X1 model's raw head output (the same weights).
+    let xr = to_released(&x);
+    let k = (1.0 - sigma_min) as f32;
+    let per = xr.len() / b;
+    let want: Vec<f32> = outs[0]
+        .iter()
+        .zip(&xr)
+        .enumerate()
+        .map(|(i, (o, xv))| (1.0 - k * t[i / per]) * o + k * xv)
+        .collect();
+    assert_close("velocity closed form", &outs[1], &want, ATOL, RTOL);
+}
+
 #[test]
 fn vit_on_the_released_grid_matches_reference() {
     let c = Cases::open("C_scene_dit", "vit_realgrid_cases.safetensors");
@@ -537,7 +590,10 @@ fn a_hot3d_style_scene_model_generates_from_a_ply_scene() {
     let inter_t = Normalizer::new(&vec![0.0; 117], &vec![0.3; 117], (1.0, 0.0)).unwrap();
     let grasp_t = inter_t.subset(0..108).unwrap();
     let request = GenerationRequest {
-        keyframes: Tensor::from_data(randn(vec![b, 2, 117], 0.3), &dev),
+        keyframes: flowhoi_flow::pipeline::Keyframes::Raw(Tensor::from_data(
+            randn(vec![b, 2, 117], 0.3),
+            &dev,
+        )),
         grasp_text: (&gt.0, &gt.1),
         interaction_text: (&it.0, &it.1),
         bps: Tensor::from_data(randn(vec![b, 30], 0.05), &dev),

@@ -18,8 +18,8 @@ use flowhoi_hoi_repr::object_pose::ObjectPose;
 use flowhoi_hoi_repr::rotation::rotmat_from_axis_angle;
 use flowhoi_hoi_repr::sdf::{SignMode, joint_distances};
 use flowhoi_hoi_repr::{FrameLayout, Hand, HoiSequence};
-use flowhoi_mano::HandModel;
 use flowhoi_mano::joints::WRIST_RING;
+use flowhoi_mano::{HandModel, HandModels};
 use flowhoi_metrics::evaluate::{
     EvalConfig, HandTrack, Reference, SequenceInput, evaluate_sequence,
 };
@@ -218,19 +218,28 @@ pub fn evaluate_prepared(
 }
 
 /// Evaluates the sequences of a dataset split (all for `None`), or the generated sequences in
-/// `generated` against them, at most `limit` of them, on all cores.
+/// `generated` against them, at most `limit` of them, on all cores, decoding both with
+/// `hands`: the hand models the dataset records ([`Dataset::check_hands`]; a mismatch is an
+/// error unless `allow_hand_mismatch`).
 ///
 /// # Errors
-/// [`EvalError`] for an unreadable dataset, a missing generated file, a bad mesh or a metric
-/// failure, naming the file or sequence.
+/// [`EvalError`] for an unreadable dataset, hand models other than the dataset's, a missing
+/// generated file, a bad mesh or a metric failure, naming the file or sequence.
 pub fn evaluate_dataset(
     dataset: &Path,
     split: Option<(&str, Part)>,
     generated: Option<&Path>,
     limit: Option<usize>,
-    models: [&HandModel; 2],
+    hands: &HandModels,
+    allow_hand_mismatch: bool,
 ) -> Result<EvalReport, EvalError> {
     let (ds, samples) = open_samples(dataset, split, limit)?;
+    ds.check_hands(hands.record(), allow_hand_mismatch)
+        .map_err(|e| EvalError {
+            path: dataset.into(),
+            reason: e.to_string(),
+        })?;
+    let models = hands.pair();
     let one = |s: &Sample| -> Result<flowhoi_metrics::report::SequenceRow, EvalError> {
         let mesh_path = ds.object_mesh_path(&s.meta.object).map_err(|e| EvalError {
             path: dataset.into(),

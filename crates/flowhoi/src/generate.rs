@@ -13,7 +13,8 @@ use std::path::{Path, PathBuf};
 use burn::tensor::{Device, Tensor, TensorData};
 use flowhoi_flow::dit::{DitConfig, HoiDit, ReleasedConfig, SceneConfig, SceneHoiDit};
 use flowhoi_flow::pipeline::{
-    GenerationConfig, GenerationNoise, GenerationRequest, InteractionModel, TRANSITION_FRAME,
+    GenerationConfig, GenerationNoise, GenerationRecorder, GenerationRequest, InteractionModel,
+    Keyframes, NoRecorder, TRANSITION_FRAME,
 };
 use flowhoi_flow::text::TextEncoder;
 use flowhoi_flow::weights::WeightMap;
@@ -21,8 +22,10 @@ use flowhoi_hoi_repr::bps::BpsBasis;
 use flowhoi_hoi_repr::mesh::ObjectMesh;
 use flowhoi_hoi_repr::normalize::Normalizer;
 use flowhoi_hoi_repr::{FrameLayout, HoiSequence};
+use flowhoi_mano::hands::{HandModels, HandModelsRecord};
 use flowhoi_train::TrainedModel;
 
+use crate::preset::{SamplerMode, SamplerSettings};
 use crate::scene::SceneInput;
 use nalgebra::Point3;
 use serde::{Deserialize, Serialize};
@@ -47,6 +50,9 @@ pub enum GenerateError {
     /// A representation error.
     #[error(transparent)]
     Repr(#[from] flowhoi_hoi_repr::Error),
+    /// Hand models that do not load, or are not the ones the models were trained with.
+    #[error(transparent)]
+    Hands(#[from] flowhoi_mano::Error),
 }
 
 fn input(what: impl Into<String>, reason: impl std::fmt::Display) -> GenerateError {
@@ -127,6 +133,10 @@ pub struct Generator {
     pub interaction: StageModel<InteractionNetwork>,
     text: Box<dyn TextEncoder>,
     device: Device,
+    /// The hand models the pair's training data was made with (`None`: not recorded).
+    hands: Option<HandModelsRecord>,
+    /// Whether the pair is a released checkpoint (its own preset is the released one).
+    released: bool,
 }
 
 impl std::fmt::Debug for Generator {
@@ -161,8 +171,13 @@ fn base_interaction(m: StageModel) -> StageModel<InteractionNetwork> {
     }
 }
 
-/// A loaded stage directory and, for a model trained here, its own text encoder.
-type LoadedStage = (StageModel<InteractionNetwork>, Option<Box<dyn TextEncoder>>);
+/// A loaded stage directory; for a model trained here its own text encoder; the hand models
+/// its card records (released checkpoints: the official MANO release, no digest).
+type LoadedStage = (
+    StageModel<InteractionNetwork>,
+    Option<Box<dyn TextEncoder>>,
+    Option<HandModelsRecord>,
+);
 
 /// Loads one stage directory: ours (`model.json`) or the released layout (`args.json` with
 /// its `dit_version`, one `.pt`, the latest step if several, `Mean.npy`, `Std.npy`).
@@ -170,8 +185,9 @@ fn load_stage(dir: &Path, device: &Device) -> Result<LoadedStage, GenerateError>
     if dir.join("model.json").exists() {
         let t = TrainedModel::load(dir, device)?;
         let enc = t.card.text_encoder(device)?;
+        let hands = t.card.hands.clone();
         let m = from_trained(t, dir.display().to_string());
-        return Ok((base_interaction(m), Some(enc)));
+        return Ok((base_interaction(m), Some(enc), hands));
     }
     let args = dir.join("args.json");
     if !args.exists() {
@@ -220,6 +236,7 @@ fn load_stage(dir: &Path, device: &Device) -> Result<LoadedStage, GenerateError>
             source: pt.display().to_string(),
         },
         None,
+        Some(HandModelsRecord::official_unrecorded()),
     ))
 }
 
@@ -244,6 +261,9 @@ impl Generator {
             interaction: base_interaction(from_trained(i, "embedded demo interaction".into())),
             text,
             device,
+            // Trained on the synthesiser's data, made with the embedded hand.
+            hands: Some(HandModels::embedded().record().clone()),
+            released: false,
         })
     }
 
@@ -257,7 +277,8 @@ impl Generator {
     /// grasp model, or a text encoder whose width does not match the models; checkpoint errors.
     pub fn from_dir(dir: &Path, text_encoder: Option<&Path>) -> Result<Self, GenerateError> {
         let device = Device::default();
-        let (grasp, _) = load_stage(&dir.join("grasp"), &device)?;
+        let released = !dir.join("interaction").join("model.json").exists();
+        let (grasp, _, grasp_hands) = load_stage(&dir.join("grasp"), &device)?;
         let grasp = match grasp.model {
             InteractionNetwork::Base(model) => StageModel {
                 model: *model,
@@ -272,7 +293,21 @@ impl Generator {
                 ));
             }
         };
-        let (interaction, own) = load_stage(&dir.join("interaction"), &device)?;
+        let (interaction, own, hands) = load_stage(&dir.join("interaction"), &device)?;
+        if let (Some(g), Some(i)) = (&grasp_hands, &hands)
+            && !g.accepts(i)
+        {
+            return Err(input(
+                dir.display().to_string(),
+                format!(
+                    "the grasp model was trained on data made with {}, the interaction model \
+                     with {}",
+                    g.describe(),
+                    i.describe()
+                ),
+            ));
+        }
+        let hands = hands.or(grasp_hands);
         let text: Box<dyn TextEncoder> = match (text_encoder, own) {
             (Some(p), _) => Box::new(
                 flowhoi_text::T5TextEncoder::from_dir(p, &device)
@@ -291,9 +326,53 @@ impl Generator {
             interaction,
             text,
             device,
+            hands,
+            released,
         };
         g.check_text()?;
         Ok(g)
+    }
+
+    /// The hand models the pair's training data was made with, as the model cards record
+    /// them (released checkpoints: the official MANO release); `None` for cards written
+    /// before flowhoi recorded them.
+    pub fn hands(&self) -> Option<&HandModelsRecord> {
+        self.hands.as_ref()
+    }
+
+    /// The preset these models sample with when none is asked for: the released one for a
+    /// released checkpoint pair, [`SamplerMode::Trained`] for models of `flowhoi train`.
+    pub fn default_mode(&self) -> SamplerMode {
+        if self.released {
+            SamplerMode::Released
+        } else {
+            SamplerMode::Trained
+        }
+    }
+
+    /// Checks that `given` are the hand models the pair was trained with (their PCA basis is
+    /// the one the models generate in); `allow_mismatch` skips the check.
+    ///
+    /// # Errors
+    /// [`GenerateError::Hands`] naming both, or [`GenerateError::Input`] for cards that
+    /// record no hand models.
+    pub fn check_hands(
+        &self,
+        given: &HandModelsRecord,
+        allow_mismatch: bool,
+    ) -> Result<(), GenerateError> {
+        if allow_mismatch {
+            return Ok(());
+        }
+        let what = format!("the model pair {}", self.interaction.source);
+        match &self.hands {
+            Some(r) => Ok(r.check(given, &what)?),
+            None => Err(input(
+                what,
+                "its model cards record no hand models (written before flowhoi recorded \
+                 them): pass --allow-hand-mismatch with the --mano models its data was made with",
+            )),
+        }
     }
 
     fn check_text(&self) -> Result<(), GenerateError> {
@@ -332,6 +411,21 @@ impl Generator {
         request: &Request<'_>,
         config: &GenerationConfig,
     ) -> Result<Vec<HoiSequence>, GenerateError> {
+        self.generate_recorded(request, config, &mut NoRecorder)
+    }
+
+    /// [`Generator::generate`], reporting each stage's targets, masks and Euler steps to
+    /// `recorder` (a [`flowhoi_flow::pipeline::GenerationTrace`] keeps them all; see
+    /// [`flowhoi_flow::pipeline::generate_recorded`]).
+    ///
+    /// # Errors
+    /// As [`Generator::generate`].
+    pub fn generate_recorded(
+        &self,
+        request: &Request<'_>,
+        config: &GenerationConfig,
+        recorder: &mut dyn GenerationRecorder,
+    ) -> Result<Vec<HoiSequence>, GenerateError> {
         let b = request.batch.max(1);
         if request.text.trim().is_empty() {
             return Err(input("--text", "the instruction is empty"));
@@ -357,12 +451,16 @@ impl Generator {
         let feats = self.text.encode(&prompts, dev)?;
         let gt = self.grasp.model.encode_features(&feats)?;
         let it = self.interaction.model.trunk().encode_features(&feats)?;
-        let mut kf = Vec::with_capacity(b * 2 * 117);
+        let full = &FrameLayout::GRAB_117;
+        let mut kf = Vec::with_capacity(b * 2 * full.dim());
         for _ in 0..b {
             kf.extend_from_slice(&request.state.frame0);
             kf.extend_from_slice(&request.state.grasp);
         }
-        let keyframes = Tensor::<3>::from_data(TensorData::new(kf, [b, 2, 117]), dev);
+        let keyframes = Keyframes::Raw(Tensor::<3>::from_data(
+            TensorData::new(kf, [b, 2, full.dim()]),
+            dev,
+        ));
         let bps_t = Tensor::<2>::from_data(
             TensorData::new(
                 bps.iter()
@@ -396,7 +494,7 @@ impl Generator {
             (InteractionNetwork::Scene(m), Some(s)) => InteractionModel::Scene(m, s),
             _ => InteractionModel::Base(self.interaction.model.trunk()),
         };
-        let out = flowhoi_flow::pipeline::generate(
+        let out = flowhoi_flow::pipeline::generate_recorded(
             &self.grasp.model,
             stage2,
             &self.grasp.normalizer,
@@ -404,6 +502,7 @@ impl Generator {
             config,
             &req,
             &noise,
+            recorder,
         )?;
         Ok(out.interaction)
     }
@@ -425,7 +524,10 @@ impl InitialState {
     /// position at the transition frame (paper Eq. 5 moves only the wrists, so the grasp
     /// keyframe still holds it).
     pub fn anchor(&self) -> nalgebra::Vector3<f32> {
-        nalgebra::Vector3::new(self.grasp[108], self.grasp[109], self.grasp[110])
+        let at = FrameLayout::GRAB_117
+            .range(flowhoi_hoi_repr::Field::ObjectTranslation)
+            .map_or(0, |r| r.start);
+        nalgebra::Vector3::new(self.grasp[at], self.grasp[at + 1], self.grasp[at + 2])
     }
 
     /// A generated (canonical) sequence in world coordinates: the wrists moved back by
@@ -452,7 +554,12 @@ impl InitialState {
             if v.len() != FrameLayout::GRAB_117.dim() {
                 return Err(input(
                     what,
-                    format!("`{name}` has {} values, expected 117", v.len()),
+                    format!(
+                        "`{name}` has {} values, expected {} ({})",
+                        v.len(),
+                        FrameLayout::GRAB_117.dim(),
+                        FrameLayout::GRAB_117.name()
+                    ),
                 ));
             }
             if let Some(i) = v.iter().position(|x| !x.is_finite()) {
@@ -566,8 +673,18 @@ pub struct JobOptions {
     pub checkpoint: Option<PathBuf>,
     /// A flan-t5 directory.
     pub text_encoder: Option<PathBuf>,
-    /// The sampler configuration ([`trained_config`] by default).
-    pub config: GenerationConfig,
+    /// The sampler configuration (by default the models' own preset,
+    /// [`Generator::default_mode`]).
+    pub sampler: Sampler,
+    /// The hand models to decode with; they must be the ones the models were trained with
+    /// ([`Generator::check_hands`]). Default: the embedded hand, which the demo was trained
+    /// with.
+    pub hands: HandModels,
+    /// Decode with `hands` even where the model cards record other hand models.
+    pub allow_hand_mismatch: bool,
+    /// Load and check everything, resolve the sampler configuration, and stop before
+    /// sampling: nothing is written.
+    pub dry_run: bool,
     /// Seed.
     pub seed: u32,
     /// Sequences.
@@ -587,7 +704,10 @@ impl Default for JobOptions {
             init: None,
             checkpoint: None,
             text_encoder: None,
-            config: trained_config(),
+            sampler: Sampler::default(),
+            hands: HandModels::embedded(),
+            allow_hand_mismatch: false,
+            dry_run: false,
             seed: 0,
             batch: 1,
             retarget: None,
@@ -596,9 +716,29 @@ impl Default for JobOptions {
     }
 }
 
+/// How a job chooses its sampler configuration.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Sampler {
+    /// A preset and flags over it ([`SamplerSettings::resolve`] with the models' own preset).
+    Settings(SamplerSettings),
+    /// Exactly this configuration.
+    Config(GenerationConfig),
+}
+
+impl Default for Sampler {
+    /// The models' own preset, no flags.
+    fn default() -> Self {
+        Sampler::Settings(SamplerSettings::default())
+    }
+}
+
 /// The files one job wrote, per sequence.
 #[derive(Debug, Clone, PartialEq)]
 pub struct JobOutput {
+    /// The sampler configuration the job ran (or, for a dry run, would run).
+    pub config: GenerationConfig,
+    /// The hand models it decoded with.
+    pub hands: HandModelsRecord,
     /// `.npz` (117-D sequence and decoded MANO parameters), `.glb`, contact-sheet `.png`.
     pub files: Vec<flowhoi_export::Outputs>,
     /// Retargeted joint trajectories (`_allegro_left.npz`, `_allegro_right.npz`) per sequence.
@@ -610,8 +750,9 @@ pub struct JobOutput {
 }
 
 /// Runs the main job: loads the models and inputs (everything is checked before any file is
-/// written), generates, and writes per sequence, in world coordinates,
-/// `<out>/sequence_<k>.npz`, `.glb` and `_sheet.png` (and the retargeted trajectories).
+/// written, the hand models against the model cards included), generates, and writes per
+/// sequence, in world coordinates, `<out>/sequence_<k>.npz`, `.glb` and `_sheet.png` (and the
+/// retargeted trajectories), decoded with [`JobOptions::hands`].
 ///
 /// # Errors
 /// [`GenerateError::Input`] naming the file or option at fault; model and sampler errors;
@@ -629,6 +770,11 @@ pub fn run_job(opts: &JobOptions) -> Result<JobOutput, GenerateError> {
             }
             Generator::demo()?
         }
+    };
+    generator.check_hands(opts.hands.record(), opts.allow_hand_mismatch)?;
+    let config = match &opts.sampler {
+        Sampler::Settings(s) => s.resolve(generator.default_mode())?,
+        Sampler::Config(c) => c.clone(),
     };
     let object = match &opts.object {
         Some(p) => crate::mesh::load_object_mesh(p).map_err(|e| input("--object", e))?,
@@ -649,10 +795,7 @@ pub fn run_job(opts: &JobOptions) -> Result<JobOutput, GenerateError> {
     if opts.batch == 0 {
         return Err(input("--batch", "must be at least 1"));
     }
-    let hands = [
-        flowhoi_mano::embedded::embedded_hand(flowhoi_hoi_repr::Hand::Left),
-        flowhoi_mano::embedded::embedded_hand(flowhoi_hoi_repr::Hand::Right),
-    ];
+    let hands = opts.hands.pair();
     let robots = match opts.retarget {
         Some(RetargetTarget::Allegro) => {
             let mk = |side| {
@@ -672,6 +815,16 @@ pub fn run_job(opts: &JobOptions) -> Result<JobOutput, GenerateError> {
         }
         None => None,
     };
+    if opts.dry_run {
+        return Ok(JobOutput {
+            config,
+            hands: opts.hands.record().clone(),
+            files: Vec::new(),
+            retargeted: Vec::new(),
+            text,
+            sampling_seconds: 0.0,
+        });
+    }
     let t0 = std::time::Instant::now();
     let seqs = generator.generate(
         &Request {
@@ -682,7 +835,7 @@ pub fn run_job(opts: &JobOptions) -> Result<JobOutput, GenerateError> {
             seed: opts.seed,
             scene: scene.as_ref(),
         },
-        &opts.config,
+        &config,
     )?;
     let sampling_seconds = t0.elapsed().as_secs_f64();
     let out_err = |e: &dyn std::fmt::Display| input(opts.out.display().to_string(), e);
@@ -718,6 +871,8 @@ pub fn run_job(opts: &JobOptions) -> Result<JobOutput, GenerateError> {
         files.push(o);
     }
     Ok(JobOutput {
+        config,
+        hands: opts.hands.record().clone(),
         files,
         retargeted,
         text,

@@ -2,7 +2,9 @@
 
 pub mod eval;
 pub mod generate;
+pub mod hands;
 pub mod mesh;
+pub mod preset;
 pub mod scene;
 
 #[doc(inline)]

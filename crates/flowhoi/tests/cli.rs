@@ -15,11 +15,13 @@ fn mano() -> PathBuf {
 fn flowhoi(args: &[&str]) -> std::process::Output {
     Command::new(env!("CARGO_BIN_EXE_flowhoi"))
         .args(args)
+        .env_remove("FLOWHOI_MANO_DIR")
         .output()
         .unwrap()
 }
 
-/// Preprocesses the GRAB fixtures (two good files, four bad ones) into `data`.
+/// Preprocesses the GRAB fixtures (three good files, four bad ones) into `data`, with the
+/// MANO-format test models (so every later command on it takes `--mano`).
 fn grab_dataset(data: &std::path::Path) -> std::process::Output {
     flowhoi(&[
         "preprocess-grab",
@@ -37,7 +39,7 @@ fn preprocess_then_render_and_bad_files_are_reported() {
     let dir = tempfile::tempdir().unwrap();
     let data = dir.path().join("grab_ds");
     let out = grab_dataset(&data);
-    // Two good files written, four bad ones listed, exit code 2.
+    // Three good files written, four bad ones listed, exit code 2.
     assert_eq!(
         out.status.code(),
         Some(2),
@@ -54,7 +56,7 @@ fn preprocess_then_render_and_bad_files_are_reported() {
         assert!(stderr.contains(name), "{stderr}");
     }
     let ds = flowhoi::data::dataset::Dataset::open(&data).unwrap();
-    assert_eq!(ds.manifest.sequences.len(), 2);
+    assert_eq!(ds.manifest.sequences.len(), 3);
     assert_eq!(ds.manifest.failures.len(), 4);
     let render = dir.path().join("render");
     let out = flowhoi(&[
@@ -63,6 +65,8 @@ fn preprocess_then_render_and_bad_files_are_reported() {
         data.to_str().unwrap(),
         "--id",
         "s1/ellipsoid_lift_1",
+        "--mano",
+        mano().to_str().unwrap(),
         "--out",
         render.to_str().unwrap(),
     ]);
@@ -123,6 +127,8 @@ fn eval_reports_a_dataset_and_a_copy_of_it_has_zero_grasp_and_final_errors() {
         "eval",
         "--dataset",
         data.to_str().unwrap(),
+        "--mano",
+        mano().to_str().unwrap(),
         "--out",
         report.to_str().unwrap(),
     ]);
@@ -132,7 +138,7 @@ fn eval_reports_a_dataset_and_a_copy_of_it_has_zero_grasp_and_final_errors() {
         String::from_utf8_lossy(&out.stderr)
     );
     let json: serde_json::Value = serde_json::from_slice(&std::fs::read(&report).unwrap()).unwrap();
-    assert_eq!(json["rows"].as_array().unwrap().len(), 2);
+    assert_eq!(json["rows"].as_array().unwrap().len(), 3);
     assert!(json["rows"][0]["physical"]["iv_cm3"].as_f64().unwrap() >= 0.0);
     assert!(json["rows"][0]["ge_m"].is_null());
     assert!(json["aggregate"]["ar"].is_null());
@@ -159,6 +165,8 @@ fn eval_reports_a_dataset_and_a_copy_of_it_has_zero_grasp_and_final_errors() {
         "classifier",
         "--dataset",
         data.to_str().unwrap(),
+        "--mano",
+        mano().to_str().unwrap(),
         "--out",
         classifier.to_str().unwrap(),
     ]);
@@ -177,6 +185,8 @@ fn eval_reports_a_dataset_and_a_copy_of_it_has_zero_grasp_and_final_errors() {
             generated.to_str().unwrap(),
             "--classifier",
             classifier.to_str().unwrap(),
+            "--mano",
+            mano().to_str().unwrap(),
             "--out",
             csv.to_str().unwrap(),
         ])
@@ -220,6 +230,8 @@ fn eval_reports_a_dataset_and_a_copy_of_it_has_zero_grasp_and_final_errors() {
         data.to_str().unwrap(),
         "--generated",
         generated.to_str().unwrap(),
+        "--mano",
+        mano().to_str().unwrap(),
         "--out",
         csv.to_str().unwrap(),
     ]);

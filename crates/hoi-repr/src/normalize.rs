@@ -480,6 +480,44 @@ impl Normalizer {
         Ok(z)
     }
 
+    /// `Inv(Tf(p))` for each row of `rows`, computed as the released loader and sampler do:
+    /// `Tf` in float64 (NumPy normalises the dataset's frames with its float64 statistics,
+    /// and projects them there), cast to float32, `Inv` in float32 (torch). This is what the
+    /// released two-stage sampler's ground-truth keyframes are (spec §5.2). The statistics
+    /// are the float32 values this normaliser holds, widened.
+    ///
+    /// # Errors
+    /// [`Error::ShapeMismatch`] if `rows` is not a whole number of rows.
+    ///
+    /// # Example
+    /// ```
+    /// use flowhoi_hoi_repr::normalize::{Normalizer, ProjectionUse};
+    /// let n = Normalizer::new(&[0.1], &[0.3], (1.0, 0.0))?;
+    /// let back = n.round_trip(&[0.7])?;
+    /// let z = ((0.7f32 as f64 - 0.1f32 as f64) / 0.3f32 as f64) as f32;
+    /// assert_eq!(back, vec![z * 0.3 + 0.1]);
+    /// # Ok::<(), flowhoi_hoi_repr::Error>(())
+    /// ```
+    pub fn round_trip(&self, rows: &[Real]) -> Result<Vec<Real>> {
+        self.check_rows(rows)?;
+        let f = self.dim();
+        let mut z64 = vec![0.0f64; f];
+        let mut z: Vec<Real> = Vec::with_capacity(rows.len());
+        for row in rows.chunks_exact(f) {
+            for ((o, x), (m, s)) in z64.iter_mut().zip(row).zip(self.mean.iter().zip(&self.std)) {
+                *o = (f64::from(*x) - f64::from(*m)) / f64::from(*s);
+            }
+            match &self.projection {
+                Some(p) => z.extend((0..f).map(|j| {
+                    let col: f64 = (0..f).map(|k| z64[k] * f64::from(p.p[k * f + j])).sum();
+                    col as Real
+                })),
+                None => z.extend(z64.iter().map(|&v| v as Real)),
+            }
+        }
+        self.inverse(&z, ProjectionUse::Default)
+    }
+
     /// Normalises a physical sequence into model space (`T × F`, frame-major).
     ///
     /// # Errors

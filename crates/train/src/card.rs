@@ -12,6 +12,7 @@ use flowhoi_flow::text::TextEncoder;
 use flowhoi_flow::weights::{IGNORED_PREFIXES, WeightMap};
 use flowhoi_hoi_repr::normalize::Normalizer;
 use flowhoi_hoi_repr::npy::atomic_write;
+use flowhoi_mano::hands::HandModelsRecord;
 use serde::{Deserialize, Serialize};
 
 use crate::config::{PredictionKind, Stage, TextConfig, TrainConfig};
@@ -48,6 +49,11 @@ pub struct ModelCard {
     /// The normalisation standard deviation, inline.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub std: Option<Vec<f64>>,
+    /// The hand models the training data was made with (the dataset's record, copied by
+    /// [`ModelCard::write`]): the PCA basis the model generates in. `None` in cards written
+    /// before flowhoi recorded it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub hands: Option<HandModelsRecord>,
 }
 
 impl ModelCard {
@@ -65,11 +71,13 @@ impl ModelCard {
             cond_drop_prob: config.cond_drop_prob,
             mean: None,
             std: None,
+            hands: None,
         }
     }
 
     /// Writes `dir/model.json` and copies the set's statistics to `dir/mean.npy`,
-    /// `dir/std.npy` (atomically).
+    /// `dir/std.npy` (atomically). The written card records the dataset's hand models
+    /// ([`Dataset::hands`]) in [`ModelCard::hands`].
     ///
     /// # Errors
     /// [`Error::Checkpoint`](crate::Error::Checkpoint) naming the file.
@@ -81,8 +89,12 @@ impl ModelCard {
             let to = dir.join(to);
             atomic_write(&to, |f| f.write_all(&bytes)).map_err(|e| ckpt_err(&to, e))?;
         }
+        let card = ModelCard {
+            hands: ds.hands(),
+            ..self.clone()
+        };
         let path = dir.join("model.json");
-        let text = serde_json::to_string_pretty(self).map_err(|e| ckpt_err(&path, e))?;
+        let text = serde_json::to_string_pretty(&card).map_err(|e| ckpt_err(&path, e))?;
         atomic_write(&path, |f| f.write_all(text.as_bytes())).map_err(|e| ckpt_err(&path, e))
     }
 

@@ -2,8 +2,7 @@ use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
 use flowhoi_data::synth::{SynthConfig, synthesize};
-use flowhoi_hoi_repr::Hand;
-use flowhoi_mano::embedded::embedded_hand;
+use flowhoi_mano::HandModels;
 use flowhoi_train::TrainConfig;
 
 /// A 24-sequence synthetic dataset, written once per test binary.
@@ -19,8 +18,7 @@ pub(crate) fn dataset() -> &'static Path {
             shard_size: 12,
             ..SynthConfig::default()
         };
-        let (l, r) = (embedded_hand(Hand::Left), embedded_hand(Hand::Right));
-        synthesize(dir.path(), l, r, &cfg).unwrap();
+        synthesize(dir.path(), &HandModels::embedded(), &cfg).unwrap();
         let p = dir.path().to_path_buf();
         (dir, p)
     })

@@ -3,6 +3,7 @@
 
 use std::path::Path;
 
+use flowhoi_hoi_repr::FrameLayout;
 use serde_json::Value;
 
 use crate::dit::config::{BPS_ENCODER_HIDDEN, DitConfig, PoseCondType};
@@ -193,7 +194,8 @@ fn base_config(v: &Value) -> Result<DitConfig> {
     if !arch.starts_with("dit") {
         return bad(format!("arch `{arch}` is not a DiT"));
     }
-    let mut njoints = 117;
+    // The released option logic: the full frame, or the parts its flags keep.
+    let mut njoints = FrameLayout::GRAB_117.dim();
     if get_bool(v, "wrist_only", false) {
         njoints = 27;
     } else if get_bool(v, "drop_redundant", false) {
@@ -204,7 +206,7 @@ fn base_config(v: &Value) -> Result<DitConfig> {
     }
     if get_bool(v, "traj_only", false) {
         njoints = if get_bool(v, "hands_only", false) || get_bool(v, "pre_grasp", false) {
-            108
+            FrameLayout::GRASP_108.dim()
         } else if get_bool(v, "obj_only", false) {
             9
         } else {

@@ -539,17 +539,9 @@ impl HoiDit {
         let mut out = Vec::new();
         let (p, what) = (&self.final_linear.packed, "final norm and linear");
         normed_product(p, h, d, &plain, mods, &mut out, &(), what)?;
-        if let Prediction::Velocity { sigma_min } = self.prediction {
-            let f = self.config.n_feats;
+        if self.prediction != Prediction::X1 {
             let x = raw(&input.x)?.data;
-            let k = (1.0 - sigma_min) as f32;
-            for (r, o) in out.chunks_exact_mut(t * f).enumerate() {
-                let j = r % b;
-                let a = 1.0 - k * input.t[j];
-                for (o, x) in o.iter_mut().zip(&x[j * t * f..(j + 1) * t * f]) {
-                    *o = *o * a + x * k;
-                }
-            }
+            self.prediction.x1_from_head_host(&mut out, &x, &input.t);
         }
         Ok(out)
     }

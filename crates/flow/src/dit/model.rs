@@ -378,6 +378,49 @@ pub enum Prediction {
     },
 }
 
+impl Prediction {
+    /// `(a_j, k)` of `x̂₁ = a_j·out + k·x` for the samples' times `t_j`; `None` for
+    /// [`Prediction::X1`], whose output is `x̂₁` already.
+    fn x1_map(self, t: &[f32]) -> Option<(Vec<f32>, f32)> {
+        match self {
+            Prediction::X1 => None,
+            Prediction::Velocity { sigma_min } => {
+                let k = (1.0 - sigma_min) as f32;
+                Some((t.iter().map(|&t| 1.0 - k * t).collect(), k))
+            }
+        }
+    }
+
+    /// `x̂₁` from the head's output `out` for the inputs `x` (`[batch, frames, F]`) at the
+    /// per-sample times `t`: the one place both models' burn paths convert.
+    pub(crate) fn x1_from_head(self, out: Tensor<3>, x: &Tensor<3>, t: &[f32]) -> Tensor<3> {
+        match self.x1_map(t) {
+            None => out,
+            Some((a, k)) => {
+                let a: Tensor<3> =
+                    Tensor::from_data(TensorData::new(a, [t.len(), 1, 1]), &out.device());
+                out * a + x.clone() * k
+            }
+        }
+    }
+
+    /// [`Prediction::x1_from_head`] on host values: `out` holds one or more stacked passes
+    /// of `[batch, frames, F]` (each converted against the same `x`), `x` is `[batch, frames,
+    /// F]` and `t` has one time per sample.
+    pub(crate) fn x1_from_head_host(self, out: &mut [f32], x: &[f32], t: &[f32]) {
+        let Some((a, k)) = self.x1_map(t) else {
+            return;
+        };
+        let per = x.len() / t.len().max(1);
+        for (r, o) in out.chunks_exact_mut(per).enumerate() {
+            let j = r % t.len();
+            for (o, x) in o.iter_mut().zip(&x[j * per..(j + 1) * per]) {
+                *o = *o * a[j] + x * k;
+            }
+        }
+    }
+}
+
 pub(crate) fn check_dims(what: &str, got: &[usize], expected: &[usize]) -> Result<()> {
     let ok =
         got.len() == expected.len() && got.iter().zip(expected).all(|(g, e)| *e == 0 || g == e);
@@ -633,16 +676,7 @@ impl HoiDit {
             h = blk.forward(h, &c_act, ctx, None);
         }
         let out = self.head(h, c_act);
-        Ok(match self.prediction {
-            Prediction::X1 => out,
-            Prediction::Velocity { sigma_min } => {
-                let [b, _, _] = input.x.dims();
-                let k = (1.0 - sigma_min) as f32;
-                let a: Vec<f32> = input.t.iter().map(|&t| 1.0 - k * t).collect();
-                let a: Tensor<3> = Tensor::from_data(TensorData::new(a, [b, 1, 1]), &out.device());
-                out * a + input.x.clone() * k
-            }
-        })
+        Ok(self.prediction.x1_from_head(out, &input.x, &input.t))
     }
 
     /// Sets what the network's output means (see [`Prediction`]).

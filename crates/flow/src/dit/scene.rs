@@ -1003,7 +1003,8 @@ impl SceneHoiDit {
             let text = input.text.map(|tx| (&tx.kv[i], tx.key_padding.as_ref()));
             h = blk.forward(h, &c_act, text, scene_kv.map(|kv| &kv[i]));
         }
-        Ok(self.trunk.head(h, c_act))
+        let out = self.trunk.head(h, c_act);
+        Ok(self.trunk.prediction.x1_from_head(out, &input.x, &input.t))
     }
 
     /// Classifier-free guidance as the released wrapper (spec §2.5): `f_u + s·(f_c − f_u)`

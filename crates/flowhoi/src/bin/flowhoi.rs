@@ -5,6 +5,7 @@
 //! flowhoi generate --text "lift the mug" --object mug.obj --init state.json --seed 3
 //! flowhoi synth --out target/synth --sequences 2000
 //! flowhoi preprocess-grab --grab <grab_root> --mano <mano_dir> --out <dataset> [--mirror]
+//! flowhoi eval --dataset <dataset> --mano <mano_dir> --out report.json   # data made with MANO
 //! flowhoi render --dataset target/synth --index 0 --out target/render
 //! flowhoi render --motion seq.npy --object mug.obj --out target/render
 //! flowhoi eval --dataset target/synth --split random --part test --out report.json
@@ -17,20 +18,19 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use anyhow::{Context, bail};
-use clap::{Parser, Subcommand};
+use clap::{Args, Parser, Subcommand};
 use flowhoi::data::dataset::{
     Dataset, DatasetWriter, Part, SequenceMeta, SplitRule, StdMode, UNSEEN_SUBJECTS,
 };
 use flowhoi::data::mirror::{mirror_mesh, mirror_sequence};
-use flowhoi::data::preprocess::{BaseHands, PreprocessConfig, preprocess_dir};
+use flowhoi::data::preprocess::{PreprocessConfig, preprocess_dir};
 use flowhoi::data::synth::{SynthConfig, synthesize};
 use flowhoi::eval::{action_recognition, evaluate_dataset, plot_distributions};
 use flowhoi::export::sheet::SheetConfig;
 use flowhoi::export::write_all;
 use flowhoi::hoi_repr::canonical::uncanonicalize;
-use flowhoi::hoi_repr::{FrameLayout, Hand, HoiSequence};
-use flowhoi::mano::HandModel;
-use flowhoi::mano::embedded::embedded_hand;
+use flowhoi::hoi_repr::{FrameLayout, HoiSequence};
+use flowhoi::mano::HandModels;
 use flowhoi::mano::load::LoadOptions;
 use flowhoi::mesh::load_object_mesh;
 use flowhoi::train::classifier::{ClassifierConfig, LogisticActionClassifier, train_classifier};
@@ -44,6 +44,37 @@ use flowhoi::train::classifier::{ClassifierConfig, LogisticActionClassifier, tra
 struct Cli {
     #[command(subcommand)]
     command: Command,
+}
+
+/// Which hand models decode the frames (every command that reads or writes them).
+#[derive(Args, Debug, Clone)]
+struct HandArgs {
+    /// A MANO download: a directory with MANO_RIGHT.pkl and MANO_LEFT.pkl (or mano/MANO_*.pkl,
+    /// smplx's layout, or .npz conversions). Default: $FLOWHOI_MANO_DIR, else the embedded
+    /// hand (not MANO), which only decodes data made with it.
+    #[arg(long, value_name = "DIR")]
+    mano: Option<PathBuf>,
+    /// Negate the x component of the left model's shapedirs (the official MANO_LEFT.pkl's
+    /// quirk, smplx issue #48). Off by default, as in smplx; datasets record the choice.
+    #[arg(long)]
+    fix_left_shapedirs: bool,
+    /// Decode with these hand models even where the data or model cards record others.
+    #[arg(long)]
+    allow_hand_mismatch: bool,
+}
+
+impl HandArgs {
+    fn load(&self) -> anyhow::Result<HandModels> {
+        let options = LoadOptions::default().fix_left_shapedirs(self.fix_left_shapedirs);
+        Ok(flowhoi::hands::resolve(self.mano.as_deref(), &options)?)
+    }
+
+    /// The hand models, checked against the dataset in `dir`.
+    fn for_dataset(&self, dir: &std::path::Path) -> anyhow::Result<HandModels> {
+        let hands = self.load()?;
+        Dataset::open(dir)?.check_hands(hands.record(), self.allow_hand_mismatch)?;
+        Ok(hands)
+    }
 }
 
 #[derive(Subcommand)]
@@ -72,20 +103,27 @@ enum Command {
         /// A flan-t5 directory (config.json, tokenizer.json, weights).
         #[arg(long)]
         text_encoder: Option<PathBuf>,
-        /// Euler steps per stage.
-        #[arg(long, default_value_t = 50)]
-        steps: usize,
-        /// Classifier-free guidance scale of both stages.
-        #[arg(long, default_value_t = 2.5)]
-        cfg: f32,
-        /// Sampler configuration: paper (inpainting + clamped transition) or released
-        /// (keyframe guidance).
-        #[arg(long, default_value = "paper")]
-        mode: String,
-        /// Inpaint the grasp prefix of stage 2 while the flow time is at most this (paper:
-        /// 0.9; models trained by `flowhoi train` need 1, the default).
-        #[arg(long, default_value_t = 1.0)]
-        impute_until: f64,
+        /// Sampler preset: paper (inpainting + clamped transition, CFG 2.5), released
+        /// (keyframe guidance, the released demo's settings) or trained (paper, the prefix
+        /// inpainted to the end, for `flowhoi train` models). Default: released for a released
+        /// checkpoint pair, trained otherwise. Flags below override single fields.
+        #[arg(long)]
+        mode: Option<String>,
+        /// Euler steps per stage (preset: 50).
+        #[arg(long)]
+        steps: Option<usize>,
+        /// Classifier-free guidance scale of both stages (preset: paper 2.5, released 1).
+        #[arg(long)]
+        cfg: Option<f32>,
+        /// Inpaint the grasp prefix of stage 2 while the flow time is at most this (preset:
+        /// paper 0.9, trained 1).
+        #[arg(long)]
+        impute_until: Option<f64>,
+        /// Check every input and print the sampler configuration; write nothing.
+        #[arg(long)]
+        dry_run: bool,
+        #[command(flatten)]
+        hands: HandArgs,
         /// Seed of the noises.
         #[arg(long, default_value_t = 0)]
         seed: u32,
@@ -116,9 +154,9 @@ enum Command {
         /// The GRAB root (holds grab/s1.. and tools/).
         #[arg(long)]
         grab: PathBuf,
-        /// The folder with MANO_LEFT.pkl and MANO_RIGHT.pkl.
-        #[arg(long)]
-        mano: PathBuf,
+        /// The MANO models GRAB is posed with (--mano DIR or $FLOWHOI_MANO_DIR; required).
+        #[command(flatten)]
+        hands: HandArgs,
         /// Output dataset directory.
         #[arg(long)]
         out: PathBuf,
@@ -152,6 +190,8 @@ enum Command {
         /// The report: .json or .csv (the histograms go next to it as .png).
         #[arg(long)]
         out: PathBuf,
+        #[command(flatten)]
+        hands: HandArgs,
     },
     /// Trains the action classifier behind AR on a dataset (its intents are the labels).
     Classifier {
@@ -174,6 +214,8 @@ enum Command {
         /// The classifier file (.json), written atomically.
         #[arg(long)]
         out: PathBuf,
+        #[command(flatten)]
+        hands: HandArgs,
     },
     /// Trains a grasp or interaction model from a TOML configuration.
     Train {
@@ -189,6 +231,9 @@ enum Command {
         /// No progress bar (one line per logged step on stderr instead).
         #[arg(long)]
         quiet: bool,
+        /// Hand models to check the dataset against (the model cards record the dataset's).
+        #[command(flatten)]
+        hands: HandArgs,
     },
     /// Writes the decoded .npz, an animated .glb and a PNG contact sheet of a sequence.
     Render {
@@ -213,6 +258,8 @@ enum Command {
         /// Frame rate of the sequence.
         #[arg(long, default_value_t = 20.0)]
         fps: f32,
+        #[command(flatten)]
+        hands: HandArgs,
     },
 }
 
@@ -227,7 +274,6 @@ fn main() -> ExitCode {
 }
 
 fn run(cli: Cli) -> anyhow::Result<ExitCode> {
-    let (left, right) = (embedded_hand(Hand::Left), embedded_hand(Hand::Right));
     match cli.command {
         Command::Synth {
             out,
@@ -240,7 +286,8 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 ..SynthConfig::default()
             };
             let t = std::time::Instant::now();
-            let r = synthesize(&out, left, right, &cfg)?;
+            // The synthesiser's grasps are fitted for the embedded hand.
+            let r = synthesize(&out, &HandModels::embedded(), &cfg)?;
             println!(
                 "{} sequences in {:.1} s to {} ({}/{} grasps meet the contact hypotheses)",
                 r.manifest.sequences.len(),
@@ -253,11 +300,11 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         }
         Command::PreprocessGrab {
             grab,
-            mano,
+            hands,
             out,
             mirror,
             no_canonicalize,
-        } => preprocess(grab, mano, out, mirror, !no_canonicalize),
+        } => preprocess(grab, &hands, out, mirror, !no_canonicalize),
         Command::Eval {
             dataset,
             split,
@@ -266,9 +313,11 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             limit,
             classifier,
             out,
+            hands,
         } => {
             let part = parse_part(&part)?;
             let split = split.as_deref().map(|s| (s, part));
+            let models = hands.for_dataset(&dataset)?;
             // AR first: it is quick, so a bad classifier fails before the evaluation runs.
             let ar = match classifier {
                 Some(p) => Some(action_recognition(
@@ -280,8 +329,14 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 )?),
                 None => None,
             };
-            let mut report =
-                evaluate_dataset(&dataset, split, generated.as_deref(), limit, [left, right])?;
+            let mut report = evaluate_dataset(
+                &dataset,
+                split,
+                generated.as_deref(),
+                limit,
+                &models,
+                hands.allow_hand_mismatch,
+            )?;
             report.aggregate.ar = ar;
             if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
                 std::fs::create_dir_all(dir)
@@ -305,8 +360,12 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             smoothing,
             unaugmented,
             out,
+            hands,
         } => {
             let part = parse_part(&part)?;
+            // The classifier reads the frames only; the dataset is still checked so that a
+            // command given the wrong hand models fails the same way everywhere.
+            hands.for_dataset(&dataset)?;
             let base = if unaugmented {
                 ClassifierConfig::unaugmented()
             } else {
@@ -333,7 +392,8 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             out,
             resume,
             quiet,
-        } => train(config, out, resume, quiet),
+            hands,
+        } => train(config, out, resume, quiet, &hands),
         Command::Generate {
             text,
             object,
@@ -341,28 +401,25 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             init,
             checkpoint,
             text_encoder,
+            mode,
             steps,
             cfg,
-            mode,
             impute_until,
+            dry_run,
+            hands,
             seed,
             batch,
             retarget,
             out,
         } => {
-            use flowhoi::flow::pipeline::GenerationConfig;
-            use flowhoi::generate::{JobOptions, RetargetTarget, run_job};
-            let mut config = match mode.as_str() {
-                "paper" => GenerationConfig::paper(),
-                "released" => GenerationConfig::released(),
-                other => bail!("--mode {other:?}: use paper or released"),
+            use flowhoi::generate::{JobOptions, RetargetTarget, Sampler, run_job};
+            use flowhoi::preset::{SamplerMode, SamplerSettings};
+            let settings = SamplerSettings {
+                mode: mode.as_deref().map(SamplerMode::parse).transpose()?,
+                steps,
+                cfg,
+                impute_until,
             };
-            config.steps = steps;
-            (config.grasp_cfg, config.interaction_cfg) = (cfg, cfg);
-            if !(0.0..=1.0).contains(&impute_until) {
-                bail!("--impute-until {impute_until}: use a flow time in [0, 1]");
-            }
-            config.impute_until_interaction = impute_until;
             let retarget = match retarget.as_deref() {
                 None => None,
                 Some("allegro") => Some(RetargetTarget::Allegro),
@@ -375,12 +432,21 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 init,
                 checkpoint,
                 text_encoder,
-                config,
+                sampler: Sampler::Settings(settings),
+                hands: hands.load()?,
+                allow_hand_mismatch: hands.allow_hand_mismatch,
+                dry_run,
                 seed,
                 batch,
                 retarget,
                 out,
             })?;
+            eprintln!("sampler: {:?}", o.config);
+            eprintln!("hand models: {}", o.hands.describe());
+            if dry_run {
+                eprintln!("dry run: every input checked, nothing written");
+                return Ok(ExitCode::SUCCESS);
+            }
             eprintln!(
                 "{:?}: {} sequence(s) sampled in {:.2} s",
                 o.text,
@@ -408,7 +474,12 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             object,
             out,
             fps,
+            hands,
         } => {
+            let models = match &dataset {
+                Some(dir) => hands.for_dataset(dir)?,
+                None => hands.load()?,
+            };
             let (seq, mesh, stem) = match (dataset, motion) {
                 (Some(dir), None) => {
                     let ds = Dataset::open(&dir)?;
@@ -444,7 +515,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 &out,
                 &stem,
                 &seq,
-                [left, right],
+                models.pair(),
                 &mesh,
                 fps,
                 &SheetConfig::default(),
@@ -465,15 +536,22 @@ fn train(
     out: PathBuf,
     resume: bool,
     quiet: bool,
+    hands: &HandArgs,
 ) -> anyhow::Result<ExitCode> {
     use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
     let config = config
         .map(flowhoi::train::TrainConfig::from_file)
         .transpose()?;
-    let total = match &config {
-        Some(c) => c.steps,
-        None => flowhoi::train::trainer::run_config(&out)?.steps,
+    let run = match &config {
+        Some(c) => c.clone(),
+        None => flowhoi::train::trainer::run_config(&out)?,
     };
+    let total = run.steps;
+    // Training reads the frames only, and the cards record the dataset's hand models; hand
+    // models given (--mano or $FLOWHOI_MANO_DIR) must be those.
+    if flowhoi::hands::mano_dir(hands.mano.as_deref()).is_some() {
+        hands.for_dataset(&run.data.dir)?;
+    }
     let bar = ProgressBar::new(total as u64);
     if quiet {
         bar.set_draw_target(ProgressDrawTarget::hidden());
@@ -504,7 +582,7 @@ fn train(
 
 fn preprocess(
     grab: PathBuf,
-    mano: PathBuf,
+    hand_args: &HandArgs,
     out: PathBuf,
     mirror: bool,
     canon: bool,
@@ -513,11 +591,14 @@ fn preprocess(
         canonicalize: canon,
         ..PreprocessConfig::default()
     };
-    let o = LoadOptions::default();
-    let hands = BaseHands {
-        left: HandModel::from_pkl(mano.join("MANO_LEFT.pkl"), Hand::Left, &o)?,
-        right: HandModel::from_pkl(mano.join("MANO_RIGHT.pkl"), Hand::Right, &o)?,
-    };
+    if flowhoi::hands::mano_dir(hand_args.mano.as_deref()).is_none() {
+        bail!(
+            "preprocess-grab needs the MANO models GRAB is posed with: --mano DIR (holding \
+             MANO_RIGHT.pkl and MANO_LEFT.pkl) or FLOWHOI_MANO_DIR"
+        );
+    }
+    let hands = hand_args.load()?;
+    eprintln!("hand models: {}", hands.record().describe());
     let report = preprocess_dir(&grab, &hands, &config)?;
     let mut w = DatasetWriter::create(
         &out,
@@ -526,6 +607,7 @@ fn preprocess(
         config.frames,
         config.grasp_frames,
         config.target_fps,
+        hands.record(),
     )?;
     for p in &report.processed {
         if !w.has_object(&p.object) {
@@ -552,7 +634,7 @@ fn preprocess(
             m.anchor[0] = -m.anchor[0];
             Some((
                 m,
-                mirror_sequence(&p.window.sequence, &hands.left, &hands.right, 0)?,
+                mirror_sequence(&p.window.sequence, hands.left(), hands.right(), 0)?,
             ))
         } else {
             None
