@@ -364,7 +364,10 @@ impl Generator {
         if allow_mismatch {
             return Ok(());
         }
-        let what = format!("the model pair {}", self.interaction.source);
+        let what = format!(
+            "the training data of the model pair ({})",
+            self.interaction.source
+        );
         match &self.hands {
             Some(r) => Ok(r.check(given, &what)?),
             None => Err(input(

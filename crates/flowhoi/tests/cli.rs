@@ -357,6 +357,12 @@ fn training_killed_and_resumed_matches_the_uninterrupted_run() {
     assert_eq!(ra, rb);
     // Only the newest two checkpoints are kept.
     assert_eq!(std::fs::read_dir(a.join("checkpoints")).unwrap().count(), 2);
+    // The card records the hand models the (MANO-format) dataset was made with.
+    let card = flowhoi::train::card::ModelCard::read(&a.join(&last)).unwrap();
+    let ds = flowhoi::data::dataset::Dataset::open(&data).unwrap();
+    assert!(card.hands.is_some());
+    assert_eq!(card.hands, ds.hands());
+    assert_eq!(card.hands.unwrap().kind, flowhoi::mano::hands::HandModelsKind::Mano);
 }
 
 #[test]

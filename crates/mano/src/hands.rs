@@ -81,11 +81,13 @@ impl HandModelsRecord {
     }
 
     /// One line for messages: kind, source, the digest's first 12 hex digits, the left fix.
+    ///
+    /// # Example
+    /// ```
+    /// let r = flowhoi_mano::hands::HandModelsRecord::official_unrecorded();
+    /// assert!(r.describe().starts_with("MANO hand models from the official MANO release"));
+    /// ```
     pub fn describe(&self) -> String {
-        let kind = match self.kind {
-            HandModelsKind::Embedded => "the embedded hand (not MANO)",
-            HandModelsKind::Mano => "MANO hand models",
-        };
         let digest = match &self.digest {
             Some(d) => d.get(..19).unwrap_or(d).to_string(),
             None => "no digest recorded".into(),
@@ -95,7 +97,12 @@ impl HandModelsRecord {
         } else {
             ""
         };
-        format!("{kind} from {} ({digest}{fix})", self.source)
+        match self.kind {
+            HandModelsKind::Embedded => format!("the embedded hand (not MANO; {digest}{fix})"),
+            HandModelsKind::Mano => {
+                format!("MANO hand models from {} ({digest}{fix})", self.source)
+            }
+        }
     }
 
     /// Whether `given` may decode data made with `self`: the same digest, or, where `self`

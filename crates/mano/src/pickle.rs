@@ -2,10 +2,11 @@
 //! arrays (GRAB's `.npz` entries) use.
 //!
 //! The official `MANO_{RIGHT,LEFT}.pkl` are Python 2 pickles (protocol 2, strings in latin-1)
-//! of a dict holding numpy arrays, chumpy `Ch` objects and a scipy CSC matrix. This reader
-//! runs the pickle machine on a value arena, never executes anything, and turns the known
-//! constructors (`numpy.core.multiarray._reconstruct`, `numpy.dtype`, `_codecs.encode`,
-//! `copy_reg._reconstructor`) into plain values. Any other opcode is an
+//! of a dict holding numpy arrays, one chumpy object (`shapedirs`, a `reordering.Select` over a
+//! `ch.Ch`) and a scipy CSC matrix. This reader runs the pickle machine on a value arena, never
+//! executes anything, and turns the known constructors (`numpy.core.multiarray._reconstruct`,
+//! `numpy.dtype`, `_codecs.encode`, `copy_reg._reconstructor`) into plain values; chumpy's
+//! `Ch` and `Select` are evaluated by [`Pickle::dense`]. Any other opcode is an
 //! [`Error::UnsupportedOpcode`]; a truncated or inconsistent stream is an [`Error::Pickle`],
 //! both with the byte offset.
 
