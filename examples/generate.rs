@@ -10,7 +10,12 @@
 use flowhoi::generate::{JobOptions, run_job};
 
 fn main() -> anyhow::Result<()> {
-    let o = run_job(&JobOptions::default())?;
+    // target/generate is this example's own output folder: each run replaces what the last
+    // run wrote there (the CLI refuses to without --force).
+    let o = run_job(&JobOptions {
+        force: true,
+        ..JobOptions::default()
+    })?;
     eprintln!("{:?}: sampled in {:.2} s", o.text, o.sampling_seconds);
     for f in &o.files {
         println!(

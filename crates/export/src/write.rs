@@ -28,7 +28,9 @@ pub struct Outputs {
 /// is written to a temporary and renamed, so a failure leaves no half-written output.
 ///
 /// # Errors
-/// [`Error::Input`] for a sequence that cannot be decoded; [`Error::Io`] on write.
+/// [`Error::Input`] for a frame rate that is not finite and positive, a non-finite frame, or
+/// a sequence whose decoded hands are not finite (e.g. PCA coefficients of 3e38), all before
+/// any file is written; [`Error::Io`] on write.
 pub fn write_all(
     dir: &Path,
     stem: &str,
@@ -43,6 +45,11 @@ pub fn write_all(
             "output name {stem:?} is not a plain file name"
         )));
     }
+    if !(fps.is_finite() && fps > 0.0) {
+        return Err(Error::Input(format!(
+            "frame rate {fps}: use a finite rate above 0 fps"
+        )));
+    }
     if let Some(i) = seq.as_slice().iter().position(|v| !v.is_finite()) {
         return Err(Error::Input(format!(
             "non-finite value at frame {} dim {}",
@@ -50,10 +57,24 @@ pub fn write_all(
             i % seq.dim()
         )));
     }
-    std::fs::create_dir_all(dir).map_err(|e| Error::Io(format!("{}: {e}", dir.display())))?;
     let decoded = decode(seq, left, right)?;
+    for h in &decoded.hands {
+        let bad = h
+            .vertices
+            .iter()
+            .enumerate()
+            .find(|(_, v)| v.iter().any(|p| !p.coords.iter().all(|c| c.is_finite())));
+        if let Some((t, _)) = bad {
+            return Err(Error::Input(format!(
+                "the {} hand decodes to non-finite vertices at frame {t} (its pose or position \
+                 is out of range)",
+                h.hand.name()
+            )));
+        }
+    }
     // Render first: everything that can fail on the input fails before any file is written.
     let img = render_sheet(&decoded, [left.faces(), right.faces()], object, sheet)?;
+    std::fs::create_dir_all(dir).map_err(|e| Error::Io(format!("{}: {e}", dir.display())))?;
     let out = Outputs {
         npz: dir.join(format!("{stem}.npz")),
         glb: dir.join(format!("{stem}.glb")),

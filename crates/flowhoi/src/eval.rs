@@ -239,6 +239,12 @@ pub fn evaluate_dataset(
             path: dataset.into(),
             reason: e.to_string(),
         })?;
+    if samples.is_empty() {
+        return Err(EvalError {
+            path: dataset.into(),
+            reason: "no sequences in the selection (split, part and limit)".into(),
+        });
+    }
     let models = hands.pair();
     let one = |s: &Sample| -> Result<flowhoi_metrics::report::SequenceRow, EvalError> {
         let mesh_path = ds.object_mesh_path(&s.meta.object).map_err(|e| EvalError {
@@ -263,7 +269,7 @@ pub fn evaluate_dataset(
         match generated {
             None => evaluate_prepared(&reference, &mesh, None),
             Some(dir) => {
-                let seq = read_generated(dir, &s.meta.id)?;
+                let seq = read_generated(dir, s, ds.manifest.frames)?;
                 let p = prepare(&s.meta.id, &seq, models, &mesh, tg)?;
                 evaluate_prepared(&p, &mesh, Some((&reference, s.meta.length - 1)))
             }
@@ -314,13 +320,28 @@ fn open_samples(
     Ok((ds, samples))
 }
 
-/// The generated `[T, 117]` sequence of dataset id `id` in `dir` (see the [module docs](self)).
-fn read_generated(dir: &Path, id: &str) -> Result<HoiSequence, EvalError> {
-    let file = dir.join(format!("{}.npy", id.replace('/', "_")));
-    HoiSequence::read_npy(&file, &FrameLayout::GRAB_117).map_err(|e| EvalError {
+/// The generated `[T, 117]` sequence of dataset sample `s` in `dir` (see the
+/// [module docs](self)). `T` must be the dataset's window (`frames`, what `generate` writes)
+/// or the reference's real length: a file of another length would be scored against frames
+/// it does not have.
+fn read_generated(dir: &Path, s: &Sample, frames: usize) -> Result<HoiSequence, EvalError> {
+    let file = dir.join(format!("{}.npy", s.meta.id.replace('/', "_")));
+    let seq = HoiSequence::read_npy(&file, &FrameLayout::GRAB_117).map_err(|e| EvalError {
         path: file.clone(),
         reason: e.to_string(),
-    })
+    })?;
+    if seq.frames() != frames && seq.frames() != s.meta.length {
+        return Err(EvalError {
+            path: file,
+            reason: format!(
+                "{} frames; the reference {} has {frames} ({} real)",
+                seq.frames(),
+                s.meta.id,
+                s.meta.length
+            ),
+        });
+    }
+    Ok(seq)
 }
 
 /// How far the object drifts in the hand that holds it, in metres: the mean over `frames` of
@@ -393,7 +414,8 @@ pub fn action_recognition(
     limit: Option<usize>,
     classifier: &LogisticActionClassifier,
 ) -> Result<f64, EvalError> {
-    let (_, samples) = open_samples(dataset, split, limit)?;
+    let (ds, samples) = open_samples(dataset, split, limit)?;
+    let frames = ds.manifest.frames;
     if samples.is_empty() {
         return Err(EvalError {
             path: dataset.into(),
@@ -414,7 +436,7 @@ pub fn action_recognition(
         })?;
         let predicted = match generated {
             None => classifier.predict(&s.sequence, s.meta.length),
-            Some(dir) => classifier.predict(&read_generated(dir, &s.meta.id)?, s.meta.length),
+            Some(dir) => classifier.predict(&read_generated(dir, s, frames)?, s.meta.length),
         }
         .map_err(at)?;
         correct += usize::from(predicted == label);

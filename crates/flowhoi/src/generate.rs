@@ -688,6 +688,9 @@ pub struct JobOptions {
     /// Load and check everything, resolve the sampler configuration, and stop before
     /// sampling: nothing is written.
     pub dry_run: bool,
+    /// Replace output files that already exist (otherwise the job refuses before it starts).
+    /// Outputs that are inputs are refused either way.
+    pub force: bool,
     /// Seed.
     pub seed: u32,
     /// Sequences.
@@ -711,6 +714,7 @@ impl Default for JobOptions {
             hands: HandModels::embedded(),
             allow_hand_mismatch: false,
             dry_run: false,
+            force: false,
             seed: 0,
             batch: 1,
             retarget: None,
@@ -818,6 +822,28 @@ pub fn run_job(opts: &JobOptions) -> Result<JobOutput, GenerateError> {
         }
         None => None,
     };
+    let mut outputs = Vec::new();
+    for k in 0..opts.batch {
+        for name in [".npz", ".glb", "_sheet.png"] {
+            outputs.push(opts.out.join(format!("sequence_{k}{name}")));
+        }
+        if robots.is_some() {
+            for side in ["left", "right"] {
+                outputs.push(opts.out.join(format!("sequence_{k}_allegro_{side}.npz")));
+            }
+        }
+    }
+    let inputs: Vec<&Path> = [
+        &opts.object,
+        &opts.scene,
+        &opts.init,
+        &opts.checkpoint,
+        &opts.text_encoder,
+    ]
+    .into_iter()
+    .filter_map(|p| p.as_deref())
+    .collect();
+    crate::outputs::check_outputs(&outputs, &inputs, opts.force).map_err(|e| input("--out", e))?;
     if opts.dry_run {
         return Ok(JobOutput {
             config,

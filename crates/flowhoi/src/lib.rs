@@ -4,6 +4,7 @@ pub mod eval;
 pub mod generate;
 pub mod hands;
 pub mod mesh;
+pub mod outputs;
 pub mod preset;
 pub mod scene;
 

@@ -362,7 +362,10 @@ fn training_killed_and_resumed_matches_the_uninterrupted_run() {
     let ds = flowhoi::data::dataset::Dataset::open(&data).unwrap();
     assert!(card.hands.is_some());
     assert_eq!(card.hands, ds.hands());
-    assert_eq!(card.hands.unwrap().kind, flowhoi::mano::hands::HandModelsKind::Mano);
+    assert_eq!(
+        card.hands.unwrap().kind,
+        flowhoi::mano::hands::HandModelsKind::Mano
+    );
 }
 
 #[test]

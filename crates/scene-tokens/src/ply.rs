@@ -147,6 +147,32 @@ pub struct Header {
     pub len: usize,
 }
 
+/// The fewest bytes a row of `e` can take: its scalars and list counts in binary (lists may be
+/// empty); one digit and a separator per property in ASCII; at least 1.
+fn min_row_bytes(format: Format, e: &Element) -> usize {
+    let n: usize = e
+        .properties
+        .iter()
+        .map(|p| match (format, &p.kind) {
+            (Format::Ascii, _) => 2,
+            (_, PropertyKind::Scalar(s)) => s.size(),
+            (_, PropertyKind::List { count, .. }) => count.size(),
+        })
+        .sum();
+    n.max(1)
+}
+
+impl Header {
+    /// How many rows of element `index` the `bytes` after the header can hold at most: what
+    /// buffers are sized by, never the declared count alone (a 200-byte file declaring 4e9
+    /// vertices must fail on its data, not ask for 48 GB).
+    fn capacity(&self, bytes: &[u8], index: usize) -> usize {
+        let e = &self.elements[index];
+        let left = bytes.len().saturating_sub(self.len) + 1;
+        e.count.min(left / min_row_bytes(self.format, e))
+    }
+}
+
 /// Parses the header of a PLY file.
 ///
 /// # Errors
@@ -477,7 +503,7 @@ pub fn parse_ply_mesh(bytes: &[u8]) -> Result<PlyMesh> {
     let mut rows = RowReader::new(bytes, &header, fi)?;
     rows.capture = true;
     let mut row = vec![0.0; face.properties.len()];
-    let mut faces = Vec::with_capacity(face.count);
+    let mut faces = Vec::with_capacity(header.capacity(bytes, fi));
     let n = vertices.len() as f64;
     for r in 0..face.count {
         rows.next_row(&mut row)?;
@@ -621,13 +647,14 @@ pub fn parse_ply(bytes: &[u8]) -> Result<Scene> {
     let n = vertex.count;
     let np = vertex.properties.len();
     let mut row = vec![0.0f64; np];
-    let mut positions = Vec::with_capacity(n);
+    let cap = header.capacity(bytes, vi);
+    let mut positions = Vec::with_capacity(cap);
     let mut splats = GaussianSplats {
         sh_rest_per_splat: rest.len(),
         ..GaussianSplats::default()
     };
-    let mut cloud_normals = normals.map(|_| Vec::with_capacity(n));
-    let mut cloud_colors = colors.map(|_| Vec::with_capacity(n));
+    let mut cloud_normals = normals.map(|_| Vec::with_capacity(cap));
+    let mut cloud_colors = colors.map(|_| Vec::with_capacity(cap));
     let mut rows = RowReader::new(bytes, &header, vi)?;
     for i in 0..n {
         rows.next_row(&mut row)?;
@@ -900,6 +927,34 @@ mod tests {
         assert_eq!(p.positions[3], [3.0, 6.0, -3.0]);
         assert_eq!(p.colors.unwrap()[2], [10, 20, 30]);
         assert!(p.normals.is_none());
+    }
+
+    /// A 200-byte file declaring 4e9 rows fails on its data, without sizing anything by the
+    /// count (it aborted the process with a 48 GB allocation).
+    #[test]
+    fn huge_declared_counts_are_bounded_by_the_bytes_that_follow() {
+        let xyz = "property float x\nproperty float y\nproperty float z\n";
+        let faces = "element face 4000000000\nproperty list uchar int vertex_indices\n";
+        for (format, body) in [
+            ("binary_little_endian", &[0u8; 40][..]),
+            ("ascii", &b"0 0 0\n1 1 1\n"[..]),
+        ] {
+            for elements in [
+                format!("element vertex 4000000000\n{xyz}"),
+                format!("element vertex 3\n{xyz}{faces}"),
+            ] {
+                let mut b =
+                    format!("ply\nformat {format} 1.0\n{elements}end_header\n").into_bytes();
+                b.extend_from_slice(body);
+                assert!(b.len() < 300);
+                let h = parse_header(&b).unwrap();
+                assert!(h.capacity(&b, h.elements.len() - 1) <= b.len());
+                assert!(
+                    matches!(parse_ply_mesh(&b), Err(Error::PlyData { .. })),
+                    "{format} {elements}"
+                );
+            }
+        }
     }
 
     #[test]

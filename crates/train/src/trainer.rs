@@ -455,11 +455,10 @@ pub fn run_config(run_dir: &Path) -> Result<TrainConfig> {
     Ok(c.with_absolute_paths())
 }
 
-/// Removes checkpoints older than the newest `KEEP_OLD + 1`.
-fn prune(run_dir: &Path, newest: usize) -> Result<()> {
-    let dir = run_dir.join("checkpoints");
-    let Ok(entries) = std::fs::read_dir(&dir) else {
-        return Ok(());
+/// The `step-N` checkpoint directories of a run, oldest first.
+fn checkpoint_steps(run_dir: &Path) -> Vec<usize> {
+    let Ok(entries) = std::fs::read_dir(run_dir.join("checkpoints")) else {
+        return Vec::new();
     };
     let mut steps: Vec<usize> = entries
         .filter_map(|e| e.ok())
@@ -469,9 +468,52 @@ fn prune(run_dir: &Path, newest: usize) -> Result<()> {
                 .and_then(|n| n.strip_prefix("step-"))
                 .and_then(|n| n.parse().ok())
         })
-        .filter(|&s| s <= newest)
         .collect();
     steps.sort_unstable();
+    steps
+}
+
+/// A new run must not start over files of another: checkpoints without a `state.json` (a
+/// start from step 0 would prune them and rewrite the metrics), or, without `resume`, the
+/// configuration and metrics of a run that never checkpointed.
+fn refuse_leftovers(run_dir: &Path, resume: bool) -> Result<()> {
+    let steps = checkpoint_steps(run_dir);
+    if let Some(&newest) = steps.last() {
+        return Err(Error::Config {
+            path: run_dir.to_path_buf(),
+            reason: format!(
+                "holds {} checkpoint(s) (newest checkpoints/step-{newest:08}) but no state.json; \
+                 nothing was changed. To continue from that checkpoint, write state.json as \
+                 {{\"step\": {newest}, \"checkpoint\": \"checkpoints/step-{newest:08}\"}} and \
+                 pass --resume; to start over, choose another --out",
+                steps.len()
+            ),
+        });
+    }
+    let found: Vec<&str> = ["config.toml", "metrics.csv", "metrics.jsonl"]
+        .into_iter()
+        .filter(|f| run_dir.join(f).exists())
+        .collect();
+    if !resume && !found.is_empty() {
+        return Err(Error::Config {
+            path: run_dir.to_path_buf(),
+            reason: format!(
+                "holds {} of a run that never checkpointed; --resume restarts it from step 0 \
+                 with its config.toml, or choose another --out",
+                found.join(", ")
+            ),
+        });
+    }
+    Ok(())
+}
+
+/// Removes checkpoints older than the newest `KEEP_OLD + 1`.
+fn prune(run_dir: &Path, newest: usize) -> Result<()> {
+    let dir = run_dir.join("checkpoints");
+    let steps: Vec<usize> = checkpoint_steps(run_dir)
+        .into_iter()
+        .filter(|&s| s <= newest)
+        .collect();
     let n = steps.len();
     for s in steps.into_iter().take(n.saturating_sub(KEEP_OLD + 1)) {
         let p = dir.join(format!("step-{s:08}"));
@@ -585,6 +627,7 @@ pub fn train(
                 reason: "the directory already holds a run: resume it or choose another".into(),
             });
         }
+        refuse_leftovers(run_dir, resume)?;
         let enc = c.text.encoder(&host)?;
         let set = TrainSet::load(&c, flowhoi_data::dataset::Part::Train, enc.as_ref())?;
         Trainer::new(c, set, &host)?

@@ -33,6 +33,7 @@ use flowhoi::hoi_repr::{FrameLayout, HoiSequence};
 use flowhoi::mano::HandModels;
 use flowhoi::mano::load::LoadOptions;
 use flowhoi::mesh::load_object_mesh;
+use flowhoi::outputs::check_outputs;
 use flowhoi::train::classifier::{ClassifierConfig, LogisticActionClassifier, train_classifier};
 
 #[derive(Parser)]
@@ -122,6 +123,9 @@ enum Command {
         /// Check every input and print the sampler configuration; write nothing.
         #[arg(long)]
         dry_run: bool,
+        /// Replace output files that exist.
+        #[arg(long)]
+        force: bool,
         #[command(flatten)]
         hands: HandArgs,
         /// Seed of the noises.
@@ -190,6 +194,9 @@ enum Command {
         /// The report: .json or .csv (the histograms go next to it as .png).
         #[arg(long)]
         out: PathBuf,
+        /// Replace the report and plot if they exist.
+        #[arg(long)]
+        force: bool,
         #[command(flatten)]
         hands: HandArgs,
     },
@@ -214,6 +221,9 @@ enum Command {
         /// The classifier file (.json), written atomically.
         #[arg(long)]
         out: PathBuf,
+        /// Replace the classifier file if it exists.
+        #[arg(long)]
+        force: bool,
         #[command(flatten)]
         hands: HandArgs,
     },
@@ -258,6 +268,9 @@ enum Command {
         /// Frame rate of the sequence.
         #[arg(long, default_value_t = 20.0)]
         fps: f32,
+        /// Replace the output files if they exist.
+        #[arg(long)]
+        force: bool,
         #[command(flatten)]
         hands: HandArgs,
     },
@@ -313,10 +326,16 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             limit,
             classifier,
             out,
+            force,
             hands,
         } => {
             let part = parse_part(&part)?;
             let split = split.as_deref().map(|s| (s, part));
+            let plot = out.with_extension("png");
+            let mut inputs = vec![dataset.as_path()];
+            inputs.extend(generated.as_deref());
+            inputs.extend(classifier.as_deref());
+            check_outputs(&[out.clone(), plot.clone()], &inputs, force)?;
             let models = hands.for_dataset(&dataset)?;
             // AR first: it is quick, so a bad classifier fails before the evaluation runs.
             let ar = match classifier {
@@ -343,7 +362,6 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                     .with_context(|| format!("creating {}", dir.display()))?;
             }
             report.write(&out)?;
-            let plot = out.with_extension("png");
             flowhoi::export::sheet::write_png(&plot, &plot_distributions(&report)?)?;
             eprintln!(
                 "report: {}; distributions: {}",
@@ -360,9 +378,11 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             smoothing,
             unaugmented,
             out,
+            force,
             hands,
         } => {
             let part = parse_part(&part)?;
+            check_outputs(std::slice::from_ref(&out), &[&dataset], force)?;
             // The classifier reads the frames only; the dataset is still checked so that a
             // command given the wrong hand models fails the same way everywhere.
             hands.for_dataset(&dataset)?;
@@ -406,6 +426,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             cfg,
             impute_until,
             dry_run,
+            force,
             hands,
             seed,
             batch,
@@ -436,6 +457,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 hands: hands.load()?,
                 allow_hand_mismatch: hands.allow_hand_mismatch,
                 dry_run,
+                force,
                 seed,
                 batch,
                 retarget,
@@ -474,12 +496,18 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             object,
             out,
             fps,
+            force,
             hands,
         } => {
+            if !(fps.is_finite() && fps > 0.0) {
+                bail!("--fps {fps}: use a finite frame rate above 0");
+            }
             let models = match &dataset {
                 Some(dir) => hands.for_dataset(dir)?,
                 None => hands.load()?,
             };
+            let (dataset_dir, motion_file, object_file) =
+                (dataset.clone(), motion.clone(), object.clone());
             let (seq, mesh, stem) = match (dataset, motion) {
                 (Some(dir), None) => {
                     let ds = Dataset::open(&dir)?;
@@ -511,6 +539,16 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 }
                 _ => bail!("give --dataset or --motion"),
             };
+            let outputs = ["npz", "glb"]
+                .map(|e| out.join(format!("{stem}.{e}")))
+                .into_iter()
+                .chain([out.join(format!("{stem}_sheet.png"))])
+                .collect::<Vec<_>>();
+            let mut inputs = Vec::new();
+            inputs.extend(dataset_dir.as_deref());
+            inputs.extend(motion_file.as_deref());
+            inputs.extend(object_file.as_deref());
+            check_outputs(&outputs, &inputs, force)?;
             let o = write_all(
                 &out,
                 &stem,

@@ -1,0 +1,392 @@
+//! Safety rails of the CLI: hostile headers fail without aborting, runs and datasets are never
+//! overwritten, absurd inputs are refused before anything is written.
+#![allow(clippy::unwrap_used, clippy::panic, missing_docs)]
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+use flowhoi::hoi_repr::{FrameLayout, HoiSequence};
+
+fn here() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+fn flowhoi(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_flowhoi"))
+        .args(args)
+        .env_remove("FLOWHOI_MANO_DIR")
+        .output()
+        .unwrap()
+}
+
+fn err(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
+/// Every file under `dir` with its bytes, sorted: a snapshot to compare after a refusal.
+fn snapshot(dir: &Path) -> Vec<(PathBuf, Vec<u8>)> {
+    let mut out = Vec::new();
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).unwrap() {
+            let p = e.unwrap().path();
+            if p.is_dir() {
+                stack.push(p);
+            } else {
+                let bytes = std::fs::read(&p).unwrap();
+                out.push((p, bytes));
+            }
+        }
+    }
+    out.sort();
+    out
+}
+
+/// The GRAB fixtures preprocessed (MANO-format test models) into `dir/ds`.
+fn dataset(dir: &Path) -> PathBuf {
+    let data = dir.join("ds");
+    let grab = here().join("../data/tests/fixtures/grab117");
+    let mano = here().join("../mano/tests/fixtures");
+    let o = flowhoi(&[
+        "preprocess-grab",
+        "--grab",
+        s(&grab),
+        "--mano",
+        s(&mano),
+        "--out",
+        s(&data),
+    ]);
+    assert_eq!(o.status.code(), Some(2), "{}", err(&o));
+    data
+}
+
+/// A 200-byte PLY declaring 4e9 vertices (or faces) aborted the process (SIGABRT, exit 134)
+/// with a 48 GB allocation; now it is a typed error, exit 1.
+#[test]
+fn a_ply_header_with_a_huge_count_is_an_error_not_an_abort() {
+    let dir = tempfile::tempdir().unwrap();
+    let motion = dir.path().join("m.npy");
+    HoiSequence::zeros(&FrameLayout::GRAB_117, 4)
+        .unwrap()
+        .write_npy(&motion)
+        .unwrap();
+    for (name, elements) in [
+        ("vertices.ply", "element vertex 4000000000\n"),
+        ("faces.ply", "element vertex 3\n"),
+    ] {
+        let mut text = format!(
+            "ply\nformat binary_little_endian 1.0\n{elements}property float x\n\
+             property float y\nproperty float z\n"
+        );
+        if name == "faces.ply" {
+            text.push_str("element face 4000000000\nproperty list uchar int vertex_indices\n");
+        }
+        text.push_str("end_header\n");
+        let mut bytes = text.into_bytes();
+        bytes.extend_from_slice(&[0u8; 40]);
+        let ply = dir.path().join(name);
+        std::fs::write(&ply, &bytes).unwrap();
+        let out = dir.path().join("render");
+        for args in [
+            vec![
+                "render",
+                "--motion",
+                s(&motion),
+                "--object",
+                s(&ply),
+                "--out",
+                s(&out),
+            ],
+            vec![
+                "generate",
+                "--object",
+                s(&ply),
+                "--out",
+                s(&out),
+                "--dry-run",
+            ],
+        ] {
+            let o = flowhoi(&args);
+            assert_eq!(o.status.code(), Some(1), "{args:?}: {}", err(&o));
+            assert!(err(&o).contains(name), "{}", err(&o));
+            assert!(!out.exists());
+        }
+    }
+}
+
+/// `train --resume` in a directory with checkpoints but no state.json restarted from step 0,
+/// deleting the checkpoints and rewriting the metrics; now it refuses and changes nothing.
+#[test]
+fn resume_refuses_checkpoints_without_a_state_and_touches_nothing() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("run");
+    for step in [380, 400] {
+        let ck = run.join(format!("checkpoints/step-{step:08}"));
+        std::fs::create_dir_all(&ck).unwrap();
+        std::fs::write(ck.join("model.safetensors"), b"weights").unwrap();
+    }
+    std::fs::write(run.join("metrics.csv"), b"step,loss\n400,0.1\n").unwrap();
+    let cfg = dir.path().join("tiny.toml");
+    std::fs::write(
+        &cfg,
+        format!(
+            r#"
+stage = "interaction"
+steps = 10
+batch = 4
+seed = 3
+checkpoint_every = 5
+log_every = 1
+[data]
+dir = "{}"
+split = "objects_unseen"
+[model]
+latent_dim = 16
+ff_size = 32
+layers = 1
+heads = 2
+bps_hidden = 8
+[text]
+encoder = "hashed"
+dim = 8
+tokens = 6
+[optim]
+lr = 1e-3
+[tmr]
+dim = 8
+width = 8
+layers = 1
+heads = 2
+"#,
+            s(&dir.path().join("nowhere"))
+        ),
+    )
+    .unwrap();
+    let before = snapshot(&run);
+    for args in [
+        vec!["train", "--resume", "--config", s(&cfg), "--out", s(&run)],
+        vec!["train", "--config", s(&cfg), "--out", s(&run)],
+    ] {
+        let o = flowhoi(&args);
+        assert_eq!(o.status.code(), Some(1), "{args:?}");
+        let e = err(&o);
+        assert!(
+            e.contains("no state.json") && e.contains("step-00000400"),
+            "{e}"
+        );
+        assert_eq!(snapshot(&run), before, "{args:?} changed the run");
+    }
+    // A run that never checkpointed is kept too unless --resume says to restart it.
+    let fresh = dir.path().join("fresh");
+    std::fs::create_dir_all(&fresh).unwrap();
+    std::fs::write(fresh.join("metrics.csv"), b"step,loss\n3,0.5\n").unwrap();
+    let o = flowhoi(&["train", "--config", s(&cfg), "--out", s(&fresh)]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(err(&o).contains("never checkpointed"), "{}", err(&o));
+    assert_eq!(
+        std::fs::read(fresh.join("metrics.csv")).unwrap(),
+        b"step,loss\n3,0.5\n"
+    );
+}
+
+/// Outputs that are inputs, or inside them, are refused before any work; an existing output
+/// needs --force; the report and its plot cannot be one file.
+#[test]
+fn outputs_never_overwrite_inputs_and_existing_files_need_force() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dataset(dir.path());
+    let mano = here().join("../mano/tests/fixtures");
+    let generated = dir.path().join("gen");
+    std::fs::create_dir_all(&generated).unwrap();
+    std::fs::write(generated.join("x.npy"), b"not touched").unwrap();
+    let before = snapshot(&data);
+    let manifest = data.join("manifest.json");
+    let report_png = dir.path().join("rep.png");
+    let generated_x = generated.join("x.npy");
+    let cases: Vec<(Vec<&str>, &str)> = vec![
+        (
+            vec!["eval", "--dataset", s(&data), "--out", s(&manifest)],
+            "inside the input",
+        ),
+        (
+            vec!["classifier", "--dataset", s(&data), "--out", s(&manifest)],
+            "inside the input",
+        ),
+        (
+            vec![
+                "eval",
+                "--dataset",
+                s(&data),
+                "--generated",
+                s(&generated),
+                "--out",
+                s(&generated_x),
+            ],
+            "inside the input",
+        ),
+        (
+            vec!["eval", "--dataset", s(&data), "--out", s(&report_png)],
+            "written twice",
+        ),
+    ];
+    for (args, needle) in &cases {
+        for force in [false, true] {
+            let mut a = args.clone();
+            if force {
+                a.push("--force");
+            }
+            let o = flowhoi(&a);
+            assert_eq!(o.status.code(), Some(1), "{a:?}: {}", err(&o));
+            assert!(err(&o).contains(needle), "{a:?}: {}", err(&o));
+        }
+    }
+    assert_eq!(snapshot(&data), before, "the dataset changed");
+    assert_eq!(
+        std::fs::read(generated.join("x.npy")).unwrap(),
+        b"not touched"
+    );
+    assert!(!report_png.exists());
+
+    // An existing report is replaced only with --force.
+    let report = dir.path().join("report.json");
+    std::fs::write(&report, b"my notes").unwrap();
+    let eval = |force: bool| {
+        let mut a = vec![
+            "eval",
+            "--dataset",
+            s(&data),
+            "--mano",
+            s(&mano),
+            "--out",
+            s(&report),
+        ];
+        if force {
+            a.push("--force");
+        }
+        flowhoi(&a)
+    };
+    let o = eval(false);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(err(&o).contains("--force"), "{}", err(&o));
+    assert_eq!(std::fs::read(&report).unwrap(), b"my notes");
+    let o = eval(true);
+    assert!(o.status.success(), "{}", err(&o));
+    assert!(std::fs::read(&report).unwrap().starts_with(b"{"));
+    // An empty selection is an error, and writes no report.
+    let empty = dir.path().join("empty.json");
+    let o = flowhoi(&[
+        "eval",
+        "--dataset",
+        s(&data),
+        "--mano",
+        s(&mano),
+        "--limit",
+        "0",
+        "--out",
+        s(&empty),
+    ]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(err(&o).contains("no sequences"), "{}", err(&o));
+    assert!(!empty.exists() && !empty.with_extension("png").exists());
+}
+
+/// `render --fps 0|NaN|-5|inf` wrote `.npz` before failing (or an invalid glTF); PCA
+/// coefficients of 3e38 wrote NaN into both. Now nothing is written.
+#[test]
+fn render_refuses_bad_frame_rates_and_non_finite_hands_before_writing() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dataset(dir.path());
+    let mano = here().join("../mano/tests/fixtures");
+    let out = dir.path().join("render");
+    for fps in ["0", "NaN", "-5", "inf"] {
+        let o = flowhoi(&[
+            "render",
+            "--dataset",
+            s(&data),
+            "--index",
+            "0",
+            "--mano",
+            s(&mano),
+            &format!("--fps={fps}"),
+            "--out",
+            s(&out),
+        ]);
+        assert_eq!(o.status.code(), Some(1), "--fps {fps}");
+        assert!(err(&o).contains("--fps"), "{}", err(&o));
+        assert!(!out.exists(), "--fps {fps} wrote {}", out.display());
+    }
+    // A motion whose PCA coefficients are 3e38: the hands decode to infinities.
+    let ds = flowhoi::data::dataset::Dataset::open(&data).unwrap();
+    let sample = &ds.load(None).unwrap()[0];
+    let mut v = sample.sequence.as_slice().to_vec();
+    let pca = FrameLayout::GRAB_117
+        .range(flowhoi::hoi_repr::Field::PosePca(
+            flowhoi::hoi_repr::Hand::Right,
+        ))
+        .unwrap();
+    for frame in v.chunks_exact_mut(117) {
+        for x in &mut frame[pca.clone()] {
+            *x = 3e38;
+        }
+    }
+    let motion = dir.path().join("huge_pca.npy");
+    HoiSequence::new(&FrameLayout::GRAB_117, v)
+        .unwrap()
+        .write_npy(&motion)
+        .unwrap();
+    let mesh = ds.object_mesh_path(&sample.meta.object).unwrap();
+    let o = flowhoi(&[
+        "render",
+        "--motion",
+        s(&motion),
+        "--object",
+        s(&mesh),
+        "--mano",
+        s(&mano),
+        "--out",
+        s(&out),
+    ]);
+    assert_eq!(o.status.code(), Some(1), "{}", err(&o));
+    assert!(err(&o).contains("non-finite"), "{}", err(&o));
+    assert!(!out.exists());
+}
+
+/// `eval --generated` with files of 2, 49 or 50 frames against 200-frame references reported
+/// metrics; now the length is checked.
+#[test]
+fn eval_refuses_generated_sequences_of_another_length() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dataset(dir.path());
+    let mano = here().join("../mano/tests/fixtures");
+    let ds = flowhoi::data::dataset::Dataset::open(&data).unwrap();
+    for frames in [2usize, 49] {
+        let generated = dir.path().join(format!("gen{frames}"));
+        std::fs::create_dir_all(&generated).unwrap();
+        for smp in ds.load(None).unwrap() {
+            smp.sequence
+                .slice_frames(0..frames)
+                .unwrap()
+                .write_npy(generated.join(format!("{}.npy", smp.meta.id.replace('/', "_"))))
+                .unwrap();
+        }
+        let report = dir.path().join(format!("r{frames}.json"));
+        let o = flowhoi(&[
+            "eval",
+            "--dataset",
+            s(&data),
+            "--generated",
+            s(&generated),
+            "--mano",
+            s(&mano),
+            "--out",
+            s(&report),
+        ]);
+        assert_eq!(o.status.code(), Some(1), "{frames} frames");
+        assert!(err(&o).contains(&format!("{frames} frames")), "{}", err(&o));
+        assert!(!report.exists());
+    }
+}
