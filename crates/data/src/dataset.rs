@@ -266,7 +266,9 @@ pub struct Manifest {
 }
 
 /// Builds a dataset directory; nothing is visible there until [`DatasetWriter::finish`]
-/// writes the manifest (each file is written to a temporary and renamed).
+/// writes the manifest (each file is written to a temporary and renamed). The directory must
+/// be new or empty, so everything in it is the writer's: a writer dropped before `finish`
+/// (an error on the way) removes what it wrote, and the directory if it made it.
 #[derive(Debug)]
 pub struct DatasetWriter {
     dir: PathBuf,
@@ -283,6 +285,9 @@ pub struct DatasetWriter {
     failures: Vec<(String, String)>,
     hands: HandModelsRecord,
     layout: &'static FrameLayout,
+    /// Whether `dir` was made by this writer (removed too when it is dropped unfinished).
+    made_dir: bool,
+    finished: bool,
     /// Per-sequence sums for the statistics, kept so that a split can be chosen at the end.
     sums: Vec<Moments>,
 }
@@ -302,7 +307,8 @@ impl DatasetWriter {
     ///
     /// # Errors
     /// [`Error::Io`] if the directories cannot be created; [`Error::Dataset`] for a zero
-    /// shard size or frame count.
+    /// shard size or frame count, or a `dir` that is a file or holds anything already (a
+    /// dataset is never written over another).
     pub fn create(
         dir: impl AsRef<Path>,
         name: &str,
@@ -321,6 +327,26 @@ impl DatasetWriter {
                 ),
             });
         }
+        let made_dir = match std::fs::read_dir(&dir) {
+            Ok(mut entries) => {
+                if entries.next().is_some() {
+                    return Err(Error::Dataset {
+                        path: dir,
+                        reason: "exists and is not empty: a dataset is written into a new or \
+                                 empty directory, never over another"
+                            .into(),
+                    });
+                }
+                false
+            }
+            Err(_) if dir.exists() => {
+                return Err(Error::Dataset {
+                    path: dir,
+                    reason: "exists and is not a directory".into(),
+                });
+            }
+            Err(_) => true,
+        };
         for sub in ["shards", "bps", "meshes", "scenes"] {
             let d = dir.join(sub);
             std::fs::create_dir_all(&d).map_err(|e| Error::Io { path: d, source: e })?;
@@ -340,6 +366,8 @@ impl DatasetWriter {
             failures: Vec::new(),
             hands: hands.clone(),
             layout: &FrameLayout::GRAB_117,
+            made_dir,
+            finished: false,
             sums: Vec::new(),
         })
     }
@@ -585,6 +613,7 @@ impl DatasetWriter {
         let json = serde_json::to_vec_pretty(&manifest).map_err(|e| self.bad(e.to_string()))?;
         let path = self.dir.join("manifest.json");
         atomic_write(&path, |f| f.write_all(&json)).map_err(|e| self.bad(e.to_string()))?;
+        self.finished = true;
         Ok(manifest)
     }
 }
@@ -652,6 +681,29 @@ fn statistics(
         *v = v.max(1e-6);
     }
     (mean, std)
+}
+
+impl Drop for DatasetWriter {
+    /// An unfinished writer removes what it wrote (the directory was new or empty, so all of
+    /// it), and the directory if it made it: a failed conversion leaves no dataset without a
+    /// manifest behind.
+    fn drop(&mut self) {
+        if self.finished {
+            return;
+        }
+        if self.made_dir {
+            let _ = std::fs::remove_dir_all(&self.dir);
+        } else if let Ok(entries) = std::fs::read_dir(&self.dir) {
+            for e in entries.flatten() {
+                let p = e.path();
+                let _ = if p.is_dir() {
+                    std::fs::remove_dir_all(&p)
+                } else {
+                    std::fs::remove_file(&p)
+                };
+            }
+        }
+    }
 }
 
 /// Writes a binary little-endian PLY with `vertex` (float x, y, z) and `face` (uchar count,

@@ -970,6 +970,24 @@ pub fn synthesize(dir: &Path, hands: &HandModels, cfg: &SynthConfig) -> Result<S
             ),
         });
     }
+    if cfg.sequences == 0 {
+        return Err(Error::Process {
+            path: dir.to_path_buf(),
+            stage: "synthesiser settings",
+            reason: "0 sequences: ask for at least 1".into(),
+        });
+    }
+    // The output first: a bad directory fails now, not after minutes of grasp search (and an
+    // error later removes what the writer made).
+    let mut w = DatasetWriter::create(
+        dir,
+        "synth",
+        cfg.shard_size,
+        cfg.frames,
+        cfg.grasp_frames,
+        20.0,
+        hands.record(),
+    )?;
     let mut rng = Rng(LegacyRandomState::new(cfg.seed));
     let mut objects = Vec::new();
     for kind in ObjectKind::ALL {
@@ -1041,15 +1059,6 @@ pub fn synthesize(dir: &Path, hands: &HandModels, cfg: &SynthConfig) -> Result<S
         grasps: &grasps,
         scenes: &scene_list,
     };
-    let mut w = DatasetWriter::create(
-        dir,
-        "synth",
-        cfg.shard_size,
-        cfg.frames,
-        cfg.grasp_frames,
-        20.0,
-        hands.record(),
-    )?;
     for o in &objects {
         w.add_object(&o.name, &o.mesh)?;
     }

@@ -181,7 +181,19 @@ type LoadedStage = (
 
 /// Loads one stage directory: ours (`model.json`) or the released layout (`args.json` with
 /// its `dit_version`, one `.pt`, the latest step if several, `Mean.npy`, `Std.npy`).
+/// A stage directory as users hand it over: a `flowhoi train` run directory (its
+/// `state.json` names the newest complete checkpoint) is its checkpoint; anything else is
+/// itself.
+fn stage_dir(dir: &Path) -> Result<PathBuf, GenerateError> {
+    if dir.join("model.json").exists() || !dir.join("state.json").exists() {
+        return Ok(dir.to_path_buf());
+    }
+    let state = flowhoi_train::trainer::read_state(dir)?;
+    Ok(dir.join(state.checkpoint))
+}
+
 fn load_stage(dir: &Path, device: &Device) -> Result<LoadedStage, GenerateError> {
+    let dir = &stage_dir(dir)?;
     if dir.join("model.json").exists() {
         let t = TrainedModel::load(dir, device)?;
         let enc = t.card.text_encoder(device)?;
@@ -267,18 +279,33 @@ impl Generator {
         })
     }
 
-    /// Loads `dir/grasp` and `dir/interaction`. `text_encoder` is a flan-t5 directory; it is
-    /// required for released checkpoints and replaces a trained model's own encoder. A released
-    /// interaction model may be the scene DiT (`dit_version = "scene"`); it then takes
-    /// [`Request::scene`].
+    /// Loads `dir/grasp` and `dir/interaction` ([`Generator::from_stages`]). `text_encoder` is
+    /// a flan-t5 directory; it is required for released checkpoints and replaces a trained
+    /// model's own encoder. A released interaction model may be the scene DiT
+    /// (`dit_version = "scene"`); it then takes [`Request::scene`].
     ///
     /// # Errors
     /// [`GenerateError::Input`] naming the directory for a missing model, a scene DiT as the
     /// grasp model, or a text encoder whose width does not match the models; checkpoint errors.
     pub fn from_dir(dir: &Path, text_encoder: Option<&Path>) -> Result<Self, GenerateError> {
+        Generator::from_stages(&dir.join("grasp"), &dir.join("interaction"), text_encoder)
+    }
+
+    /// Loads a grasp and an interaction model, each a `flowhoi train` run directory (its
+    /// newest complete checkpoint), one of its `checkpoints/step-N` directories, or a released
+    /// stage directory (`args.json` + `.pt` + `Mean.npy` + `Std.npy`).
+    ///
+    /// # Errors
+    /// As [`Generator::from_dir`].
+    pub fn from_stages(
+        grasp_dir: &Path,
+        interaction_dir: &Path,
+        text_encoder: Option<&Path>,
+    ) -> Result<Self, GenerateError> {
+        let dir = interaction_dir;
         let device = Device::default();
-        let released = !dir.join("interaction").join("model.json").exists();
-        let (grasp, _, grasp_hands) = load_stage(&dir.join("grasp"), &device)?;
+        let released = !stage_dir(interaction_dir)?.join("model.json").exists();
+        let (grasp, _, grasp_hands) = load_stage(grasp_dir, &device)?;
         let grasp = match grasp.model {
             InteractionNetwork::Base(model) => StageModel {
                 model: *model,
@@ -293,7 +320,7 @@ impl Generator {
                 ));
             }
         };
-        let (interaction, own, hands) = load_stage(&dir.join("interaction"), &device)?;
+        let (interaction, own, hands) = load_stage(interaction_dir, &device)?;
         if let (Some(g), Some(i)) = (&grasp_hands, &hands)
             && !g.accepts(i)
         {
@@ -569,7 +596,22 @@ impl InitialState {
                 return Err(input(what, format!("`{name}`[{i}] is not finite")));
             }
         }
-        Ok(())
+        self.checked(what).map(|_| ())
+    }
+
+    /// The state with out-of-range values refused and its 6D rotations re-orthonormalised
+    /// where they are off ([`crate::checks::check_frame`]), and the warnings for those.
+    ///
+    /// # Errors
+    /// [`GenerateError::Input`] naming `what`, the frame and the field for a value out of range
+    /// or a degenerate rotation.
+    pub fn checked(&self, what: &str) -> Result<(Self, Vec<String>), GenerateError> {
+        let mut s = self.clone();
+        let mut warnings =
+            crate::checks::check_frame("frame0", &mut s.frame0).map_err(|e| input(what, e))?;
+        warnings
+            .extend(crate::checks::check_frame("grasp", &mut s.grasp).map_err(|e| input(what, e))?);
+        Ok((s, warnings))
     }
 }
 
@@ -674,6 +716,12 @@ pub struct JobOptions {
     pub init: Option<PathBuf>,
     /// A model pair directory ([`Generator::from_dir`]; the embedded demo if absent).
     pub checkpoint: Option<PathBuf>,
+    /// The grasp and interaction models given apart ([`Generator::from_stages`]: `flowhoi
+    /// train` run directories as they are), instead of `checkpoint`.
+    pub stages: Option<(PathBuf, PathBuf)>,
+    /// Generate for a dataset's sequences (their instructions, objects and keyframes),
+    /// written under their ids for `eval --generated`, instead of one request.
+    pub dataset: Option<DatasetJob>,
     /// A flan-t5 directory.
     pub text_encoder: Option<PathBuf>,
     /// The sampler configuration (by default the models' own preset,
@@ -709,6 +757,8 @@ impl Default for JobOptions {
             scene: None,
             init: None,
             checkpoint: None,
+            stages: None,
+            dataset: None,
             text_encoder: None,
             sampler: Sampler::default(),
             hands: HandModels::embedded(),
@@ -721,6 +771,17 @@ impl Default for JobOptions {
             out: PathBuf::from("target/generate"),
         }
     }
+}
+
+/// The dataset sequences a job generates for.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DatasetJob {
+    /// The dataset directory.
+    pub dir: PathBuf,
+    /// A split and its part (all sequences for `None`).
+    pub split: Option<(String, flowhoi_data::dataset::Part)>,
+    /// At most this many sequences.
+    pub limit: Option<usize>,
 }
 
 /// How a job chooses its sampler configuration.
@@ -746,6 +807,9 @@ pub struct JobOutput {
     pub config: GenerationConfig,
     /// The hand models it decoded with.
     pub hands: HandModelsRecord,
+    /// What the job corrected or doubts about its inputs (re-orthonormalised rotations, an
+    /// object size that suggests other units, a CFG scale far outside the trained range).
+    pub warnings: Vec<String>,
     /// `.npz` (117-D sequence and decoded MANO parameters), `.glb`, contact-sheet `.png`.
     pub files: Vec<flowhoi_export::Outputs>,
     /// Retargeted joint trajectories (`_allegro_left.npz`, `_allegro_right.npz`) per sequence.
@@ -766,9 +830,17 @@ pub struct JobOutput {
 /// export errors as [`GenerateError::Input`] naming the output.
 pub fn run_job(opts: &JobOptions) -> Result<JobOutput, GenerateError> {
     let demo = DemoInputs::embedded()?;
-    let generator = match &opts.checkpoint {
-        Some(dir) => Generator::from_dir(dir, opts.text_encoder.as_deref())?,
-        None => {
+    let generator = match (&opts.checkpoint, &opts.stages) {
+        (Some(_), Some(_)) => {
+            return Err(input(
+                "--checkpoint",
+                "give a model pair directory or --grasp-checkpoint and --interaction-checkpoint, \
+                 not both",
+            ));
+        }
+        (Some(dir), None) => Generator::from_dir(dir, opts.text_encoder.as_deref())?,
+        (None, Some((g, i))) => Generator::from_stages(g, i, opts.text_encoder.as_deref())?,
+        (None, None) => {
             if opts.text_encoder.is_some() {
                 return Err(input(
                     "--text-encoder",
@@ -783,25 +855,66 @@ pub fn run_job(opts: &JobOptions) -> Result<JobOutput, GenerateError> {
         Sampler::Settings(s) => s.resolve(generator.default_mode())?,
         Sampler::Config(c) => c.clone(),
     };
-    let object = match &opts.object {
-        Some(p) => crate::mesh::load_object_mesh(p).map_err(|e| input("--object", e))?,
-        None => demo.object()?,
+    if opts.batch == 0 {
+        return Err(input("--batch", "must be at least 1"));
+    }
+    let mut warnings = Vec::new();
+    let items = match &opts.dataset {
+        Some(d) => dataset_items(opts, d)?,
+        None => {
+            let object = match &opts.object {
+                Some(p) => crate::mesh::load_object_mesh(p).map_err(|e| input("--object", e))?,
+                None => demo.object()?,
+            };
+            let state = match &opts.init {
+                Some(p) => InitialState::from_json(p)?,
+                None => demo.state.clone(),
+            };
+            let what = opts
+                .init
+                .as_ref()
+                .map_or("the demo state".to_string(), |p| p.display().to_string());
+            let (state, w) = state.checked(&what)?;
+            warnings.extend(w);
+            let object_name = opts
+                .object
+                .as_ref()
+                .map_or("the demo object".to_string(), |p| p.display().to_string());
+            vec![Item {
+                stems: (0..opts.batch).map(|k| format!("sequence_{k}")).collect(),
+                text: opts.text.clone().unwrap_or_else(|| demo.text.clone()),
+                object,
+                object_name,
+                state,
+            }]
+        }
     };
-    let state = match &opts.init {
-        Some(p) => InitialState::from_json(p)?,
-        None => demo.state.clone(),
-    };
+    for item in &items {
+        if let Some(w) = crate::checks::mesh_scale_warning(&item.object_name, &item.object) {
+            warnings.push(w);
+        }
+    }
+    if let Sampler::Settings(SamplerSettings { cfg: Some(c), .. }) = &opts.sampler
+        && *c > crate::preset::CFG_WARN
+    {
+        warnings.push(format!(
+            "--cfg {c} is far above the trained range (the paper uses 2.5; outputs drift out of \
+             the scene above ~{})",
+            crate::preset::CFG_WARN
+        ));
+    }
     let scene = match (&opts.scene, generator.interaction.model.scene_config()) {
         (None, _) => None,
-        (Some(p), Some(c)) => Some(SceneInput::load(p, state.anchor().into(), c)?),
+        (Some(p), Some(c)) => {
+            let anchor = items
+                .first()
+                .map_or_else(nalgebra::Vector3::zeros, |i| i.state.anchor());
+            Some(SceneInput::load(p, anchor.into(), c)?)
+        }
         (Some(p), None) => {
             return Err(not_a_scene_model(p.display().to_string()));
         }
     };
-    let text = opts.text.clone().unwrap_or_else(|| demo.text.clone());
-    if opts.batch == 0 {
-        return Err(input("--batch", "must be at least 1"));
-    }
     let hands = opts.hands.pair();
     let robots = match opts.retarget {
         Some(RetargetTarget::Allegro) => {
@@ -823,17 +936,17 @@ pub fn run_job(opts: &JobOptions) -> Result<JobOutput, GenerateError> {
         None => None,
     };
     let mut outputs = Vec::new();
-    for k in 0..opts.batch {
-        for name in [".npz", ".glb", "_sheet.png"] {
-            outputs.push(opts.out.join(format!("sequence_{k}{name}")));
+    for stem in items.iter().flat_map(|i| &i.stems) {
+        for name in [".npy", ".npz", ".glb", "_sheet.png"] {
+            outputs.push(opts.out.join(format!("{stem}{name}")));
         }
         if robots.is_some() {
             for side in ["left", "right"] {
-                outputs.push(opts.out.join(format!("sequence_{k}_allegro_{side}.npz")));
+                outputs.push(opts.out.join(format!("{stem}_allegro_{side}.npz")));
             }
         }
     }
-    let inputs: Vec<&Path> = [
+    let mut inputs: Vec<&Path> = [
         &opts.object,
         &opts.scene,
         &opts.init,
@@ -843,70 +956,162 @@ pub fn run_job(opts: &JobOptions) -> Result<JobOutput, GenerateError> {
     .into_iter()
     .filter_map(|p| p.as_deref())
     .collect();
+    inputs.extend(opts.dataset.as_ref().map(|d| d.dir.as_path()));
+    if let Some((g, i)) = &opts.stages {
+        inputs.extend([g.as_path(), i.as_path()]);
+    }
     crate::outputs::check_outputs(&outputs, &inputs, opts.force).map_err(|e| input("--out", e))?;
+    let text = items.first().map(|i| i.text.clone()).unwrap_or_default();
     if opts.dry_run {
         return Ok(JobOutput {
             config,
             hands: opts.hands.record().clone(),
+            warnings,
             files: Vec::new(),
             retargeted: Vec::new(),
             text,
             sampling_seconds: 0.0,
         });
     }
-    let t0 = std::time::Instant::now();
-    let seqs = generator.generate(
-        &Request {
-            text: &text,
-            object: &object,
-            state: &state,
-            batch: opts.batch,
-            seed: opts.seed,
-            scene: scene.as_ref(),
-        },
-        &config,
-    )?;
-    let sampling_seconds = t0.elapsed().as_secs_f64();
     let out_err = |e: &dyn std::fmt::Display| input(opts.out.display().to_string(), e);
     let mut files = Vec::new();
     let mut retargeted = Vec::new();
-    for (k, seq) in seqs.iter().enumerate() {
-        let seq = &state.to_world(seq);
-        let stem = format!("sequence_{k}");
-        let o = flowhoi_export::write_all(
-            &opts.out,
-            &stem,
-            seq,
-            hands,
-            &object,
-            20.0,
-            &flowhoi_export::sheet::SheetConfig::default(),
-        )
-        .map_err(|e| out_err(&e))?;
-        if let Some(robots) = &robots {
-            let decoded =
-                flowhoi_export::decode::decode(seq, hands[0], hands[1]).map_err(|e| out_err(&e))?;
-            let mut paths = [PathBuf::new(), PathBuf::new()];
-            for (h, (track, solver)) in decoded.hands.iter().zip(robots).enumerate() {
-                let targets = hand_targets(track).map_err(|e| out_err(&e))?;
-                let r = solver.solve_trajectory(&targets).map_err(|e| out_err(&e))?;
-                let side = if h == 0 { "left" } else { "right" };
-                let p = opts.out.join(format!("{stem}_allegro_{side}.npz"));
-                r.write_npz(&p).map_err(|e| out_err(&e))?;
-                paths[h] = p;
+    let mut sampling_seconds = 0.0;
+    for (n, item) in items.iter().enumerate() {
+        let t0 = std::time::Instant::now();
+        // Dataset sequences each draw from their own seed (seed + position).
+        let seed = opts.seed.wrapping_add(u32::try_from(n).unwrap_or(u32::MAX));
+        let seqs = generator.generate(
+            &Request {
+                text: &item.text,
+                object: &item.object,
+                state: &item.state,
+                batch: item.stems.len(),
+                seed,
+                scene: scene.as_ref(),
+            },
+            &config,
+        )?;
+        sampling_seconds += t0.elapsed().as_secs_f64();
+        for (seq, stem) in seqs.iter().zip(&item.stems) {
+            let seq = &item.state.to_world(seq);
+            let o = flowhoi_export::write_all(
+                &opts.out,
+                stem,
+                seq,
+                hands,
+                &item.object,
+                20.0,
+                &flowhoi_export::sheet::SheetConfig::default(),
+            )
+            .map_err(|e| out_err(&e))?;
+            // What `eval --generated` and `render --motion` read: [T, 117], world frame.
+            seq.write_npy(opts.out.join(format!("{stem}.npy")))
+                .map_err(|e| out_err(&e))?;
+            if let Some(robots) = &robots {
+                let decoded = flowhoi_export::decode::decode(seq, hands[0], hands[1])
+                    .map_err(|e| out_err(&e))?;
+                let mut paths = [PathBuf::new(), PathBuf::new()];
+                for (h, (track, solver)) in decoded.hands.iter().zip(robots).enumerate() {
+                    let targets = hand_targets(track).map_err(|e| out_err(&e))?;
+                    let r = solver.solve_trajectory(&targets).map_err(|e| out_err(&e))?;
+                    let side = if h == 0 { "left" } else { "right" };
+                    let p = opts.out.join(format!("{stem}_allegro_{side}.npz"));
+                    r.write_npz(&p).map_err(|e| out_err(&e))?;
+                    paths[h] = p;
+                }
+                retargeted.push(paths);
             }
-            retargeted.push(paths);
+            files.push(o);
         }
-        files.push(o);
     }
     Ok(JobOutput {
         config,
         hands: opts.hands.record().clone(),
+        warnings,
         files,
         retargeted,
         text,
         sampling_seconds,
     })
+}
+
+/// One request of a job: its output stems (one per sequence), instruction, object and state.
+struct Item {
+    stems: Vec<String>,
+    text: String,
+    object: ObjectMesh,
+    object_name: String,
+    state: InitialState,
+}
+
+/// A dataset's sequences as requests: each one's instruction, object and keyframes (frames 0
+/// and 49 of its window), written under its id (`/` → `_`), as `eval --generated` reads them.
+fn dataset_items(opts: &JobOptions, d: &DatasetJob) -> Result<Vec<Item>, GenerateError> {
+    let what = d.dir.display().to_string();
+    for (given, flag) in [
+        (opts.text.is_some(), "--text"),
+        (opts.object.is_some(), "--object"),
+        (opts.init.is_some(), "--init"),
+        (opts.batch != 1, "--batch"),
+    ] {
+        if given {
+            return Err(input(
+                flag,
+                "comes from each dataset sequence with --dataset; leave it out",
+            ));
+        }
+    }
+    let ds = flowhoi_data::dataset::Dataset::open(&d.dir).map_err(|e| input(&what, e))?;
+    ds.check_hands(opts.hands.record(), opts.allow_hand_mismatch)
+        .map_err(|e| input(&what, e))?;
+    let split = d.split.as_ref().map(|(s, p)| (s.as_str(), *p));
+    let mut samples = ds.load(split).map_err(|e| input(&what, e))?;
+    if let Some(n) = d.limit {
+        samples.truncate(n);
+    }
+    if samples.is_empty() {
+        return Err(input(
+            what,
+            "no sequences in the selection (split, part and limit)",
+        ));
+    }
+    let mut meshes: std::collections::BTreeMap<String, ObjectMesh> = Default::default();
+    let mut items = Vec::with_capacity(samples.len());
+    for s in samples {
+        let object = match meshes.get(&s.meta.object) {
+            Some(m) => m.clone(),
+            None => {
+                let path = ds
+                    .object_mesh_path(&s.meta.object)
+                    .map_err(|e| input(&what, e))?;
+                let m = crate::mesh::load_object_mesh(&path)
+                    .map_err(|e| input(path.display().to_string(), e))?;
+                meshes.insert(s.meta.object.clone(), m.clone());
+                m
+            }
+        };
+        let frame = |t: usize| -> Result<Vec<f32>, GenerateError> {
+            Ok(s.sequence
+                .frame(t)
+                .map_err(|e| input(&s.meta.id, e))?
+                .as_slice()
+                .to_vec())
+        };
+        let state = InitialState {
+            frame0: frame(0)?,
+            grasp: frame(TRANSITION_FRAME)?,
+        };
+        let (state, _) = state.checked(&s.meta.id)?;
+        items.push(Item {
+            stems: vec![s.meta.id.replace('/', "_")],
+            text: s.meta.text.clone(),
+            object,
+            object_name: s.meta.object.clone(),
+            state,
+        });
+    }
+    Ok(items)
 }
 
 /// A decoded hand's 21 joints per frame (OpenPose order) as retargeting targets.

@@ -12,6 +12,11 @@ use flowhoi_flow::pipeline::GenerationConfig;
 
 use crate::generate::{GenerateError, trained_config};
 
+/// CFG scales above this draw a warning: the paper samples with 2.5, and far larger scales
+/// extrapolate the guided velocity out of the training distribution (`--cfg 1e9` put hands
+/// 7e7 m away).
+pub const CFG_WARN: f32 = 10.0;
+
 /// A whole sampler configuration by name.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum SamplerMode {

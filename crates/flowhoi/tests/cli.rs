@@ -189,6 +189,8 @@ fn eval_reports_a_dataset_and_a_copy_of_it_has_zero_grasp_and_final_errors() {
             mano().to_str().unwrap(),
             "--out",
             csv.to_str().unwrap(),
+            // Each call replaces the last one's report.
+            "--force",
         ])
     };
     let out = eval_generated(&classifier);
@@ -234,6 +236,7 @@ fn eval_reports_a_dataset_and_a_copy_of_it_has_zero_grasp_and_final_errors() {
         mano().to_str().unwrap(),
         "--out",
         csv.to_str().unwrap(),
+        "--force",
     ]);
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("s1_ellipsoid_pass_1.npy"));

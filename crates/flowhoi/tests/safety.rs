@@ -390,3 +390,297 @@ fn eval_refuses_generated_sequences_of_another_length() {
         assert!(!report.exists());
     }
 }
+
+/// Absurd inputs with exit 0 before: `--init` with 1e30, all-zero 6D rotations, a mesh in
+/// millimetres, `--cfg 1e9`, a classifier with zero standard deviations, a negative
+/// smoothing. Now errors (or warnings for what can be right), before anything is written.
+#[test]
+fn absurd_inputs_are_refused_or_flagged_before_any_work() {
+    use flowhoi::generate::DemoInputs;
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("gen");
+    let demo = DemoInputs::embedded().unwrap();
+    let write_state = |name: &str, edit: &dyn Fn(&mut Vec<f32>)| {
+        let mut st = demo.state.clone();
+        edit(&mut st.frame0);
+        let p = dir.path().join(name);
+        std::fs::write(&p, serde_json::to_string(&st).unwrap()).unwrap();
+        p
+    };
+    let huge = write_state("huge.json", &|f| f[0] = 1e30);
+    let zero_rot = write_state("zero_rot.json", &|f| f[30..36].fill(0.0));
+    let skew = write_state("skew.json", &|f| f[31] += 0.05);
+    let dry = |extra: &[&str]| {
+        let mut a = vec!["generate", "--dry-run", "--out", s(&out)];
+        a.extend_from_slice(extra);
+        flowhoi(&a)
+    };
+    for (p, needle) in [(&huge, "outside"), (&zero_rot, "degenerate")] {
+        let o = dry(&["--init", s(p)]);
+        assert_eq!(o.status.code(), Some(1), "{}", err(&o));
+        assert!(
+            err(&o).contains(needle) && err(&o).contains("frame0"),
+            "{}",
+            err(&o)
+        );
+    }
+    let o = dry(&["--init", s(&skew)]);
+    assert!(o.status.success(), "{}", err(&o));
+    assert!(err(&o).contains("re-orthonormalised"), "{}", err(&o));
+    let o = dry(&["--cfg", "1e9"]);
+    assert!(o.status.success() && err(&o).contains("warning: --cfg"));
+    // The demo mug scaled to millimetres.
+    let mm = dir.path().join("mug_mm.obj");
+    let mut obj = String::new();
+    for v in &demo.vertices {
+        obj.push_str(&format!(
+            "v {} {} {}\n",
+            v[0] * 1000.0,
+            v[1] * 1000.0,
+            v[2] * 1000.0
+        ));
+    }
+    for f in &demo.faces {
+        obj.push_str(&format!("f {} {} {}\n", f[0] + 1, f[1] + 1, f[2] + 1));
+    }
+    std::fs::write(&mm, obj).unwrap();
+    let o = dry(&["--object", s(&mm)]);
+    assert!(
+        err(&o).contains("warning:") && err(&o).contains("millimetres"),
+        "{}",
+        err(&o)
+    );
+    assert!(!out.exists());
+
+    // Classifier files with zero standard deviations, and a negative smoothing.
+    let data = dataset(dir.path());
+    let mano = here().join("../mano/tests/fixtures");
+    let good = dir.path().join("c.json");
+    let o = flowhoi(&[
+        "classifier",
+        "--dataset",
+        s(&data),
+        "--mano",
+        s(&mano),
+        "--out",
+        s(&good),
+    ]);
+    assert!(o.status.success(), "{}", err(&o));
+    let mut c = flowhoi::train::classifier::LogisticActionClassifier::load(&good).unwrap();
+    c.std.iter_mut().for_each(|x| *x = 0.0);
+    let zero = dir.path().join("zero_std.json");
+    std::fs::write(&zero, serde_json::to_string(&c).unwrap()).unwrap();
+    let report = dir.path().join("r.json");
+    let o = flowhoi(&[
+        "eval",
+        "--dataset",
+        s(&data),
+        "--mano",
+        s(&mano),
+        "--classifier",
+        s(&zero),
+        "--out",
+        s(&report),
+    ]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(err(&o).contains("std[0]"), "{}", err(&o));
+    assert!(!report.exists());
+    let o = flowhoi(&[
+        "classifier",
+        "--dataset",
+        s(&data),
+        "--mano",
+        s(&mano),
+        "--smoothing=-1",
+        "--out",
+        s(&dir.path().join("neg.json")),
+    ]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(err(&o).contains("smoothing"), "{}", err(&o));
+    assert!(!dir.path().join("neg.json").exists());
+}
+
+/// `synth --sequences 0` and `synth --out <file>/ds` failed after two minutes of grasp search;
+/// `preprocess-grab` on a root of junk left `bps/ meshes/ scenes/ shards/` without a manifest;
+/// nothing refused writing a dataset over another. Now: immediate errors, nothing left.
+#[test]
+fn datasets_fail_early_leave_nothing_and_are_never_written_over() {
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("a_file");
+    std::fs::write(&file, b"x").unwrap();
+    let t = std::time::Instant::now();
+    for (args, needle) in [
+        (
+            vec![
+                "synth",
+                "--sequences",
+                "0",
+                "--out",
+                s(&dir.path().join("zero")),
+            ],
+            "0 sequences",
+        ),
+        (
+            vec!["synth", "--sequences", "1", "--out", s(&file.join("ds"))],
+            "a_file",
+        ),
+    ] {
+        let o = flowhoi(&args);
+        assert_eq!(o.status.code(), Some(1), "{args:?}");
+        assert!(err(&o).contains(needle), "{}", err(&o));
+    }
+    assert!(t.elapsed().as_secs() < 20, "took {:?}", t.elapsed());
+    assert!(!dir.path().join("zero").exists());
+
+    // A GRAB root with nothing convertible.
+    let junk = dir.path().join("junk");
+    std::fs::create_dir_all(junk.join("grab/s1")).unwrap();
+    std::fs::write(junk.join("grab/s1/x.npz"), b"not a zip").unwrap();
+    let mano = here().join("../mano/tests/fixtures");
+    let out = dir.path().join("grab_out");
+    let o = flowhoi(&[
+        "preprocess-grab",
+        "--grab",
+        s(&junk),
+        "--mano",
+        s(&mano),
+        "--out",
+        s(&out),
+    ]);
+    assert_eq!(o.status.code(), Some(1), "{}", err(&o));
+    assert!(!out.exists(), "left {:?}", std::fs::read_dir(&out).ok());
+
+    // A dataset is never written over another.
+    let data = dataset(dir.path());
+    let before = snapshot(&data);
+    let o = flowhoi(&["synth", "--sequences", "1", "--out", s(&data)]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(err(&o).contains("not empty"), "{}", err(&o));
+    assert_eq!(snapshot(&data), before);
+}
+
+fn tiny_config(dir: &Path, data: &Path, stage: &str) -> PathBuf {
+    let path = dir.join(format!("{stage}.toml"));
+    std::fs::write(
+        &path,
+        format!(
+            r#"
+stage = "{stage}"
+steps = 4
+batch = 2
+seed = 3
+checkpoint_every = 4
+log_every = 1
+[data]
+dir = "{}"
+split = "objects_unseen"
+[model]
+latent_dim = 16
+ff_size = 32
+layers = 1
+heads = 2
+bps_hidden = 8
+[text]
+encoder = "hashed"
+dim = 8
+tokens = 6
+[optim]
+lr = 1e-3
+[tmr]
+dim = 8
+width = 8
+layers = 1
+heads = 2
+"#,
+            data.display()
+        ),
+    )
+    .unwrap();
+    path
+}
+
+/// The CLI alone, end to end: a dataset, two trained stages passed as their run directories,
+/// generation for the dataset's sequences, their evaluation, and a render of one of them.
+#[test]
+fn the_cli_chains_data_train_generate_eval_render() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dataset(dir.path());
+    let mano = here().join("../mano/tests/fixtures");
+    let mut runs = Vec::new();
+    for stage in ["grasp", "interaction"] {
+        let cfg = tiny_config(dir.path(), &data, stage);
+        let run = dir.path().join(format!("run_{stage}"));
+        let o = flowhoi(&["train", "--quiet", "--config", s(&cfg), "--out", s(&run)]);
+        assert!(o.status.success(), "{stage}: {}", err(&o));
+        runs.push(run);
+    }
+    let gen_dir = dir.path().join("generated");
+    let o = flowhoi(&[
+        "generate",
+        "--grasp-checkpoint",
+        s(&runs[0]),
+        "--interaction-checkpoint",
+        s(&runs[1]),
+        "--dataset",
+        s(&data),
+        "--mano",
+        s(&mano),
+        "--steps",
+        "2",
+        "--out",
+        s(&gen_dir),
+    ]);
+    assert!(o.status.success(), "{}", err(&o));
+    let ds = flowhoi::data::dataset::Dataset::open(&data).unwrap();
+    let samples = ds.load(None).unwrap();
+    for smp in &samples {
+        let stem = smp.meta.id.replace('/', "_");
+        for ext in ["npy", "npz", "glb"] {
+            assert!(
+                gen_dir.join(format!("{stem}.{ext}")).exists(),
+                "{stem}.{ext}"
+            );
+        }
+    }
+    let report = dir.path().join("report.json");
+    let o = flowhoi(&[
+        "eval",
+        "--dataset",
+        s(&data),
+        "--generated",
+        s(&gen_dir),
+        "--mano",
+        s(&mano),
+        "--out",
+        s(&report),
+    ]);
+    assert!(o.status.success(), "{}", err(&o));
+    let json: serde_json::Value = serde_json::from_slice(&std::fs::read(&report).unwrap()).unwrap();
+    let rows = json["rows"].as_array().unwrap();
+    assert_eq!(rows.len(), samples.len());
+    assert!(rows.iter().all(|r| r["ge_m"].as_f64().is_some()));
+    // Render the generated .npz of the first sequence with its object.
+    let stem = samples[0].meta.id.replace('/', "_");
+    let mesh = ds.object_mesh_path(&samples[0].meta.object).unwrap();
+    let render = dir.path().join("render");
+    let o = flowhoi(&[
+        "render",
+        "--motion",
+        s(&gen_dir.join(format!("{stem}.npz"))),
+        "--object",
+        s(&mesh),
+        "--mano",
+        s(&mano),
+        "--out",
+        s(&render),
+    ]);
+    assert!(o.status.success(), "{}", err(&o));
+    assert!(render.join(format!("{stem}.glb")).exists());
+    // The render's motion is the generated one.
+    let a: flowhoi::hoi_repr::npy::NpyArray<f32> =
+        flowhoi::hoi_repr::npy::read_npz_array(render.join(format!("{stem}.npz")), "motion")
+            .unwrap();
+    let b =
+        HoiSequence::read_npy(gen_dir.join(format!("{stem}.npy")), &FrameLayout::GRAB_117).unwrap();
+    assert_eq!(a.data(), b.as_slice());
+}

@@ -419,6 +419,30 @@ impl LogisticActionClassifier {
         if !ok {
             return Err(ckpt_err(path, "sizes do not match the feature layout"));
         }
+        // The features are z-scored with these: a zero, negative or non-finite standard
+        // deviation turns every prediction into NaN (AR 0, silently).
+        if let Some(j) = c.std.iter().position(|s| !(s.is_finite() && *s > 0.0)) {
+            return Err(ckpt_err(
+                path,
+                format!(
+                    "std[{j}] is {}: standard deviations must be finite and > 0",
+                    c.std[j]
+                ),
+            ));
+        }
+        let finite = |v: &[f64]| v.iter().all(|x| x.is_finite());
+        if !finite(&c.mean) || !c.weights.iter().all(|w| finite(w)) {
+            return Err(ckpt_err(path, "non-finite mean or weights"));
+        }
+        if !(c.smoothing_sigma.is_finite() && c.smoothing_sigma >= 0.0) {
+            return Err(ckpt_err(
+                path,
+                format!(
+                    "smoothing_sigma {} must be finite and ≥ 0",
+                    c.smoothing_sigma
+                ),
+            ));
+        }
         Ok(c)
     }
 }
@@ -460,6 +484,15 @@ pub fn train_classifier(
     split: Option<(&str, flowhoi_data::dataset::Part)>,
     cfg: &ClassifierConfig,
 ) -> Result<LogisticActionClassifier> {
+    if !(cfg.smoothing_sigma.is_finite() && cfg.smoothing_sigma >= 0.0) {
+        return Err(crate::Error::Config {
+            path: dir.to_path_buf(),
+            reason: format!(
+                "smoothing sigma {} frames: use a finite value ≥ 0 (0: no smoothing)",
+                cfg.smoothing_sigma
+            ),
+        });
+    }
     let ds = flowhoi_data::dataset::Dataset::open(dir)?;
     let samples = ds.load(split)?;
     let mut labels: Vec<String> = samples.iter().map(|s| s.meta.intent.clone()).collect();

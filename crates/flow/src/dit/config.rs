@@ -1,5 +1,6 @@
 //! `DitConfig`: the HOIDiT's construction parameters (spec §2.1), with the paper's presets.
 
+use flowhoi_hoi_repr::FrameLayout;
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
@@ -78,7 +79,7 @@ impl DitConfig {
     /// parser default), with pose condition and BPS.
     pub fn flowhoi_interaction() -> Self {
         DitConfig {
-            n_feats: 117,
+            n_feats: FrameLayout::GRAB_117.dim(),
             latent_dim: 512,
             ff_size: 1024,
             layers: 8,
@@ -98,7 +99,7 @@ impl DitConfig {
     /// condition (spec §5.4).
     pub fn flowhoi_grasp() -> Self {
         DitConfig {
-            n_feats: 108,
+            n_feats: FrameLayout::GRASP_108.dim(),
             latent_dim: 256,
             ff_size: 512,
             use_pose_cond: false,

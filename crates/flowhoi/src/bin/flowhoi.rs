@@ -78,6 +78,8 @@ impl HandArgs {
     }
 }
 
+// Parsed once per process: the size of the largest variant does not matter.
+#[allow(clippy::large_enum_variant)]
 #[derive(Subcommand)]
 enum Command {
     /// Generates hand-object motion (the embedded demo with no arguments) and writes the
@@ -101,6 +103,31 @@ enum Command {
         /// released args.json + .pt + Mean.npy + Std.npy). Default: the embedded demo.
         #[arg(long)]
         checkpoint: Option<PathBuf>,
+        /// The grasp model alone: a `flowhoi train` run directory (its newest checkpoint), a
+        /// checkpoints/step-N directory or a released stage directory (with
+        /// --interaction-checkpoint, instead of --checkpoint).
+        #[arg(
+            long,
+            requires = "interaction_checkpoint",
+            conflicts_with = "checkpoint"
+        )]
+        grasp_checkpoint: Option<PathBuf>,
+        /// The interaction model alone (see --grasp-checkpoint).
+        #[arg(long, requires = "grasp_checkpoint")]
+        interaction_checkpoint: Option<PathBuf>,
+        /// Generate for a dataset's sequences (each one's instruction, object and keyframes)
+        /// and write them under their ids, as `eval --generated` reads them.
+        #[arg(long, conflicts_with_all = ["text", "object", "init"])]
+        dataset: Option<PathBuf>,
+        /// With --dataset: a split (e.g. objects_unseen); all sequences if absent.
+        #[arg(long, requires = "dataset")]
+        split: Option<String>,
+        /// With --split: train, val or test.
+        #[arg(long, default_value = "test")]
+        part: String,
+        /// With --dataset: at most this many sequences.
+        #[arg(long, requires = "dataset")]
+        limit: Option<usize>,
         /// A flan-t5 directory (config.json, tokenizer.json, weights).
         #[arg(long)]
         text_encoder: Option<PathBuf>,
@@ -256,7 +283,8 @@ enum Command {
         /// The sequence's id in the dataset.
         #[arg(long)]
         id: Option<String>,
-        /// A [T, 117] .npy sequence in world coordinates (with --object).
+        /// A [T, 117] sequence in world coordinates (with --object): an .npy, or an .npz
+        /// with a `motion` array (what `generate` and `render` write).
         #[arg(long, requires = "object")]
         motion: Option<PathBuf>,
         /// The object mesh (.obj or .ply).
@@ -420,6 +448,12 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             scene,
             init,
             checkpoint,
+            grasp_checkpoint,
+            interaction_checkpoint,
+            dataset,
+            split,
+            part,
+            limit,
             text_encoder,
             mode,
             steps,
@@ -433,7 +467,14 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             retarget,
             out,
         } => {
-            use flowhoi::generate::{JobOptions, RetargetTarget, Sampler, run_job};
+            use flowhoi::generate::{DatasetJob, JobOptions, RetargetTarget, Sampler, run_job};
+            let part = parse_part(&part)?;
+            let dataset = dataset.map(|dir| DatasetJob {
+                dir,
+                split: split.map(|s| (s, part)),
+                limit,
+            });
+            let stages = grasp_checkpoint.zip(interaction_checkpoint);
             use flowhoi::preset::{SamplerMode, SamplerSettings};
             let settings = SamplerSettings {
                 mode: mode.as_deref().map(SamplerMode::parse).transpose()?,
@@ -453,6 +494,8 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 init,
                 checkpoint,
                 text_encoder,
+                stages,
+                dataset,
                 sampler: Sampler::Settings(settings),
                 hands: hands.load()?,
                 allow_hand_mismatch: hands.allow_hand_mismatch,
@@ -463,6 +506,9 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 retarget,
                 out,
             })?;
+            for w in &o.warnings {
+                eprintln!("warning: {w}");
+            }
             eprintln!("sampler: {:?}", o.config);
             eprintln!("hand models: {}", o.hands.describe());
             if dry_run {
@@ -530,7 +576,14 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                     (world, mesh, s.meta.id.replace('/', "_"))
                 }
                 (None, Some(m)) => {
-                    let seq = HoiSequence::read_npy(&m, &FrameLayout::GRAB_117)?;
+                    let seq = if m.extension().is_some_and(|e| e == "npz") {
+                        let a: flowhoi::hoi_repr::npy::NpyArray<f32> =
+                            flowhoi::hoi_repr::npy::read_npz_array(&m, "motion")?;
+                        HoiSequence::new(&FrameLayout::GRAB_117, a.into_data())
+                            .with_context(|| format!("{}: motion", m.display()))?
+                    } else {
+                        HoiSequence::read_npy(&m, &FrameLayout::GRAB_117)?
+                    };
                     let obj = object.context("--motion needs --object")?;
                     let stem = m
                         .file_stem()
@@ -539,6 +592,9 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 }
                 _ => bail!("give --dataset or --motion"),
             };
+            if let Some(w) = flowhoi::checks::mesh_scale_warning("the object", &mesh) {
+                eprintln!("warning: {w}");
+            }
             let outputs = ["npz", "glb"]
                 .map(|e| out.join(format!("{stem}.{e}")))
                 .into_iter()
