@@ -4,35 +4,9 @@
 use std::path::PathBuf;
 use std::process::Command;
 
-fn fixtures() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../data/tests/fixtures/grab117")
-}
+mod common;
 
-fn mano() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../mano/tests/fixtures")
-}
-
-fn flowhoi(args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_flowhoi"))
-        .args(args)
-        .env_remove("FLOWHOI_MANO_DIR")
-        .output()
-        .unwrap()
-}
-
-/// Preprocesses the GRAB fixtures (three good files, four bad ones) into `data`, with the
-/// MANO-format test models (so every later command on it takes `--mano`).
-fn grab_dataset(data: &std::path::Path) -> std::process::Output {
-    flowhoi(&[
-        "preprocess-grab",
-        "--grab",
-        fixtures().to_str().unwrap(),
-        "--mano",
-        mano().to_str().unwrap(),
-        "--out",
-        data.to_str().unwrap(),
-    ])
-}
+use common::{flowhoi, grab_dataset, mano, tiny_config};
 
 #[test]
 fn preprocess_then_render_and_bad_files_are_reported() {
@@ -242,46 +216,6 @@ fn eval_reports_a_dataset_and_a_copy_of_it_has_zero_grasp_and_final_errors() {
     assert!(String::from_utf8_lossy(&out.stderr).contains("s1_ellipsoid_pass_1.npy"));
 }
 
-fn tiny_config(dir: &std::path::Path, data: &std::path::Path, steps: usize) -> PathBuf {
-    let path = dir.join("tiny.toml");
-    std::fs::write(
-        &path,
-        format!(
-            r#"
-stage = "interaction"
-steps = {steps}
-batch = 4
-seed = 3
-checkpoint_every = 5
-log_every = 1
-[data]
-dir = "{}"
-split = "objects_unseen"
-[model]
-latent_dim = 16
-ff_size = 32
-layers = 1
-heads = 2
-bps_hidden = 8
-[text]
-encoder = "hashed"
-dim = 8
-tokens = 6
-[optim]
-lr = 1e-3
-[tmr]
-dim = 8
-width = 8
-layers = 1
-heads = 2
-"#,
-            data.display()
-        ),
-    )
-    .unwrap();
-    path
-}
-
 /// A run killed mid-way and resumed ends with the same weights, optimizer state and metrics
 /// as the run that was never interrupted.
 #[test]
@@ -291,7 +225,7 @@ fn training_killed_and_resumed_matches_the_uninterrupted_run() {
     let out = grab_dataset(&data);
     assert_eq!(out.status.code(), Some(2));
     let steps = 60;
-    let cfg = tiny_config(dir.path(), &data, steps);
+    let cfg = tiny_config(dir.path(), &data, "interaction", steps);
     let (a, b) = (dir.path().join("a"), dir.path().join("b"));
     let run = |out: &std::path::Path, extra: &[&str]| {
         let mut args = vec!["train", "--quiet", "--out", out.to_str().unwrap()];

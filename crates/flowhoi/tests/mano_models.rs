@@ -5,7 +5,7 @@
 #![allow(clippy::unwrap_used, clippy::panic, missing_docs)]
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::Command;
 
 use flowhoi::data::dataset::Dataset;
 use flowhoi::hoi_repr::npy::{NpyArray, read_npz_array};
@@ -15,25 +15,9 @@ use flowhoi::mano::load::LoadOptions;
 use flowhoi::mano::{HandModel, HandParams, HandPose};
 use nalgebra::Vector3;
 
-fn here() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-}
+mod common;
 
-fn mano() -> PathBuf {
-    here().join("../mano/tests/fixtures")
-}
-
-fn flowhoi(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_flowhoi"))
-        .args(args)
-        .env_remove("FLOWHOI_MANO_DIR")
-        .output()
-        .unwrap()
-}
-
-fn stderr(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stderr).into_owned()
-}
+use common::{flowhoi, here, mano, stderr};
 
 fn pkl_models() -> [HandModel; 2] {
     let o = LoadOptions::default();
@@ -46,17 +30,7 @@ fn pkl_models() -> [HandModel; 2] {
 /// The GRAB fixtures of flowhoi-data preprocessed with the MANO fixture models.
 fn mano_dataset(dir: &Path) -> PathBuf {
     let data = dir.join("grab_mano");
-    let grab = here().join("../data/tests/fixtures/grab117");
-    let m = mano();
-    let out = flowhoi(&[
-        "preprocess-grab",
-        "--grab",
-        grab.to_str().unwrap(),
-        "--mano",
-        m.to_str().unwrap(),
-        "--out",
-        data.to_str().unwrap(),
-    ]);
+    let out = common::grab_dataset(&data);
     // Exit 2: the fixtures' bad files are reported; the good ones are written.
     assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
     data

@@ -3,28 +3,16 @@
 #![allow(clippy::unwrap_used, clippy::panic, missing_docs)]
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::Output;
 
 use flowhoi::hoi_repr::{FrameLayout, HoiSequence};
 
-fn here() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-}
+mod common;
 
-fn flowhoi(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_flowhoi"))
-        .args(args)
-        .env_remove("FLOWHOI_MANO_DIR")
-        .output()
-        .unwrap()
-}
+use common::{flowhoi, grab_dataset, here, s, tiny_config};
 
 fn err(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stderr).into_owned()
-}
-
-fn s(p: &Path) -> &str {
-    p.to_str().unwrap()
+    common::stderr(o)
 }
 
 /// Every file under `dir` with its bytes, sorted: a snapshot to compare after a refusal.
@@ -49,17 +37,7 @@ fn snapshot(dir: &Path) -> Vec<(PathBuf, Vec<u8>)> {
 /// The GRAB fixtures preprocessed (MANO-format test models) into `dir/ds`.
 fn dataset(dir: &Path) -> PathBuf {
     let data = dir.join("ds");
-    let grab = here().join("../data/tests/fixtures/grab117");
-    let mano = here().join("../mano/tests/fixtures");
-    let o = flowhoi(&[
-        "preprocess-grab",
-        "--grab",
-        s(&grab),
-        "--mano",
-        s(&mano),
-        "--out",
-        s(&data),
-    ]);
+    let o = grab_dataset(&data);
     assert_eq!(o.status.code(), Some(2), "{}", err(&o));
     data
 }
@@ -130,42 +108,7 @@ fn resume_refuses_checkpoints_without_a_state_and_touches_nothing() {
         std::fs::write(ck.join("model.safetensors"), b"weights").unwrap();
     }
     std::fs::write(run.join("metrics.csv"), b"step,loss\n400,0.1\n").unwrap();
-    let cfg = dir.path().join("tiny.toml");
-    std::fs::write(
-        &cfg,
-        format!(
-            r#"
-stage = "interaction"
-steps = 10
-batch = 4
-seed = 3
-checkpoint_every = 5
-log_every = 1
-[data]
-dir = "{}"
-split = "objects_unseen"
-[model]
-latent_dim = 16
-ff_size = 32
-layers = 1
-heads = 2
-bps_hidden = 8
-[text]
-encoder = "hashed"
-dim = 8
-tokens = 6
-[optim]
-lr = 1e-3
-[tmr]
-dim = 8
-width = 8
-layers = 1
-heads = 2
-"#,
-            s(&dir.path().join("nowhere"))
-        ),
-    )
-    .unwrap();
+    let cfg = tiny_config(dir.path(), &dir.path().join("nowhere"), "interaction", 10);
     let before = snapshot(&run);
     for args in [
         vec!["train", "--resume", "--config", s(&cfg), "--out", s(&run)],
@@ -559,46 +502,6 @@ fn datasets_fail_early_leave_nothing_and_are_never_written_over() {
     assert_eq!(snapshot(&data), before);
 }
 
-fn tiny_config(dir: &Path, data: &Path, stage: &str) -> PathBuf {
-    let path = dir.join(format!("{stage}.toml"));
-    std::fs::write(
-        &path,
-        format!(
-            r#"
-stage = "{stage}"
-steps = 4
-batch = 2
-seed = 3
-checkpoint_every = 4
-log_every = 1
-[data]
-dir = "{}"
-split = "objects_unseen"
-[model]
-latent_dim = 16
-ff_size = 32
-layers = 1
-heads = 2
-bps_hidden = 8
-[text]
-encoder = "hashed"
-dim = 8
-tokens = 6
-[optim]
-lr = 1e-3
-[tmr]
-dim = 8
-width = 8
-layers = 1
-heads = 2
-"#,
-            data.display()
-        ),
-    )
-    .unwrap();
-    path
-}
-
 /// The CLI alone, end to end: a dataset, two trained stages passed as their run directories,
 /// generation for the dataset's sequences, their evaluation, and a render of one of them.
 #[test]
@@ -608,7 +511,7 @@ fn the_cli_chains_data_train_generate_eval_render() {
     let mano = here().join("../mano/tests/fixtures");
     let mut runs = Vec::new();
     for stage in ["grasp", "interaction"] {
-        let cfg = tiny_config(dir.path(), &data, stage);
+        let cfg = tiny_config(dir.path(), &data, stage, 4);
         let run = dir.path().join(format!("run_{stage}"));
         let o = flowhoi(&["train", "--quiet", "--config", s(&cfg), "--out", s(&run)]);
         assert!(o.status.success(), "{stage}: {}", err(&o));
