@@ -175,7 +175,7 @@ fn base_interaction(m: StageModel) -> StageModel<InteractionNetwork> {
 /// its card records (released checkpoints: the official MANO release, no digest).
 type LoadedStage = (
     StageModel<InteractionNetwork>,
-    Option<Box<dyn TextEncoder>>,
+    Option<(Box<dyn TextEncoder>, flowhoi_train::config::TextConfig)>,
     Option<HandModelsRecord>,
 );
 
@@ -197,9 +197,10 @@ fn load_stage(dir: &Path, device: &Device) -> Result<LoadedStage, GenerateError>
     if dir.join("model.json").exists() {
         let t = TrainedModel::load(dir, device)?;
         let enc = t.card.text_encoder(device)?;
+        let text = t.card.text.clone();
         let hands = t.card.hands.clone();
         let m = from_trained(t, dir.display().to_string());
-        return Ok((base_interaction(m), Some(enc), hands));
+        return Ok((base_interaction(m), Some((enc, text)), hands));
     }
     let args = dir.join("args.json");
     if !args.exists() {
@@ -336,11 +337,23 @@ impl Generator {
         }
         let hands = hands.or(grasp_hands);
         let text: Box<dyn TextEncoder> = match (text_encoder, own) {
+            // A model trained here with the word-hash encoder would read flan-t5 features of
+            // the same width as garbage: --text-encoder only relocates a T5 encoder.
+            (Some(_), Some((_, flowhoi_train::config::TextConfig::Hashed { .. }))) => {
+                return Err(input(
+                    "--text-encoder",
+                    format!(
+                        "{} was trained with the word-hash text encoder its card names; a \
+                         flan-t5 encoder gives other features. Leave --text-encoder out",
+                        interaction.source
+                    ),
+                ));
+            }
             (Some(p), _) => Box::new(
                 flowhoi_text::T5TextEncoder::from_dir(p, &device)
                     .map_err(|e| input(p.display().to_string(), e))?,
             ),
-            (None, Some(e)) => e,
+            (None, Some((e, _))) => e,
             (None, None) => {
                 return Err(input(
                     dir.display().to_string(),

@@ -517,6 +517,25 @@ fn the_cli_chains_data_train_generate_eval_render() {
         assert!(o.status.success(), "{stage}: {}", err(&o));
         runs.push(run);
     }
+    // The runs' cards name the word-hash encoder: a flan-t5 directory is refused, not swapped
+    // in.
+    let t5 = here().join("../text/tests/fixtures/tiny-t5");
+    let o = flowhoi(&[
+        "generate",
+        "--grasp-checkpoint",
+        s(&runs[0]),
+        "--interaction-checkpoint",
+        s(&runs[1]),
+        "--text-encoder",
+        s(&t5),
+        "--dry-run",
+        "--mano",
+        s(&here().join("../mano/tests/fixtures")),
+        "--out",
+        s(&dir.path().join("never")),
+    ]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(err(&o).contains("word-hash"), "{}", err(&o));
     let gen_dir = dir.path().join("generated");
     let o = flowhoi(&[
         "generate",
