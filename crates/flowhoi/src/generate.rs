@@ -1007,6 +1007,9 @@ pub fn run_job(opts: &JobOptions) -> Result<JobOutput, GenerateError> {
         )?;
         sampling_seconds += t0.elapsed().as_secs_f64();
         for (seq, stem) in seqs.iter().zip(&item.stems) {
+            if let Some(w) = start_drift(stem, seq, &item.state) {
+                warnings.push(w);
+            }
             let seq = &item.state.to_world(seq);
             let o = flowhoi_export::write_all(
                 &opts.out,
@@ -1048,6 +1051,28 @@ pub fn run_job(opts: &JobOptions) -> Result<JobOutput, GenerateError> {
         sampling_seconds,
     })
 }
+
+/// How far a generated sequence's first frame starts from the initial state it was given: a
+/// warning past [`START_DRIFT_WARN_M`] (the released preset guides frame 0 softly; with models
+/// it does not suit, the hands start elsewhere).
+fn start_drift(stem: &str, seq: &HoiSequence, state: &InitialState) -> Option<String> {
+    let first = seq.frame(0).ok()?;
+    let given = HoiSequence::new(&FrameLayout::GRAB_117, state.frame0.clone()).ok()?;
+    let given = given.frame(0).ok()?;
+    let d = flowhoi_hoi_repr::Hand::BOTH
+        .iter()
+        .map(|&h| (first.wrist_position(h) - given.wrist_position(h)).norm())
+        .fold(0.0f32, f32::max);
+    (d > START_DRIFT_WARN_M).then(|| {
+        format!(
+            "{stem}: the generated hands start {d:.2} m from the given initial state; a preset \
+             that inpaints the grasp prefix (--mode paper or trained) holds frame 0"
+        )
+    })
+}
+
+/// Start drifts beyond this draw a warning (metres).
+pub const START_DRIFT_WARN_M: f32 = 0.10;
 
 /// One request of a job: its output stems (one per sequence), instruction, object and state.
 struct Item {

@@ -606,3 +606,30 @@ fn the_cli_chains_data_train_generate_eval_render() {
         HoiSequence::read_npy(gen_dir.join(format!("{stem}.npy")), &FrameLayout::GRAB_117).unwrap();
     assert_eq!(a.data(), b.as_slice());
 }
+
+/// `--mode released` with the demo models started 0.6 m from the given state without a word.
+#[test]
+fn a_start_far_from_the_given_state_is_flagged() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = |mode: &str, out: &str| {
+        flowhoi(&[
+            "generate",
+            "--mode",
+            mode,
+            "--steps",
+            "4",
+            "--out",
+            s(&dir.path().join(out)),
+        ])
+    };
+    let o = run("released", "released");
+    assert!(o.status.success(), "{}", err(&o));
+    assert!(err(&o).contains("start") && err(&o).contains("from the given initial state"));
+    let o = run("trained", "trained");
+    assert!(o.status.success());
+    assert!(
+        !err(&o).contains("from the given initial state"),
+        "{}",
+        err(&o)
+    );
+}

@@ -40,7 +40,9 @@ use flowhoi::train::classifier::{ClassifierConfig, LogisticActionClassifier, tra
 #[command(
     name = "flowhoi",
     version,
-    about = "FlowHOI in Rust: data, synthesis and outputs of hand-object interaction"
+    about = "FlowHOI in Rust: generates hand-object interaction (grasp, then manipulation) from \
+             an instruction, an object and an initial state; and its data, training, evaluation \
+             and outputs. `flowhoi generate` runs the embedded demo"
 )]
 struct Cli {
     #[command(subcommand)]
@@ -158,7 +160,9 @@ enum Command {
         /// Seed of the noises.
         #[arg(long, default_value_t = 0)]
         seed: u32,
-        /// Sequences to draw.
+        /// Sequences to draw. A batch's noises are drawn together from --seed, so sequence k
+        /// of --batch N is not --batch 1's sequence for another seed; the same seed and batch
+        /// always give the same sequences.
         #[arg(long, default_value_t = 1)]
         batch: usize,
         /// Also write robot joint trajectories (allegro).
@@ -660,7 +664,8 @@ fn train(
     let trainer = flowhoi::train::train(config, &out, resume, |s| {
         bar.set_position(s.step as u64);
         bar.set_message(format!("{:.4}", s.loss));
-        if quiet {
+        // One line per logged step (the config's log_every) and the last.
+        if quiet && (s.step % run.log_every.max(1) == 0 || s.step == total) {
             eprintln!("step {} loss {:.5} lr {:.3e}", s.step, s.loss, s.lr);
         }
     })?;
