@@ -37,6 +37,12 @@ pub fn load_object_mesh(path: impl AsRef<Path>) -> Result<ObjectMesh, MeshError>
         path: path.to_path_buf(),
         reason,
     };
+    // tobj says only "open file failed" / "read error"; name the cause first.
+    match std::fs::metadata(path) {
+        Err(e) => return Err(bad(format!("cannot read it: {e}"))),
+        Ok(m) if !m.is_file() => return Err(bad("is not a file".into())),
+        Ok(_) => {}
+    }
     let ext = path
         .extension()
         .map(|e| e.to_string_lossy().to_ascii_lowercase())
@@ -48,7 +54,11 @@ pub fn load_object_mesh(path: impl AsRef<Path>) -> Result<ObjectMesh, MeshError>
                 single_index: true,
                 ..Default::default()
             };
-            let (models, _) = tobj::load_obj(path, &opts).map_err(|e| bad(e.to_string()))?;
+            let (models, _) = tobj::load_obj(path, &opts).map_err(|e| {
+                bad(format!(
+                    "not a readable Wavefront OBJ ({e}; expected `v x y z` and `f a b c` lines)"
+                ))
+            })?;
             let mut v = Vec::new();
             let mut f = Vec::new();
             for m in models {

@@ -633,3 +633,39 @@ fn a_start_far_from_the_given_state_is_flagged() {
         err(&o)
     );
 }
+
+/// Messages name the cause: a missing `.obj` said only "open file failed", a broken one "read
+/// error", and `train --out X` without a config "checkpoint X/config.toml: No such file".
+#[test]
+fn messages_name_the_cause_and_the_flag() {
+    let dir = tempfile::tempdir().unwrap();
+    let broken = dir.path().join("broken.obj");
+    std::fs::write(&broken, "v 1\n").unwrap();
+    for (obj, needle) in [
+        (dir.path().join("missing.obj"), "No such file"),
+        (broken, "Wavefront OBJ"),
+    ] {
+        let o = flowhoi(&[
+            "generate",
+            "--dry-run",
+            "--object",
+            s(&obj),
+            "--out",
+            s(&dir.path().join("g")),
+        ]);
+        assert_eq!(o.status.code(), Some(1));
+        assert!(err(&o).contains(needle), "{}", err(&o));
+    }
+    let o = flowhoi(&["train", "--out", s(&dir.path().join("run"))]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(
+        err(&o).contains("--config") && err(&o).contains("no run to resume"),
+        "{}",
+        err(&o)
+    );
+    for (flag, value) in [("--steps", "0"), ("--cfg", "nan"), ("--impute-until", "2")] {
+        let o = flowhoi(&["generate", "--dry-run", flag, value]);
+        assert_eq!(o.status.code(), Some(1));
+        assert!(err(&o).contains(flag), "{flag}: {}", err(&o));
+    }
+}

@@ -642,6 +642,11 @@ fn train(
         .transpose()?;
     let run = match &config {
         Some(c) => c.clone(),
+        None if !out.join("config.toml").exists() => bail!(
+            "--config: none given, and {} holds no run to resume (no config.toml); give \
+             --config FILE",
+            out.display()
+        ),
         None => flowhoi::train::trainer::run_config(&out)?,
     };
     let total = run.steps;
