@@ -928,6 +928,16 @@ pub fn run_job(opts: &JobOptions) -> Result<JobOutput, GenerateError> {
             return Err(not_a_scene_model(p.display().to_string()));
         }
     };
+    // The memory budget first: it is cheap, and a huge --batch must not list its outputs.
+    let largest = items.iter().map(|i| i.stems.len()).max().unwrap_or(1);
+    let guided = config.grasp_cfg != 1.0 || config.interaction_cfg != 1.0;
+    crate::memory::check_batch(
+        generator.interaction.model.config(),
+        config.interaction_frames,
+        largest,
+        guided,
+    )
+    .map_err(|e| input("--batch", e))?;
     let hands = opts.hands.pair();
     let robots = match opts.retarget {
         Some(RetargetTarget::Allegro) => {

@@ -60,7 +60,8 @@ pub fn check_outputs(
     force: bool,
 ) -> Result<(), OutputError> {
     let ins: Vec<(PathBuf, &Path)> = inputs.iter().map(|p| (resolved(p), *p)).collect();
-    let mut seen: Vec<PathBuf> = Vec::with_capacity(outputs.len());
+    let mut seen: std::collections::HashSet<PathBuf> =
+        std::collections::HashSet::with_capacity(outputs.len());
     for out in outputs {
         let r = resolved(out);
         let refuse = |reason: String| OutputError {
@@ -81,15 +82,14 @@ pub fn check_outputs(
                 )));
             }
         }
-        if seen.contains(&r) {
-            return Err(refuse("is written twice by this command".into()));
-        }
         if !force && r.exists() {
             return Err(refuse(
                 "exists; pass --force to replace it, or choose another output".into(),
             ));
         }
-        seen.push(r);
+        if !seen.insert(r) {
+            return Err(refuse("is written twice by this command".into()));
+        }
     }
     Ok(())
 }

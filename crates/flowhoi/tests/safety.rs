@@ -669,3 +669,28 @@ fn messages_name_the_cause_and_the_flag() {
         assert!(err(&o).contains(flag), "{flag}: {}", err(&o));
     }
 }
+
+/// `generate --batch 100000` passed 8 GB of RSS in 38 s before anything came out; now the
+/// working set is estimated first and a batch over the budget is refused at once.
+#[test]
+fn a_batch_over_the_memory_budget_is_refused_before_any_work() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("g");
+    let t = std::time::Instant::now();
+    let o = flowhoi(&["generate", "--batch", "100000", "--out", s(&out)]);
+    assert_eq!(o.status.code(), Some(1));
+    let e = err(&o);
+    assert!(
+        e.contains("--batch") && e.contains("MiB") && e.contains("fit"),
+        "{e}"
+    );
+    assert!(t.elapsed().as_secs() < 30, "took {:?}", t.elapsed());
+    assert!(!out.exists());
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_flowhoi"))
+        .args(["generate", "--dry-run", "--out", s(&out)])
+        .env("FLOWHOI_MEMORY_LIMIT_MB", "1")
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(1));
+    assert!(err(&o).contains("FLOWHOI_MEMORY_LIMIT_MB"), "{}", err(&o));
+}
