@@ -409,6 +409,18 @@ fn absurd_inputs_are_refused_or_flagged_before_any_work() {
         s(&good),
     ]);
     assert!(o.status.success(), "{}", err(&o));
+    // Into a directory that does not exist yet, as eval's --out may be.
+    let nested = dir.path().join("new/dir/c.json");
+    let o = flowhoi(&[
+        "classifier",
+        "--dataset",
+        s(&data),
+        "--mano",
+        s(&mano),
+        "--out",
+        s(&nested),
+    ]);
+    assert!(o.status.success() && nested.exists(), "{}", err(&o));
     let mut c = flowhoi::train::classifier::LogisticActionClassifier::load(&good).unwrap();
     c.std.iter_mut().for_each(|x| *x = 0.0);
     let zero = dir.path().join("zero_std.json");

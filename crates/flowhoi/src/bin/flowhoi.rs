@@ -429,6 +429,11 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             };
             let t = std::time::Instant::now();
             let c = train_classifier(&dataset, split.as_deref().map(|s| (s, part)), &cfg)?;
+            // As eval does: a missing output directory is made.
+            if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
+                std::fs::create_dir_all(dir)
+                    .with_context(|| format!("creating {}", dir.display()))?;
+            }
             c.save(&out)?;
             eprintln!(
                 "{} actions ({}) in {:.1} s: {}",
