@@ -4,6 +4,7 @@ pub mod checks;
 pub mod eval;
 pub mod generate;
 pub mod hands;
+mod job;
 pub mod memory;
 pub mod mesh;
 pub mod outputs;
