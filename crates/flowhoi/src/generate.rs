@@ -322,6 +322,35 @@ impl Generator {
             }
         };
         let (interaction, own, hands) = load_stage(interaction_dir, &device)?;
+        // Each stage's frame width says which it is: name both paths when they are swapped.
+        for (source, got, layout, flag) in [
+            (
+                &grasp.source,
+                grasp.model.config.n_feats,
+                &FrameLayout::GRASP_108,
+                "--grasp-checkpoint",
+            ),
+            (
+                &interaction.source,
+                interaction.model.config().n_feats,
+                &FrameLayout::GRAB_117,
+                "--interaction-checkpoint",
+            ),
+        ] {
+            if got != layout.dim() {
+                return Err(input(
+                    source.clone(),
+                    format!(
+                        "a {got}-D model given as {flag}, which takes {}-D frames ({}): are \
+                         the grasp ({}) and interaction ({}) models swapped?",
+                        layout.dim(),
+                        layout.name(),
+                        grasp_dir.display(),
+                        interaction_dir.display()
+                    ),
+                ));
+            }
+        }
         if let (Some(g), Some(i)) = (&grasp_hands, &hands)
             && !g.accepts(i)
         {

@@ -548,6 +548,25 @@ fn the_cli_chains_data_train_generate_eval_render() {
     ]);
     assert_eq!(o.status.code(), Some(1));
     assert!(err(&o).contains("word-hash"), "{}", err(&o));
+    // Swapped stages are named, with both paths.
+    let o = flowhoi(&[
+        "generate",
+        "--grasp-checkpoint",
+        s(&runs[1]),
+        "--interaction-checkpoint",
+        s(&runs[0]),
+        "--dry-run",
+        "--mano",
+        s(&here().join("../mano/tests/fixtures")),
+        "--out",
+        s(&dir.path().join("never")),
+    ]);
+    assert_eq!(o.status.code(), Some(1));
+    let e = err(&o);
+    assert!(
+        e.contains("swapped") && e.contains("run_grasp") && e.contains("run_interaction"),
+        "{e}"
+    );
     let gen_dir = dir.path().join("generated");
     let o = flowhoi(&[
         "generate",
