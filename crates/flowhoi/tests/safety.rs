@@ -529,38 +529,34 @@ fn the_cli_chains_data_train_generate_eval_render() {
         assert!(o.status.success(), "{stage}: {}", err(&o));
         runs.push(run);
     }
+    // `generate` on the two runs, in the given order, with the MANO-format models.
+    let never = dir.path().join("never");
+    let generate = |grasp: &Path, interaction: &Path, extra: &[&str]| {
+        let mut a = vec![
+            "generate",
+            "--grasp-checkpoint",
+            s(grasp),
+            "--interaction-checkpoint",
+            s(interaction),
+            "--mano",
+            s(&mano),
+        ];
+        a.extend_from_slice(extra);
+        flowhoi(&a)
+    };
     // The runs' cards name the word-hash encoder: a flan-t5 directory is refused, not swapped
     // in.
     let t5 = here().join("../text/tests/fixtures/tiny-t5");
-    let o = flowhoi(&[
-        "generate",
-        "--grasp-checkpoint",
-        s(&runs[0]),
-        "--interaction-checkpoint",
-        s(&runs[1]),
-        "--text-encoder",
-        s(&t5),
-        "--dry-run",
-        "--mano",
-        s(&here().join("../mano/tests/fixtures")),
-        "--out",
-        s(&dir.path().join("never")),
-    ]);
+    let dry = ["--dry-run", "--out", s(&never)];
+    let o = generate(
+        &runs[0],
+        &runs[1],
+        &[&["--text-encoder", s(&t5)][..], &dry].concat(),
+    );
     assert_eq!(o.status.code(), Some(1));
     assert!(err(&o).contains("word-hash"), "{}", err(&o));
     // Swapped stages are named, with both paths.
-    let o = flowhoi(&[
-        "generate",
-        "--grasp-checkpoint",
-        s(&runs[1]),
-        "--interaction-checkpoint",
-        s(&runs[0]),
-        "--dry-run",
-        "--mano",
-        s(&here().join("../mano/tests/fixtures")),
-        "--out",
-        s(&dir.path().join("never")),
-    ]);
+    let o = generate(&runs[1], &runs[0], &dry);
     assert_eq!(o.status.code(), Some(1));
     let e = err(&o);
     assert!(
@@ -568,21 +564,11 @@ fn the_cli_chains_data_train_generate_eval_render() {
         "{e}"
     );
     let gen_dir = dir.path().join("generated");
-    let o = flowhoi(&[
-        "generate",
-        "--grasp-checkpoint",
-        s(&runs[0]),
-        "--interaction-checkpoint",
-        s(&runs[1]),
-        "--dataset",
-        s(&data),
-        "--mano",
-        s(&mano),
-        "--steps",
-        "2",
-        "--out",
-        s(&gen_dir),
-    ]);
+    let o = generate(
+        &runs[0],
+        &runs[1],
+        &["--dataset", s(&data), "--steps", "2", "--out", s(&gen_dir)],
+    );
     assert!(o.status.success(), "{}", err(&o));
     let ds = flowhoi::data::dataset::Dataset::open(&data).unwrap();
     let samples = ds.load(None).unwrap();
