@@ -368,7 +368,8 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             inputs.extend(generated.as_deref());
             inputs.extend(classifier.as_deref());
             check_outputs(&[out.clone(), plot.clone()], &inputs, force)?;
-            let models = hands.for_dataset(&dataset)?;
+            // evaluate_dataset checks them against the dataset (once, before any file).
+            let models = hands.load()?;
             // AR first: it is quick, so a bad classifier fails before the evaluation runs.
             let ar = match classifier {
                 Some(p) => Some(action_recognition(
