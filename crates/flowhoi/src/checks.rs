@@ -24,16 +24,26 @@ pub const ORTHONORMAL_TOL: f32 = 1e-3;
 /// Object bounding-box diagonals outside this range (metres) draw a units warning.
 pub const MESH_DIAGONAL_M: (f32, f32) = (0.01, 2.0);
 
-fn fields() -> Vec<(Field, &'static str)> {
+/// How a field is checked.
+#[derive(Clone, Copy)]
+enum Check {
+    /// Every value within ± this.
+    Bounded(f32),
+    /// A 6D rotation.
+    Rotation,
+}
+
+fn fields() -> Vec<(Field, Check)> {
+    let (pos, pca) = (Check::Bounded(POSITION_LIMIT_M), Check::Bounded(PCA_LIMIT));
     let mut f = Vec::new();
     for h in Hand::BOTH {
-        f.push((Field::WristPosition(h), "position"));
-        f.push((Field::PosePca(h), "pca"));
-        f.push((Field::Orientation(h), "rotation"));
-        f.push((Field::JointDistances(h), "position"));
+        f.push((Field::WristPosition(h), pos));
+        f.push((Field::PosePca(h), pca));
+        f.push((Field::Orientation(h), Check::Rotation));
+        f.push((Field::JointDistances(h), pos));
     }
-    f.push((Field::ObjectTranslation, "position"));
-    f.push((Field::ObjectRotation, "rotation"));
+    f.push((Field::ObjectTranslation, pos));
+    f.push((Field::ObjectRotation, Check::Rotation));
     f
 }
 
@@ -58,16 +68,12 @@ fn fields() -> Vec<(Field, &'static str)> {
 pub fn check_frame(name: &str, frame: &mut [f32]) -> Result<Vec<String>, String> {
     let layout = &FrameLayout::GRAB_117;
     let mut warnings = Vec::new();
-    for (field, kind) in fields() {
+    for (field, check) in fields() {
         let Some(r) = layout.range(field) else {
             continue;
         };
         let v = &mut frame[r.clone()];
-        let limit = match kind {
-            "pca" => PCA_LIMIT,
-            _ => POSITION_LIMIT_M,
-        };
-        if kind != "rotation" {
+        if let Check::Bounded(limit) = check {
             if let Some((i, x)) = v.iter().enumerate().find(|(_, x)| x.abs() > limit) {
                 return Err(format!(
                     "`{name}` {}[{i}] is {x}: outside ±{limit}",
