@@ -9,7 +9,7 @@ use flowhoi::hoi_repr::{FrameLayout, HoiSequence};
 
 mod common;
 
-use common::{flowhoi, grab_dataset, here, s, tiny_config};
+use common::{flowhoi, grab_dataset, here, mano, s, tiny_config};
 
 fn err(o: &Output) -> String {
     common::stderr(o)
@@ -142,7 +142,7 @@ fn resume_refuses_checkpoints_without_a_state_and_touches_nothing() {
 fn outputs_never_overwrite_inputs_and_existing_files_need_force() {
     let dir = tempfile::tempdir().unwrap();
     let data = dataset(dir.path());
-    let mano = here().join("../mano/tests/fixtures");
+    let mano = mano();
     let generated = dir.path().join("gen");
     std::fs::create_dir_all(&generated).unwrap();
     std::fs::write(generated.join("x.npy"), b"not touched").unwrap();
@@ -243,7 +243,7 @@ fn outputs_never_overwrite_inputs_and_existing_files_need_force() {
 fn render_refuses_bad_frame_rates_and_non_finite_hands_before_writing() {
     let dir = tempfile::tempdir().unwrap();
     let data = dataset(dir.path());
-    let mano = here().join("../mano/tests/fixtures");
+    let mano = mano();
     let out = dir.path().join("render");
     for fps in ["0", "NaN", "-5", "inf"] {
         let o = flowhoi(&[
@@ -304,7 +304,7 @@ fn render_refuses_bad_frame_rates_and_non_finite_hands_before_writing() {
 fn eval_refuses_generated_sequences_of_another_length() {
     let dir = tempfile::tempdir().unwrap();
     let data = dataset(dir.path());
-    let mano = here().join("../mano/tests/fixtures");
+    let mano = mano();
     let ds = flowhoi::data::dataset::Dataset::open(&data).unwrap();
     for frames in [2usize, 49] {
         let generated = dir.path().join(format!("gen{frames}"));
@@ -397,29 +397,24 @@ fn absurd_inputs_are_refused_or_flagged_before_any_work() {
 
     // Classifier files with zero standard deviations, and a negative smoothing.
     let data = dataset(dir.path());
-    let mano = here().join("../mano/tests/fixtures");
+    let mano = mano();
+    let classifier = |out: &Path| {
+        flowhoi(&[
+            "classifier",
+            "--dataset",
+            s(&data),
+            "--mano",
+            s(&mano),
+            "--out",
+            s(out),
+        ])
+    };
     let good = dir.path().join("c.json");
-    let o = flowhoi(&[
-        "classifier",
-        "--dataset",
-        s(&data),
-        "--mano",
-        s(&mano),
-        "--out",
-        s(&good),
-    ]);
+    let o = classifier(&good);
     assert!(o.status.success(), "{}", err(&o));
     // Into a directory that does not exist yet, as eval's --out may be.
     let nested = dir.path().join("new/dir/c.json");
-    let o = flowhoi(&[
-        "classifier",
-        "--dataset",
-        s(&data),
-        "--mano",
-        s(&mano),
-        "--out",
-        s(&nested),
-    ]);
+    let o = classifier(&nested);
     assert!(o.status.success() && nested.exists(), "{}", err(&o));
     let mut c = flowhoi::train::classifier::LogisticActionClassifier::load(&good).unwrap();
     c.std.iter_mut().for_each(|x| *x = 0.0);
@@ -491,7 +486,7 @@ fn datasets_fail_early_leave_nothing_and_are_never_written_over() {
     let junk = dir.path().join("junk");
     std::fs::create_dir_all(junk.join("grab/s1")).unwrap();
     std::fs::write(junk.join("grab/s1/x.npz"), b"not a zip").unwrap();
-    let mano = here().join("../mano/tests/fixtures");
+    let mano = mano();
     let out = dir.path().join("grab_out");
     let o = flowhoi(&[
         "preprocess-grab",
@@ -520,7 +515,7 @@ fn datasets_fail_early_leave_nothing_and_are_never_written_over() {
 fn the_cli_chains_data_train_generate_eval_render() {
     let dir = tempfile::tempdir().unwrap();
     let data = dataset(dir.path());
-    let mano = here().join("../mano/tests/fixtures");
+    let mano = mano();
     let mut runs = Vec::new();
     for stage in ["grasp", "interaction"] {
         let cfg = tiny_config(dir.path(), &data, stage, 4);
