@@ -29,6 +29,7 @@ use flowhoi_hoi_repr::mesh::ObjectMesh;
 use flowhoi_hoi_repr::npy::{
     NpyArray, atomic_write, read_npy, read_npz_array, write_npy, write_npz,
 };
+use flowhoi_hoi_repr::staging::{self, Staged};
 use flowhoi_hoi_repr::{Field, FrameLayout, HoiSequence};
 use flowhoi_mano::hands::{HandModels, HandModelsRecord};
 use flowhoi_scene_tokens::ply::{GaussianSplats, write_splats_ply};
@@ -265,6 +266,11 @@ pub struct Manifest {
     pub hands: Option<HandModelsRecord>,
 }
 
+/// The file a [`DatasetWriter`] keeps in its directory until [`DatasetWriter::finish`]: it
+/// holds the writer's process id, so that a directory left by a killed writer is named as
+/// such.
+pub const UNFINISHED_MARKER: &str = ".flowhoi-unfinished";
+
 /// Builds a dataset directory; nothing is visible there until [`DatasetWriter::finish`]
 /// writes the manifest (each file is written to a temporary and renamed). The directory must
 /// be new or empty, so everything in it is the writer's: a writer dropped before `finish`
@@ -287,6 +293,8 @@ pub struct DatasetWriter {
     layout: &'static FrameLayout,
     /// Whether `dir` was made by this writer (removed too when it is dropped unfinished).
     made_dir: bool,
+    /// What a signal handler removes while this writer is unfinished.
+    staged: Staged,
     finished: bool,
     /// Per-sequence sums for the statistics, kept so that a split can be chosen at the end.
     sums: Vec<Moments>,
@@ -330,12 +338,20 @@ impl DatasetWriter {
         let made_dir = match std::fs::read_dir(&dir) {
             Ok(mut entries) => {
                 if entries.next().is_some() {
-                    return Err(Error::Dataset {
-                        path: dir,
-                        reason: "exists and is not empty: a dataset is written into a new or \
-                                 empty directory, never over another"
-                            .into(),
-                    });
+                    let marker = dir.join(UNFINISHED_MARKER);
+                    let reason = if marker.exists() && !dir.join("manifest.json").exists() {
+                        let pid = std::fs::read_to_string(&marker).unwrap_or_default();
+                        format!(
+                            "holds an unfinished dataset (no manifest.json) left by a writer \
+                             that was killed (process {}): remove the directory and run again",
+                            pid.trim()
+                        )
+                    } else {
+                        "exists and is not empty: a dataset is written into a new or empty \
+                         directory, never over another"
+                            .into()
+                    };
+                    return Err(Error::Dataset { path: dir, reason });
                 }
                 false
             }
@@ -347,9 +363,42 @@ impl DatasetWriter {
             }
             Err(_) => true,
         };
-        for sub in ["shards", "bps", "meshes", "scenes"] {
-            let d = dir.join(sub);
-            std::fs::create_dir_all(&d).map_err(|e| Error::Io { path: d, source: e })?;
+        // Staged from here: a signal handler removes what this writer made (the directory if
+        // it made it, else what it put into it). A kill leaves the marker, so that the next
+        // writer says what the directory holds.
+        let staged = if made_dir {
+            Staged::Dir(dir.clone())
+        } else {
+            Staged::Contents(dir.clone())
+        };
+        staging::stage(staged.clone()).map_err(|e| Error::Io {
+            path: dir.clone(),
+            source: e,
+        })?;
+        let made = (|| {
+            std::fs::create_dir_all(&dir).map_err(|e| Error::Io {
+                path: dir.clone(),
+                source: e,
+            })?;
+            let marker = dir.join(UNFINISHED_MARKER);
+            std::fs::write(&marker, std::process::id().to_string()).map_err(|e| Error::Io {
+                path: marker,
+                source: e,
+            })?;
+            for sub in ["shards", "bps", "meshes", "scenes"] {
+                let d = dir.join(sub);
+                std::fs::create_dir_all(&d).map_err(|e| Error::Io { path: d, source: e })?;
+            }
+            Ok(())
+        })();
+        if let Err(e) = made {
+            staging::unstage(&staged);
+            if made_dir {
+                let _ = std::fs::remove_dir_all(&dir);
+            } else {
+                let _ = std::fs::remove_file(dir.join(UNFINISHED_MARKER));
+            }
+            return Err(e);
         }
         Ok(DatasetWriter {
             dir,
@@ -367,6 +416,7 @@ impl DatasetWriter {
             hands: hands.clone(),
             layout: &FrameLayout::GRAB_117,
             made_dir,
+            staged,
             finished: false,
             sums: Vec::new(),
         })
@@ -614,6 +664,9 @@ impl DatasetWriter {
         let path = self.dir.join("manifest.json");
         atomic_write(&path, |f| f.write_all(&json)).map_err(|e| self.bad(e.to_string()))?;
         self.finished = true;
+        staging::unstage(&self.staged);
+        // The manifest makes it a dataset; a marker that would not go is harmless after it.
+        let _ = std::fs::remove_file(self.dir.join(UNFINISHED_MARKER));
         Ok(manifest)
     }
 }
@@ -691,6 +744,7 @@ impl Drop for DatasetWriter {
         if self.finished {
             return;
         }
+        staging::unstage(&self.staged);
         if self.made_dir {
             let _ = std::fs::remove_dir_all(&self.dir);
         } else if let Ok(entries) = std::fs::read_dir(&self.dir) {

@@ -21,11 +21,13 @@
 //!   instructions ([`instruction`]).
 
 use std::path::Path;
+use std::sync::OnceLock;
 
 use flowhoi_hoi_repr::canonical::canonicalize;
 use flowhoi_hoi_repr::mesh::ObjectMesh;
 use flowhoi_hoi_repr::numpy_rng::LegacyRandomState;
 use flowhoi_hoi_repr::object_pose::ObjectPose;
+use flowhoi_hoi_repr::progress::{NoProgress, Progress, Ticker};
 use flowhoi_hoi_repr::rotation::rot6d_from_rotmat;
 use flowhoi_hoi_repr::sdf::{SignMode, joint_distances_into};
 use flowhoi_hoi_repr::{FrameLayout, Hand, HoiSequence};
@@ -593,9 +595,50 @@ struct Ctx<'a> {
     left: &'a HandModel,
     right: &'a HandModel,
     objects: &'a [SynthObject],
-    /// Per object: [left from the person, left from the outside, right …, right …].
-    grasps: &'a [[Grasp; 4]],
+    /// The left and right hands' axes.
+    axes: [&'a HandAxes; 2],
+    /// Per object: [left from the person, left from the outside, right …, right …], each
+    /// searched the first time a sequence needs it (a few sequences need a few grasps).
+    grasps: &'a [[OnceLock<std::result::Result<Grasp, String>>; 4]],
     scenes: &'a [Scene],
+}
+
+impl Ctx<'_> {
+    /// Grasp `k` of object `o` (searched now if no sequence needed it before).
+    fn grasp(&self, o: usize, k: usize) -> Result<&Grasp> {
+        let cell = &self.grasps[o][k];
+        let found = cell.get_or_init(|| {
+            let (model, ax, sgn) = if k < 2 {
+                (self.left, self.axes[0], -1.0f32)
+            } else {
+                (self.right, self.axes[1], 1.0)
+            };
+            // Person side: approach +y. Outer side: the hand comes from its own side
+            // (right: +x).
+            let a = if k % 2 == 0 {
+                Vector3::y()
+            } else {
+                Vector3::new(-sgn, 0.0, 0.0)
+            };
+            find_grasp(model, ax, &self.objects[o], a).map_err(|e| e.to_string())
+        });
+        found.as_ref().map_err(|reason| Error::Process {
+            path: self.objects[o].name.clone().into(),
+            stage: "grasp",
+            reason: reason.clone(),
+        })
+    }
+
+    /// (grasps meeting the contact hypotheses, grasps searched).
+    fn grasps_ok(&self) -> (usize, usize) {
+        let searched: Vec<&Grasp> = self
+            .grasps
+            .iter()
+            .flatten()
+            .filter_map(|c| c.get().and_then(|g| g.as_ref().ok()))
+            .collect();
+        (searched.iter().filter(|g| g.ok).count(), searched.len())
+    }
 }
 
 /// One generated sequence.
@@ -641,7 +684,7 @@ fn generate(cx: &Ctx<'_>, index: usize) -> Result<Generated> {
     let side = |h: Hand| if h == Hand::Right { 1.0f32 } else { -1.0 };
     let grasp_of = |h: Hand, outside: bool| {
         let k = usize::from(h == Hand::Right) * 2 + usize::from(outside);
-        &cx.grasps[oi][k]
+        cx.grasp(oi, k)
     };
     // Object keyframes (frames ≥ tg).
     let up = Vector3::z();
@@ -760,11 +803,11 @@ fn generate(cx: &Ctx<'_>, index: usize) -> Result<Generated> {
         };
         // Which grasp, from which frame (the approach ends there), until which frame.
         let plan: Option<(&Grasp, usize, usize, usize)> = if h == main || bimanual {
-            let g = grasp_of(h, bimanual);
+            let g = grasp_of(h, bimanual)?;
             let end = release.filter(|r| r.0 == h).map_or(n, |r| r.1);
             Some((g, 0, tg, end))
         } else if let Some((rh, at)) = receive.filter(|r| r.0 == h) {
-            Some((grasp_of(rh, true), at - 35, at, n))
+            Some((grasp_of(rh, true)?, at - 35, at, n))
         } else {
             None
         };
@@ -946,7 +989,8 @@ fn make_scene(rng: &mut Rng, points: usize, table_z: f32) -> GaussianSplats {
 pub struct SynthReport {
     /// The manifest.
     pub manifest: Manifest,
-    /// Grasps that met the contact hypotheses, of all grasps searched.
+    /// Grasps that met the contact hypotheses, of the grasps searched (only those some
+    /// sequence needed: at most 4 per object).
     pub grasps_ok: (usize, usize),
 }
 
@@ -958,6 +1002,19 @@ pub struct SynthReport {
 /// `grasp_frames + MANIPULATION_FRAMES` frames, or if generation fails; [`Error::Io`] /
 /// [`Error::Dataset`] on write.
 pub fn synthesize(dir: &Path, hands: &HandModels, cfg: &SynthConfig) -> Result<SynthReport> {
+    synthesize_with_progress(dir, hands, cfg, &NoProgress)
+}
+
+/// [`synthesize`], reporting each sequence done to `progress` (stage `"sequences"`).
+///
+/// # Errors
+/// As [`synthesize`].
+pub fn synthesize_with_progress(
+    dir: &Path,
+    hands: &HandModels,
+    cfg: &SynthConfig,
+    progress: &dyn Progress,
+) -> Result<SynthReport> {
     let (left, right) = (hands.left(), hands.right());
     if cfg.grasp_frames == 0 || cfg.frames < cfg.grasp_frames + MANIPULATION_FRAMES {
         return Err(Error::Process {
@@ -1020,30 +1077,10 @@ pub fn synthesize(dir: &Path, hands: &HandModels, cfg: &SynthConfig) -> Result<S
         })
         .collect();
     let (ax_l, ax_r) = (axes(left)?, axes(right)?);
-    // Grasps: left (person side, outer side), right (person side, outer side), in parallel.
-    let jobs: Vec<(usize, usize)> = (0..objects.len())
-        .flat_map(|o| (0..4).map(move |k| (o, k)))
+    let grasps: Vec<[OnceLock<std::result::Result<Grasp, String>>; 4]> = objects
+        .iter()
+        .map(|_| std::array::from_fn(|_| OnceLock::new()))
         .collect();
-    let run_job = |&(o, k): &(usize, usize)| {
-        let (model, ax, sgn) = if k < 2 {
-            (left, &ax_l, -1.0f32)
-        } else {
-            (right, &ax_r, 1.0)
-        };
-        // Person side: approach +y. Outer side: the hand comes from its own side (right: +x).
-        let a = if k % 2 == 0 {
-            Vector3::y()
-        } else {
-            Vector3::new(-sgn, 0.0, 0.0)
-        };
-        find_grasp(model, ax, &objects[o], a)
-    };
-    let grasp_list = parallel_map(&jobs, run_job)?;
-    let ok = grasp_list.iter().filter(|g| g.ok).count();
-    let mut grasps = Vec::new();
-    for c in grasp_list.chunks_exact(4) {
-        grasps.push([c[0].clone(), c[1].clone(), c[2].clone(), c[3].clone()]);
-    }
     let scene_list: Vec<Scene> = scenes
         .iter()
         .map(|(s, _)| Scene {
@@ -1056,6 +1093,7 @@ pub fn synthesize(dir: &Path, hands: &HandModels, cfg: &SynthConfig) -> Result<S
         left,
         right,
         objects: &objects,
+        axes: [&ax_l, &ax_r],
         grasps: &grasps,
         scenes: &scene_list,
     };
@@ -1066,8 +1104,13 @@ pub fn synthesize(dir: &Path, hands: &HandModels, cfg: &SynthConfig) -> Result<S
         w.add_scene(&s.name, splats)?;
     }
     let ids: Vec<usize> = (0..cfg.sequences).collect();
+    let ticker = Ticker::new(progress, "sequences", ids.len());
     for chunk in ids.chunks(256) {
-        let made = parallel_map(chunk, |&i| generate(&cx, i))?;
+        let made = parallel_map(chunk, |&i| {
+            let g = generate(&cx, i);
+            ticker.tick();
+            g
+        })?;
         for g in made {
             w.push(g.meta, g.sequence)?;
         }
@@ -1093,7 +1136,7 @@ pub fn synthesize(dir: &Path, hands: &HandModels, cfg: &SynthConfig) -> Result<S
     )?;
     Ok(SynthReport {
         manifest,
-        grasps_ok: (ok, grasp_list.len()),
+        grasps_ok: cx.grasps_ok(),
     })
 }
 

@@ -94,3 +94,43 @@ fn settings_too_short_for_the_actions_are_a_typed_error() {
         );
     }
 }
+
+#[test]
+fn grasps_are_searched_only_for_the_sequences_written() {
+    let hands = HandModels::embedded();
+    let (a, b) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    let few = SynthConfig {
+        sequences: 3,
+        ..small()
+    };
+    let reports = std::sync::Mutex::new(Vec::new());
+    let progress = |stage: &str, done: usize, total: usize| {
+        reports
+            .lock()
+            .unwrap()
+            .push((stage.to_string(), done, total));
+    };
+    let r3 =
+        flowhoi_data::synth::synthesize_with_progress(a.path(), &hands, &few, &progress).unwrap();
+    // One hand's grasp per sequence, two for a bimanual or handed-over one.
+    assert!(
+        (1..=6).contains(&r3.grasps_ok.1),
+        "{:?} grasps searched for 3 sequences",
+        r3.grasps_ok
+    );
+    let reports = reports.into_inner().unwrap();
+    assert_eq!(reports.first(), Some(&("sequences".to_string(), 0, 3)));
+    assert_eq!(reports.iter().map(|r| r.1).max(), Some(3));
+    assert_eq!(reports.len(), 4);
+    // The first sequences of a larger set are the same: which grasps were searched does not
+    // change a sequence.
+    let r12 = synthesize(b.path(), &hands, &small()).unwrap();
+    assert!(r12.grasps_ok.1 >= r3.grasps_ok.1 && r12.grasps_ok.1 <= 4 * 6);
+    let s3 = Dataset::open(a.path()).unwrap().load(None).unwrap();
+    let s12 = Dataset::open(b.path()).unwrap().load(None).unwrap();
+    for (x, y) in s3.iter().zip(&s12) {
+        assert_eq!(x.meta.id, y.meta.id);
+        assert_eq!(x.meta.text, y.meta.text);
+        assert_eq!(x.sequence, y.sequence, "{}", x.meta.id);
+    }
+}

@@ -14,9 +14,11 @@ pub mod normalize;
 pub mod npy;
 pub mod numpy_rng;
 pub mod object_pose;
+pub mod progress;
 pub mod rotation;
 pub mod sdf;
 mod sequence;
+pub mod staging;
 
 pub use error::{Error, Result};
 pub use layout::{Field, FrameLayout, Hand};

@@ -399,7 +399,8 @@ pub fn write_npz<T: NpyElement>(
 
 /// Runs `write` on a temporary file next to `path`, syncs it, then renames it over `path`, so
 /// that `path` is either the old file or the whole new one (the sibling crates' writers use
-/// it too).
+/// it too). The temporary file is `.flowhoi-<pid>-*.tmp`, staged in [`crate::staging`] until
+/// the rename, so that an interrupted run removes it and a killed run's is swept later.
 ///
 /// # Errors
 /// [`Error::Io`] naming `path` if the temporary file cannot be created, written or renamed.
@@ -426,7 +427,27 @@ pub fn atomic_write(
         Some(d) if !d.as_os_str().is_empty() => d,
         _ => Path::new("."),
     };
-    let mut tmp = tempfile::NamedTempFile::new_in(dir).map_err(|e| Error::io(path, e))?;
+    // A run killed before its rename left `.flowhoi-<pid>-*.tmp` here: the first write into a
+    // directory removes those of processes that are gone.
+    crate::staging::sweep_stale_once(dir);
+    let tmp = tempfile::Builder::new()
+        .prefix(&crate::staging::temp_prefix())
+        .suffix(crate::staging::TEMP_SUFFIX)
+        .tempfile_in(dir)
+        .map_err(|e| Error::io(path, e))?;
+    // Staged until renamed or dropped, so that a signal handler can remove it.
+    let staged = crate::staging::Staged::File(tmp.path().to_path_buf());
+    crate::staging::stage(staged.clone()).map_err(|e| Error::io(path, e))?;
+    let result = finish_atomic(path, tmp, write);
+    crate::staging::unstage(&staged);
+    result
+}
+
+fn finish_atomic(
+    path: &Path,
+    mut tmp: tempfile::NamedTempFile,
+    write: impl FnOnce(&mut File) -> std::io::Result<()>,
+) -> Result<()> {
     write(tmp.as_file_mut()).map_err(|e| Error::io(path, e))?;
     // Temporary files are created owner-only (0600); outputs get the usual 0644.
     #[cfg(unix)]

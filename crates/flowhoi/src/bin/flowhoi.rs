@@ -29,6 +29,7 @@ use flowhoi::eval::{action_recognition, evaluate_dataset, plot_distributions};
 use flowhoi::export::sheet::SheetConfig;
 use flowhoi::export::write_all;
 use flowhoi::hoi_repr::canonical::uncanonicalize;
+use flowhoi::hoi_repr::staging;
 use flowhoi::hoi_repr::{FrameLayout, HoiSequence};
 use flowhoi::mano::HandModels;
 use flowhoi::mano::load::LoadOptions;
@@ -309,12 +310,44 @@ enum Command {
 }
 
 fn main() -> ExitCode {
-    match run(Cli::parse()) {
+    let cli = Cli::parse();
+    install_signal_cleanup();
+    let code = match run(cli) {
         Ok(code) => code,
         Err(e) => {
             eprintln!("error: {e:#}");
             ExitCode::FAILURE
         }
+    };
+    let swept = staging::swept();
+    if !swept.is_empty() {
+        eprintln!(
+            "note: removed {} temporary file(s) left by a run that was killed: {}",
+            swept.len(),
+            swept
+                .iter()
+                .map(|p| p.display().to_string())
+                .collect::<Vec<_>>()
+                .join(", ")
+        );
+    }
+    code
+}
+
+/// On SIGINT, SIGTERM or SIGHUP: remove every staged output (temporary files, unfinished
+/// dataset directories) and exit with 130, so that an interrupted command leaves nothing
+/// half-written. Finished files are never touched: they were renamed into place whole.
+fn install_signal_cleanup() {
+    let installed = ctrlc::set_handler(|| {
+        let n = staging::remove_all();
+        eprintln!("interrupted: removed {n} unfinished output(s); finished files are whole");
+        std::process::exit(130);
+    });
+    if let Err(e) = installed {
+        eprintln!(
+            "warning: no signal handler ({e}): an interrupted run may leave temporary files, \
+             which the next run into the same directory removes"
+        );
     }
 }
 
