@@ -29,6 +29,7 @@ use std::path::{Path, PathBuf};
 use flowhoi_hoi_repr::canonical::canonicalize;
 use flowhoi_hoi_repr::mesh::ObjectMesh;
 use flowhoi_hoi_repr::object_pose::ObjectPose;
+use flowhoi_hoi_repr::progress::{NoProgress, Progress, Ticker};
 use flowhoi_hoi_repr::rotation::{rot6d_from_rotmat, rotmat_from_axis_angle};
 use flowhoi_hoi_repr::sdf::{SignMode, joint_distances_into};
 use flowhoi_hoi_repr::{FrameLayout, Hand, HoiSequence};
@@ -557,9 +558,25 @@ pub fn preprocess_dir(
     hands: &HandModels,
     config: &PreprocessConfig,
 ) -> Result<DirReport> {
+    preprocess_dir_with_progress(root, hands, config, &NoProgress)
+}
+
+/// [`preprocess_dir`], reporting each file done to `progress` (stage `"files"`).
+///
+/// # Errors
+/// As [`preprocess_dir`].
+pub fn preprocess_dir_with_progress(
+    root: &Path,
+    hands: &HandModels,
+    config: &PreprocessConfig,
+    progress: &dyn Progress,
+) -> Result<DirReport> {
     let files = grab_files(root)?;
+    let ticker = Ticker::new(progress, "files", files.len());
     let one = |p: &PathBuf| {
-        GrabSequence::read(p).and_then(|s| preprocess_sequence(&s, root, hands, config))
+        let r = GrabSequence::read(p).and_then(|s| preprocess_sequence(&s, root, hands, config));
+        ticker.tick();
+        r
     };
     let threads = std::thread::available_parallelism()
         .map_or(1, |n| n.get())

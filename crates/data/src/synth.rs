@@ -615,7 +615,7 @@ impl Ctx<'_> {
             };
             // Person side: approach +y. Outer side: the hand comes from its own side
             // (right: +x).
-            let a = if k % 2 == 0 {
+            let a = if k.is_multiple_of(2) {
                 Vector3::y()
             } else {
                 Vector3::new(-sgn, 0.0, 0.0)

@@ -15,6 +15,7 @@ use flowhoi_data::dataset::{Dataset, Part, Sample};
 use flowhoi_hoi_repr::canonical::uncanonicalize;
 use flowhoi_hoi_repr::mesh::ObjectMesh;
 use flowhoi_hoi_repr::object_pose::ObjectPose;
+use flowhoi_hoi_repr::progress::{NoProgress, Progress, Ticker};
 use flowhoi_hoi_repr::rotation::rotmat_from_axis_angle;
 use flowhoi_hoi_repr::sdf::{SignMode, joint_distances};
 use flowhoi_hoi_repr::{FrameLayout, Hand, HoiSequence};
@@ -233,6 +234,31 @@ pub fn evaluate_dataset(
     hands: &HandModels,
     allow_hand_mismatch: bool,
 ) -> Result<EvalReport, EvalError> {
+    evaluate_dataset_with_progress(
+        dataset,
+        split,
+        generated,
+        limit,
+        hands,
+        allow_hand_mismatch,
+        &NoProgress,
+    )
+}
+
+/// [`evaluate_dataset`], reporting each sequence evaluated to `progress` (stage
+/// `"sequences"`).
+///
+/// # Errors
+/// As [`evaluate_dataset`].
+pub fn evaluate_dataset_with_progress(
+    dataset: &Path,
+    split: Option<(&str, Part)>,
+    generated: Option<&Path>,
+    limit: Option<usize>,
+    hands: &HandModels,
+    allow_hand_mismatch: bool,
+    progress: &dyn Progress,
+) -> Result<EvalReport, EvalError> {
     let (ds, samples) = open_samples(dataset, split, limit)?;
     ds.check_hands(hands.record(), allow_hand_mismatch)
         .map_err(|e| EvalError {
@@ -246,7 +272,8 @@ pub fn evaluate_dataset(
         });
     }
     let models = hands.pair();
-    let one = |s: &Sample| -> Result<flowhoi_metrics::report::SequenceRow, EvalError> {
+    let ticker = Ticker::new(progress, "sequences", samples.len());
+    let evaluate_one = |s: &Sample| -> Result<flowhoi_metrics::report::SequenceRow, EvalError> {
         let mesh_path = ds.object_mesh_path(&s.meta.object).map_err(|e| EvalError {
             path: dataset.into(),
             reason: e.to_string(),
@@ -274,6 +301,11 @@ pub fn evaluate_dataset(
                 evaluate_prepared(&p, &mesh, Some((&reference, s.meta.length - 1)))
             }
         }
+    };
+    let one = |s: &Sample| {
+        let row = evaluate_one(s);
+        ticker.tick();
+        row
     };
     let threads = std::thread::available_parallelism()
         .map_or(1, |n| n.get())

@@ -739,7 +739,7 @@ pub fn trained_config() -> GenerationConfig {
 
 pub use crate::job::{
     DatasetJob, JobOptions, JobOutput, RetargetTarget, START_DRIFT_WARN_M, Sampler, hand_targets,
-    run_job,
+    run_job, run_job_with_progress,
 };
 
 #[cfg(test)]

@@ -5,8 +5,10 @@
 
 use std::path::{Path, PathBuf};
 
-use flowhoi_flow::pipeline::{GenerationConfig, TRANSITION_FRAME};
+use flowhoi_flow::pipeline::{GenerationConfig, GenerationRecorder, Stage, TRANSITION_FRAME};
+use flowhoi_flow::sampler::StepRecord;
 use flowhoi_hoi_repr::mesh::ObjectMesh;
+use flowhoi_hoi_repr::progress::{NoProgress, Progress, Ticker};
 use flowhoi_hoi_repr::{FrameLayout, HoiSequence};
 use flowhoi_mano::hands::{HandModels, HandModelsRecord};
 
@@ -150,6 +152,18 @@ pub struct JobOutput {
 /// [`GenerateError::Input`] naming the file or option at fault; model and sampler errors;
 /// export errors as [`GenerateError::Input`] naming the output.
 pub fn run_job(opts: &JobOptions) -> Result<JobOutput, GenerateError> {
+    run_job_with_progress(opts, &NoProgress)
+}
+
+/// [`run_job`], reporting to `progress` each sampler step (stage `"sampling"`: the Euler steps
+/// of both stages over all requests) and each sequence written (stage `"writing"`).
+///
+/// # Errors
+/// As [`run_job`].
+pub fn run_job_with_progress(
+    opts: &JobOptions,
+    progress: &dyn Progress,
+) -> Result<JobOutput, GenerateError> {
     let demo = DemoInputs::embedded()?;
     let generator = match (&opts.checkpoint, &opts.stages) {
         (Some(_), Some(_)) => {
@@ -308,11 +322,22 @@ pub fn run_job(opts: &JobOptions) -> Result<JobOutput, GenerateError> {
     let mut files = Vec::new();
     let mut retargeted = Vec::new();
     let mut sampling_seconds = 0.0;
+    let mut steps = StepProgress {
+        progress,
+        done: 0,
+        total: items.len() * 2 * config.steps,
+    };
+    progress.update("sampling", 0, steps.total);
+    let writing = Ticker::new(
+        progress,
+        "writing",
+        items.iter().map(|i| i.stems.len()).sum(),
+    );
     for (n, item) in items.iter().enumerate() {
         let t0 = std::time::Instant::now();
         // Dataset sequences each draw from their own seed (seed + position).
         let seed = opts.seed.wrapping_add(u32::try_from(n).unwrap_or(u32::MAX));
-        let seqs = generator.generate(
+        let seqs = generator.generate_recorded(
             &Request {
                 text: &item.text,
                 object: &item.object,
@@ -322,6 +347,7 @@ pub fn run_job(opts: &JobOptions) -> Result<JobOutput, GenerateError> {
                 scene: scene.as_ref(),
             },
             &config,
+            &mut steps,
         )?;
         sampling_seconds += t0.elapsed().as_secs_f64();
         for (seq, stem) in seqs.iter().zip(&item.stems) {
@@ -357,6 +383,7 @@ pub fn run_job(opts: &JobOptions) -> Result<JobOutput, GenerateError> {
                 retargeted.push(paths);
             }
             files.push(o);
+            writing.tick();
         }
     }
     Ok(JobOutput {
@@ -368,6 +395,21 @@ pub fn run_job(opts: &JobOptions) -> Result<JobOutput, GenerateError> {
         text,
         sampling_seconds,
     })
+}
+
+/// Reports the sampler's Euler steps as they run.
+struct StepProgress<'a> {
+    progress: &'a dyn Progress,
+    done: usize,
+    total: usize,
+}
+
+impl GenerationRecorder for StepProgress<'_> {
+    fn step(&mut self, _: Stage, _: usize, _: &StepRecord) {
+        self.done += 1;
+        self.progress
+            .update("sampling", self.done.min(self.total), self.total);
+    }
 }
 
 /// How far a generated sequence's first frame starts from the initial state it was given: a

@@ -509,13 +509,106 @@ fn datasets_fail_early_leave_nothing_and_are_never_written_over() {
     assert_eq!(snapshot(&data), before);
 }
 
-/// The CLI alone, end to end: a dataset, two trained stages passed as their run directories,
+/// SIGINT or SIGTERM during a run removed nothing (a dataset directory without a manifest,
+/// hidden temporary files); now the handler removes what the run staged and exits 130. After a
+/// SIGKILL (no handler runs) the next run names the unfinished dataset, and sweeps the stale
+/// temporary files of dead processes from a directory it writes into.
+#[test]
+fn interrupted_runs_leave_nothing_and_killed_ones_are_swept_next_time() {
+    let dir = tempfile::tempdir().unwrap();
+    // A synth long enough to be interrupted while it writes.
+    let start = |out: &Path| {
+        let child = std::process::Command::new(env!("CARGO_BIN_EXE_flowhoi"))
+            .args(["synth", "--sequences", "2000", "--out", s(out)])
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap();
+        let marker = out.join(flowhoi::data::dataset::UNFINISHED_MARKER);
+        let t = std::time::Instant::now();
+        while !marker.exists() {
+            assert!(t.elapsed().as_secs() < 60, "synth never started writing");
+            std::thread::sleep(std::time::Duration::from_millis(20));
+        }
+        child
+    };
+    let signal = |child: &std::process::Child, sig: &str| {
+        let ok = std::process::Command::new("kill")
+            .args([sig, &child.id().to_string()])
+            .status()
+            .unwrap();
+        assert!(ok.success());
+    };
+    for sig in ["-INT", "-TERM"] {
+        // A directory synth makes goes; an empty one the user made is emptied and kept.
+        for made_by_user in [false, true] {
+            let out = dir.path().join(format!("ds{sig}{made_by_user}"));
+            if made_by_user {
+                std::fs::create_dir(&out).unwrap();
+            }
+            let child = start(&out);
+            signal(&child, sig);
+            let o = child.wait_with_output().unwrap();
+            assert_eq!(o.status.code(), Some(130), "{sig}: {}", err(&o));
+            assert!(err(&o).contains("interrupted"), "{}", err(&o));
+            if made_by_user {
+                assert_eq!(std::fs::read_dir(&out).unwrap().count(), 0, "{sig}");
+            } else {
+                assert!(!out.exists(), "{sig}: left {out:?}");
+            }
+        }
+    }
+    // A SIGKILL leaves the directory: the next run says what it is and touches nothing.
+    let out = dir.path().join("killed");
+    let mut child = start(&out);
+    signal(&child, "-KILL");
+    child.wait().unwrap();
+    let before = snapshot(&out);
+    let o = flowhoi(&["synth", "--sequences", "1", "--out", s(&out)]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(
+        err(&o).contains("unfinished dataset") && err(&o).contains("killed"),
+        "{}",
+        err(&o)
+    );
+    assert_eq!(snapshot(&out), before);
+
+    // Stale temporary files of a dead process are swept by the next write into their
+    // directory; a live process's, and a user's files that look alike, are kept.
+    let gen_dir = dir.path().join("gen");
+    std::fs::create_dir(&gen_dir).unwrap();
+    let stale = gen_dir.join(".flowhoi-999999999-a1B2c3.tmp");
+    let live = gen_dir.join(".flowhoi-1-a1B2c3.tmp");
+    let users = [gen_dir.join(".tmpAbC123"), gen_dir.join("notes.tmp")];
+    for p in [&stale, &live].into_iter().chain(&users) {
+        std::fs::write(p, b"x").unwrap();
+    }
+    let o = flowhoi(&["generate", "--steps", "2", "--out", s(&gen_dir)]);
+    assert!(o.status.success(), "{}", err(&o));
+    assert!(!stale.exists());
+    assert!(live.exists() && users.iter().all(|p| p.exists()));
+    assert!(
+        err(&o).contains("left by a run that was killed") && err(&o).contains("a1B2c3"),
+        "{}",
+        err(&o)
+    );
+    // Nothing of this run's is left either.
+    let leftovers: Vec<_> = std::fs::read_dir(&gen_dir)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|n| n.starts_with(".flowhoi-") && n != ".flowhoi-1-a1B2c3.tmp")
+        .collect();
+    assert!(leftovers.is_empty(), "{leftovers:?}");
+}
+
+/// The CLI alone, end to end: `synth`, two trained stages passed as their run directories,
 /// generation for the dataset's sequences, their evaluation, and a render of one of them.
 #[test]
-fn the_cli_chains_data_train_generate_eval_render() {
+fn the_cli_chains_synth_train_generate_eval_render() {
     let dir = tempfile::tempdir().unwrap();
-    let data = dataset(dir.path());
-    let mano = mano();
+    let data = dir.path().join("synth");
+    let o = flowhoi(&["synth", "--sequences", "8", "--out", s(&data)]);
+    assert!(o.status.success(), "{}", err(&o));
     let mut runs = Vec::new();
     for stage in ["grasp", "interaction"] {
         let cfg = tiny_config(dir.path(), &data, stage, 4);
@@ -524,7 +617,8 @@ fn the_cli_chains_data_train_generate_eval_render() {
         assert!(o.status.success(), "{stage}: {}", err(&o));
         runs.push(run);
     }
-    // `generate` on the two runs, in the given order, with the MANO-format models.
+    // `generate` on the two runs, in the given order (the data and cards record the embedded
+    // hand, the default).
     let never = dir.path().join("never");
     let generate = |grasp: &Path, interaction: &Path, extra: &[&str]| {
         let mut a = vec![
@@ -533,8 +627,6 @@ fn the_cli_chains_data_train_generate_eval_render() {
             s(grasp),
             "--interaction-checkpoint",
             s(interaction),
-            "--mano",
-            s(&mano),
         ];
         a.extend_from_slice(extra);
         flowhoi(&a)
@@ -562,11 +654,20 @@ fn the_cli_chains_data_train_generate_eval_render() {
     let o = generate(
         &runs[0],
         &runs[1],
-        &["--dataset", s(&data), "--steps", "2", "--out", s(&gen_dir)],
+        &[
+            "--dataset",
+            s(&data),
+            "--limit",
+            "2",
+            "--steps",
+            "2",
+            "--out",
+            s(&gen_dir),
+        ],
     );
     assert!(o.status.success(), "{}", err(&o));
     let ds = flowhoi::data::dataset::Dataset::open(&data).unwrap();
-    let samples = ds.load(None).unwrap();
+    let samples = ds.load(None).unwrap()[..2].to_vec();
     for smp in &samples {
         let stem = smp.meta.id.replace('/', "_");
         for ext in ["npy", "npz", "glb"] {
@@ -583,8 +684,8 @@ fn the_cli_chains_data_train_generate_eval_render() {
         s(&data),
         "--generated",
         s(&gen_dir),
-        "--mano",
-        s(&mano),
+        "--limit",
+        "2",
         "--out",
         s(&report),
     ]);
@@ -603,8 +704,6 @@ fn the_cli_chains_data_train_generate_eval_render() {
         s(&gen_dir.join(format!("{stem}.npz"))),
         "--object",
         s(&mesh),
-        "--mano",
-        s(&mano),
         "--out",
         s(&render),
     ]);

@@ -145,6 +145,14 @@ pub fn remove_all() -> usize {
     items.iter().filter(|i| i.remove()).count()
 }
 
+/// Whether [`remove_all`] has run (the process is exiting on a signal). It waits for a
+/// removal in progress, so that a caller that sees `true` can exit knowing it is complete:
+/// a main thread whose work failed because its staged files went should exit as interrupted,
+/// not report that failure.
+pub fn interrupted() -> bool {
+    registry().closing
+}
+
 /// The stale temporary files removed so far by this process's sweeps, for a command to report.
 pub fn swept() -> Vec<PathBuf> {
     registry().swept.clone()

@@ -14,8 +14,10 @@
 //! flowhoi train --config configs/demo_interaction.toml --out target/runs/interaction
 //! flowhoi train --resume --out target/runs/interaction
 //! ```
+use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::process::ExitCode;
+use std::sync::Mutex;
 
 use anyhow::{Context, bail};
 use clap::{Args, Parser, Subcommand};
@@ -23,12 +25,13 @@ use flowhoi::data::dataset::{
     Dataset, DatasetWriter, Part, SequenceMeta, SplitRule, StdMode, UNSEEN_SUBJECTS,
 };
 use flowhoi::data::mirror::{mirror_mesh, mirror_sequence};
-use flowhoi::data::preprocess::{PreprocessConfig, preprocess_dir};
-use flowhoi::data::synth::{SynthConfig, synthesize};
-use flowhoi::eval::{action_recognition, evaluate_dataset, plot_distributions};
+use flowhoi::data::preprocess::{PreprocessConfig, preprocess_dir_with_progress};
+use flowhoi::data::synth::{SynthConfig, synthesize_with_progress};
+use flowhoi::eval::{action_recognition, evaluate_dataset_with_progress, plot_distributions};
 use flowhoi::export::sheet::SheetConfig;
 use flowhoi::export::write_all;
 use flowhoi::hoi_repr::canonical::uncanonicalize;
+use flowhoi::hoi_repr::progress::Progress;
 use flowhoi::hoi_repr::staging;
 use flowhoi::hoi_repr::{FrameLayout, HoiSequence};
 use flowhoi::mano::HandModels;
@@ -36,6 +39,7 @@ use flowhoi::mano::load::LoadOptions;
 use flowhoi::mesh::load_object_mesh;
 use flowhoi::outputs::check_outputs;
 use flowhoi::train::classifier::{ClassifierConfig, LogisticActionClassifier, train_classifier};
+use indicatif::{MultiProgress, ProgressBar, ProgressDrawTarget, ProgressStyle};
 
 #[derive(Parser)]
 #[command(
@@ -312,7 +316,15 @@ enum Command {
 fn main() -> ExitCode {
     let cli = Cli::parse();
     install_signal_cleanup();
-    let code = match run(cli) {
+    let result = run(cli);
+    // A signal removed what this run staged; whatever failed after that is its consequence.
+    // The handler is about to report it and exit with 130: wait for it rather than exit first
+    // with another code.
+    if staging::interrupted() {
+        std::thread::sleep(std::time::Duration::from_secs(10));
+        std::process::exit(130);
+    }
+    let code = match result {
         Ok(code) => code,
         Err(e) => {
             eprintln!("error: {e:#}");
@@ -365,7 +377,10 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             };
             let t = std::time::Instant::now();
             // The synthesiser's grasps are fitted for the embedded hand.
-            let r = synthesize(&out, &HandModels::embedded(), &cfg)?;
+            let bars = Bars::new();
+            let r = synthesize_with_progress(&out, &HandModels::embedded(), &cfg, &bars);
+            bars.finish();
+            let r = r?;
             println!(
                 "{} sequences in {:.1} s to {} ({}/{} grasps meet the contact hypotheses)",
                 r.manifest.sequences.len(),
@@ -414,14 +429,18 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 )?),
                 None => None,
             };
-            let mut report = evaluate_dataset(
+            let bars = Bars::new();
+            let report = evaluate_dataset_with_progress(
                 &dataset,
                 split,
                 generated.as_deref(),
                 limit,
                 &models,
                 hands.allow_hand_mismatch,
-            )?;
+                &bars,
+            );
+            bars.finish();
+            let mut report = report?;
             report.aggregate.ar = ar;
             if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
                 std::fs::create_dir_all(dir)
@@ -510,7 +529,9 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             retarget,
             out,
         } => {
-            use flowhoi::generate::{DatasetJob, JobOptions, RetargetTarget, Sampler, run_job};
+            use flowhoi::generate::{
+                DatasetJob, JobOptions, RetargetTarget, Sampler, run_job_with_progress,
+            };
             let part = parse_part(&part)?;
             let dataset = dataset.map(|dir| DatasetJob {
                 dir,
@@ -530,25 +551,31 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 Some("allegro") => Some(RetargetTarget::Allegro),
                 Some(other) => bail!("--retarget {other:?}: only allegro is known"),
             };
-            let o = run_job(&JobOptions {
-                text,
-                object,
-                scene,
-                init,
-                checkpoint,
-                text_encoder,
-                stages,
-                dataset,
-                sampler: Sampler::Settings(settings),
-                hands: hands.load()?,
-                allow_hand_mismatch: hands.allow_hand_mismatch,
-                dry_run,
-                force,
-                seed,
-                batch,
-                retarget,
-                out,
-            })?;
+            let bars = Bars::new();
+            let o = run_job_with_progress(
+                &JobOptions {
+                    text,
+                    object,
+                    scene,
+                    init,
+                    checkpoint,
+                    text_encoder,
+                    stages,
+                    dataset,
+                    sampler: Sampler::Settings(settings),
+                    hands: hands.load()?,
+                    allow_hand_mismatch: hands.allow_hand_mismatch,
+                    dry_run,
+                    force,
+                    seed,
+                    batch,
+                    retarget,
+                    out,
+                },
+                &bars,
+            );
+            bars.finish();
+            let o = o?;
             for w in &o.warnings {
                 eprintln!("warning: {w}");
             }
@@ -675,7 +702,6 @@ fn train(
     quiet: bool,
     hands: &HandArgs,
 ) -> anyhow::Result<ExitCode> {
-    use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
     let config = config
         .map(flowhoi::train::TrainConfig::from_file)
         .transpose()?;
@@ -742,7 +768,10 @@ fn preprocess(
     }
     let hands = hand_args.load()?;
     eprintln!("hand models: {}", hands.record().describe());
-    let report = preprocess_dir(&grab, &hands, &config)?;
+    let bars = Bars::new();
+    let report = preprocess_dir_with_progress(&grab, &hands, &config, &bars);
+    bars.finish();
+    let report = report?;
     let mut w = DatasetWriter::create(
         &out,
         "grab",
@@ -816,6 +845,51 @@ fn preprocess(
         eprintln!("  {}: {e}", p.display());
     }
     Ok(ExitCode::from(2))
+}
+
+/// Progress bars on stderr, one per stage of a job, drawn only when stderr is a terminal
+/// (indicatif hides them otherwise, so logs and pipes get the final lines only).
+struct Bars {
+    multi: MultiProgress,
+    bars: Mutex<BTreeMap<String, ProgressBar>>,
+}
+
+impl Bars {
+    fn new() -> Self {
+        Bars {
+            multi: MultiProgress::with_draw_target(ProgressDrawTarget::stderr()),
+            bars: Mutex::new(BTreeMap::new()),
+        }
+    }
+
+    fn finish(&self) {
+        let bars = self.bars.lock().unwrap_or_else(|e| e.into_inner());
+        for b in bars.values() {
+            b.finish_and_clear();
+        }
+        let _ = self.multi.clear();
+    }
+}
+
+impl Progress for Bars {
+    fn update(&self, stage: &str, done: usize, total: usize) {
+        let mut bars = self.bars.lock().unwrap_or_else(|e| e.into_inner());
+        let bar = bars.entry(stage.to_string()).or_insert_with(|| {
+            let b = self.multi.add(ProgressBar::new(total as u64));
+            if let Ok(style) = ProgressStyle::with_template(
+                "{prefix:>10} {bar:32} {pos}/{len}  {per_sec}  eta {eta}",
+            ) {
+                b.set_style(style);
+            }
+            b.set_prefix(stage.to_string());
+            b
+        });
+        bar.set_length(total as u64);
+        // Workers report out of order: keep the furthest.
+        if done as u64 > bar.position() {
+            bar.set_position(done as u64);
+        }
+    }
 }
 
 /// `--part`'s value.
