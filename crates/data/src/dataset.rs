@@ -817,7 +817,7 @@ impl Dataset {
     pub fn open(dir: impl AsRef<Path>) -> Result<Self> {
         let dir = dir.as_ref().to_path_buf();
         let path = dir.join("manifest.json");
-        let bytes = std::fs::read(&path).map_err(|e| Error::Io {
+        let bytes = flowhoi_hoi_repr::npy::read_file(&path).map_err(|e| Error::Io {
             path: path.clone(),
             source: e,
         })?;

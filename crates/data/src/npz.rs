@@ -23,6 +23,10 @@ pub enum NpzValue {
     Object(Pickle, Vec<Id>),
 }
 
+/// The largest uncompressed/compressed size ratio an archive entry may declare (deflate's
+/// limit is about 1032:1).
+const MAX_DEFLATE_RATIO: u64 = 1100;
+
 /// The entries of an `.npz` file, in archive order, named without `.npy`.
 ///
 /// # Errors
@@ -56,8 +60,26 @@ pub fn read_npz(path: impl AsRef<Path>) -> Result<Vec<(String, NpzValue)>> {
             .by_index(i)
             .map_err(|e| bad("", format!("entry {i}: {e}")))?;
         let name = f.name().trim_end_matches(".npy").to_string();
-        let mut bytes = Vec::with_capacity(usize::try_from(f.size()).unwrap_or(0));
-        f.read_to_end(&mut bytes)
+        // The sizes come from the archive's headers. Deflate expands at most ~1032:1, so a
+        // larger declared ratio is a forged header or a bomb; and no entry is read past what
+        // it declares, nor preallocated past what the archive could hold.
+        let (size, packed) = (f.size(), f.compressed_size());
+        if size > packed.saturating_mul(MAX_DEFLATE_RATIO).max(1024) {
+            return Err(bad(
+                &name,
+                format!(
+                    "declares {size} bytes from {packed} compressed: more than deflate can \
+                     expand (at most {MAX_DEFLATE_RATIO}:1)"
+                ),
+            ));
+        }
+        let cap = size
+            .min(packed.saturating_mul(MAX_DEFLATE_RATIO))
+            .min(1 << 26);
+        let mut bytes = Vec::with_capacity(usize::try_from(cap).unwrap_or(0));
+        (&mut f)
+            .take(size)
+            .read_to_end(&mut bytes)
             .map_err(|e| bad(&name, format!("corrupt or truncated entry: {e}")))?;
         let value = parse_npy(path, &name, &bytes)?;
         out.push((name, value));
@@ -207,6 +229,20 @@ fn parse_npy(path: &Path, name: &str, b: &[u8]) -> Result<NpzValue> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// An entry whose headers declare 4 GB from a 60-byte deflate stream
+    /// (`scripts/make_hostile_fixtures.py`) is refused before any allocation of that size.
+    #[test]
+    fn a_forged_entry_size_is_refused() {
+        let p =
+            Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/hostile/forged_size.npz");
+        let e = read_npz(&p).unwrap_err();
+        assert!(
+            matches!(&e, Error::Npz { entry, .. } if entry == "motion")
+                && e.to_string().contains("4294967294 bytes"),
+            "{e}"
+        );
+    }
 
     #[test]
     fn headers_of_all_shapes() {

@@ -158,7 +158,7 @@ impl WeightMap {
     /// [`Error::Checkpoint`] if the file cannot be read or parsed, or holds an integer tensor.
     pub fn from_safetensors(path: impl AsRef<Path>) -> Result<Self> {
         let path = path.as_ref();
-        let bytes = std::fs::read(path).map_err(|e| Error::Checkpoint {
+        let bytes = flowhoi_hoi_repr::npy::read_file(path).map_err(|e| Error::Checkpoint {
             path: path.to_path_buf(),
             reason: e.to_string(),
         })?;
@@ -184,7 +184,7 @@ impl WeightMap {
         keep: impl Fn(&str) -> bool,
     ) -> Result<Self> {
         let path = path.as_ref();
-        let bytes = std::fs::read(path).map_err(|e| Error::Checkpoint {
+        let bytes = flowhoi_hoi_repr::npy::read_file(path).map_err(|e| Error::Checkpoint {
             path: path.to_path_buf(),
             reason: e.to_string(),
         })?;
@@ -243,6 +243,9 @@ impl WeightMap {
             reason,
         };
         let reader = pytorch_reader::PytorchReader::new(path).map_err(|e| err(e.to_string()))?;
+        let file_len = std::fs::metadata(path)
+            .map_err(|e| err(e.to_string()))?
+            .len();
         let keys = reader.keys();
         let prefix = ["model_avg.", "model."]
             .into_iter()
@@ -256,6 +259,20 @@ impl WeightMap {
                 },
                 None => key.as_str(),
             };
+            // A strided view may repeat a small storage (stride 0) into any shape: the
+            // reader would gather it into a buffer of the full shape. Weights are stored
+            // densely, so a tensor larger than the file is refused before that allocation.
+            let declared = t
+                .shape()
+                .iter()
+                .try_fold(t.dtype().size() as u64, |n, &d| n.checked_mul(d as u64));
+            if declared.is_none_or(|n| n > file_len) {
+                return Err(err(format!(
+                    "tensor {key} declares shape {:?} ({} bytes), more than the file's {file_len}",
+                    t.shape(),
+                    declared.map_or("over 2^64".into(), |n| n.to_string())
+                )));
+            }
             let bytes = t.read().map_err(|e| err(format!("{key}: {e}")))?;
             let kind = match t.dtype() {
                 pytorch_reader::DType::F32 => FloatKind::F32,

@@ -58,3 +58,15 @@ fn args_json_builds_the_fixture_model() {
         "{e}"
     );
 }
+
+/// A 1.6 KB `.pt` whose tensor is one float viewed with stride 0 as 10⁹ values
+/// (`scripts/make_hostile_fixtures.py`): refused before the 4 GB gather, naming the tensor.
+#[test]
+fn a_stride_zero_view_larger_than_its_file_is_refused() {
+    let e = WeightMap::from_pt(local("hostile/expanded.pt")).unwrap_err();
+    let msg = e.to_string();
+    assert!(
+        msg.contains("weight") && msg.contains("1000000000") && msg.contains("more than the file"),
+        "{msg}"
+    );
+}

@@ -615,7 +615,7 @@ impl InitialState {
     /// length or a non-finite value.
     pub fn from_json(path: &Path) -> Result<Self, GenerateError> {
         let what = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|e| input(&what, e))?;
+        let text = flowhoi_hoi_repr::npy::read_text(path).map_err(|e| input(&what, e))?;
         let s: InitialState = serde_json::from_str(&text).map_err(|e| input(&what, e))?;
         s.check(&what)?;
         Ok(s)

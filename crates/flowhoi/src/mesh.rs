@@ -54,7 +54,14 @@ pub fn load_object_mesh(path: impl AsRef<Path>) -> Result<ObjectMesh, MeshError>
                 single_index: true,
                 ..Default::default()
             };
-            let (models, _) = tobj::load_obj(path, &opts).map_err(|e| {
+            let file =
+                std::fs::File::open(path).map_err(|e| bad(format!("cannot read it: {e}")))?;
+            // Materials are never read: only the geometry is used, and `mtllib /dev/zero` made
+            // tobj's own loader read without end (8.8 GB in 20 s).
+            let (models, _) = tobj::load_obj_buf(&mut std::io::BufReader::new(file), &opts, |_| {
+                Ok(Default::default())
+            })
+            .map_err(|e| {
                 bad(format!(
                     "not a readable Wavefront OBJ ({e}; expected `v x y z` and `f a b c` lines)"
                 ))

@@ -96,6 +96,44 @@ fn a_ply_header_with_a_huge_count_is_an_error_not_an_abort() {
     }
 }
 
+/// The same rule in the other readers: an OBJ naming `mtllib /dev/zero` made tobj read
+/// without end (8.8 GB in 20 s); an `--init` that is a link to a device was read the same way.
+/// Both are refused at once now.
+#[cfg(unix)]
+#[test]
+fn obj_materials_and_device_files_are_never_read_without_end() {
+    let dir = tempfile::tempdir().unwrap();
+    let obj = dir.path().join("mtl.obj");
+    std::fs::write(
+        &obj,
+        "mtllib /dev/zero\nv 0 0 0\nv 0.1 0 0\nv 0 0.1 0\nf 1 2 3\n",
+    )
+    .unwrap();
+    let t = std::time::Instant::now();
+    let o = flowhoi(&[
+        "generate",
+        "--dry-run",
+        "--object",
+        s(&obj),
+        "--out",
+        s(&dir.path().join("g")),
+    ]);
+    assert!(o.status.success(), "{}", err(&o));
+    let zero = dir.path().join("state.json");
+    std::os::unix::fs::symlink("/dev/zero", &zero).unwrap();
+    let o = flowhoi(&[
+        "generate",
+        "--dry-run",
+        "--init",
+        s(&zero),
+        "--out",
+        s(&dir.path().join("g")),
+    ]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(err(&o).contains("not a regular file"), "{}", err(&o));
+    assert!(t.elapsed().as_secs() < 30, "took {:?}", t.elapsed());
+}
+
 /// `train --resume` in a directory with checkpoints but no state.json restarted from step 0,
 /// deleting the checkpoints and rewriting the metrics; now it refuses and changes nothing.
 #[test]

@@ -397,6 +397,54 @@ pub fn write_npz<T: NpyElement>(
     })
 }
 
+/// Reads a whole regular file, like [`std::fs::read`], but never more than the size the file
+/// had when opened: a device (`/dev/zero`), a FIFO or a directory is refused with
+/// [`std::io::ErrorKind::InvalidInput`] instead of being read without end. The loaders of
+/// every flowhoi crate read through it, so no input grows an allocation past its file size.
+///
+/// # Errors
+/// The open or read error; `InvalidInput` for something that is not a regular file.
+///
+/// # Example
+/// ```
+/// use flowhoi_hoi_repr::npy::read_file;
+/// let dir = tempfile::tempdir()?;
+/// let p = dir.path().join("a.bin");
+/// std::fs::write(&p, b"abc")?;
+/// assert_eq!(read_file(&p)?, b"abc");
+/// assert!(read_file(dir.path()).is_err());
+/// # #[cfg(unix)]
+/// assert_eq!(read_file("/dev/zero").unwrap_err().kind(), std::io::ErrorKind::InvalidInput);
+/// # Ok::<(), Box<dyn std::error::Error>>(())
+/// ```
+pub fn read_file(path: impl AsRef<Path>) -> std::io::Result<Vec<u8>> {
+    let file = File::open(path.as_ref())?;
+    let meta = file.metadata()?;
+    if !meta.is_file() {
+        return Err(std::io::Error::new(
+            std::io::ErrorKind::InvalidInput,
+            "not a regular file (a directory, device or pipe)",
+        ));
+    }
+    let len = meta.len();
+    let mut bytes = Vec::with_capacity(usize::try_from(len).unwrap_or(0));
+    file.take(len).read_to_end(&mut bytes)?;
+    Ok(bytes)
+}
+
+/// [`read_file`] as UTF-8 text (JSON, TOML, URDF): the same refusal of devices and pipes.
+///
+/// # Errors
+/// As [`read_file`]; [`std::io::ErrorKind::InvalidData`] for bytes that are not UTF-8.
+pub fn read_text(path: impl AsRef<Path>) -> std::io::Result<String> {
+    String::from_utf8(read_file(path)?).map_err(|e| {
+        std::io::Error::new(
+            std::io::ErrorKind::InvalidData,
+            format!("not UTF-8 text: {e}"),
+        )
+    })
+}
+
 /// Runs `write` on a temporary file next to `path`, syncs it, then renames it over `path`, so
 /// that `path` is either the old file or the whole new one (the sibling crates' writers use
 /// it too). The temporary file is `.flowhoi-<pid>-*.tmp`, staged in [`crate::staging`] until

@@ -155,7 +155,7 @@ impl HandModel {
         options: &LoadOptions,
     ) -> Result<HandModel> {
         let path = path.as_ref();
-        let bytes = std::fs::read(path).map_err(|e| Error::Io {
+        let bytes = flowhoi_hoi_repr::npy::read_file(path).map_err(|e| Error::Io {
             path: path.to_path_buf(),
             source: e,
         })?;

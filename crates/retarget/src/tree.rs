@@ -116,7 +116,7 @@ impl KinematicTree {
     /// Reads a URDF file. Relative mesh paths resolve against the file's folder.
     pub fn from_urdf_file(path: impl AsRef<Path>) -> Result<Self> {
         let path = path.as_ref();
-        let text = std::fs::read_to_string(path).map_err(|source| Error::Io {
+        let text = flowhoi_hoi_repr::npy::read_text(path).map_err(|source| Error::Io {
             path: path.to_path_buf(),
             source,
         })?;

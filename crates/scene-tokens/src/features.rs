@@ -170,7 +170,7 @@ impl PointFeatures {
     pub fn from_safetensors(path: impl AsRef<Path>) -> Result<Self> {
         use safetensors::{Dtype, SafeTensors};
         let path = path.as_ref();
-        let bytes = std::fs::read(path).map_err(|e| io(path, e))?;
+        let bytes = flowhoi_hoi_repr::npy::read_file(path).map_err(|e| io(path, e))?;
         let st = SafeTensors::deserialize(&bytes).map_err(|e| io(path, e))?;
         let get = |key: &str| -> Result<(Vec<usize>, Vec<f32>)> {
             let t = st

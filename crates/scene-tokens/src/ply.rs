@@ -365,7 +365,7 @@ impl Scene {
 /// [`Error::Io`] if the file cannot be read; otherwise as [`parse_ply`].
 pub fn read_ply(path: impl AsRef<Path>) -> Result<Scene> {
     let path = path.as_ref();
-    let bytes = std::fs::read(path).map_err(|e| Error::Io {
+    let bytes = flowhoi_hoi_repr::npy::read_file(path).map_err(|e| Error::Io {
         path: path.display().to_string(),
         source: e,
     })?;
@@ -540,7 +540,7 @@ pub fn parse_ply_mesh(bytes: &[u8]) -> Result<PlyMesh> {
 /// [`Error::Io`] if the file cannot be read; otherwise as [`parse_ply_mesh`].
 pub fn read_ply_mesh(path: impl AsRef<Path>) -> Result<PlyMesh> {
     let path = path.as_ref();
-    let bytes = std::fs::read(path).map_err(|e| Error::Io {
+    let bytes = flowhoi_hoi_repr::npy::read_file(path).map_err(|e| Error::Io {
         path: path.display().to_string(),
         source: e,
     })?;

@@ -239,7 +239,7 @@ impl FeatureCache {
     /// [`Error::InvalidInput`] for non-finite features or a mask that is not 0/1.
     pub fn load(path: impl AsRef<Path>) -> Result<Self> {
         let path = path.as_ref();
-        let bytes = std::fs::read(path).map_err(|source| Error::Io {
+        let bytes = flowhoi_hoi_repr::npy::read_file(path).map_err(|source| Error::Io {
             path: path.to_path_buf(),
             source,
         })?;

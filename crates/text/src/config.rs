@@ -110,7 +110,7 @@ impl T5Config {
     /// configuration.
     pub fn from_file(path: impl AsRef<Path>) -> Result<Self> {
         let path = path.as_ref();
-        let text = std::fs::read_to_string(path).map_err(|source| Error::Io {
+        let text = flowhoi_hoi_repr::npy::read_text(path).map_err(|source| Error::Io {
             path: path.to_path_buf(),
             source,
         })?;

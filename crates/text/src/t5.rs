@@ -623,7 +623,7 @@ fn read_encoder_weights(path: &Path) -> Result<WeightMap> {
     if !is_index {
         return Ok(WeightMap::from_safetensors_filtered(path, keep)?);
     }
-    let text = std::fs::read_to_string(path).map_err(|source| Error::Io {
+    let text = flowhoi_hoi_repr::npy::read_text(path).map_err(|source| Error::Io {
         path: path.to_path_buf(),
         source,
     })?;

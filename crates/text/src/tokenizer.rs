@@ -125,7 +125,7 @@ impl T5Tokenizer {
     /// tokenizer file or has no `<pad>` token.
     pub fn from_file(path: impl AsRef<Path>, max_length: usize) -> Result<Self> {
         let path = path.as_ref();
-        let bytes = std::fs::read(path).map_err(|source| Error::Io {
+        let bytes = flowhoi_hoi_repr::npy::read_file(path).map_err(|source| Error::Io {
             path: path.to_path_buf(),
             source,
         })?;

@@ -85,7 +85,7 @@ impl ModelCard {
         let ds = Dataset::open(set.dir())?;
         let (mean, std) = ds.stats_paths(self.stage.stats_kind());
         for (from, to) in [(mean, "mean.npy"), (std, "std.npy")] {
-            let bytes = std::fs::read(&from).map_err(|e| ckpt_err(&from, e))?;
+            let bytes = flowhoi_hoi_repr::npy::read_file(&from).map_err(|e| ckpt_err(&from, e))?;
             let to = dir.join(to);
             atomic_write(&to, |f| f.write_all(&bytes)).map_err(|e| ckpt_err(&to, e))?;
         }
@@ -105,7 +105,7 @@ impl ModelCard {
     /// another format.
     pub fn read(dir: &Path) -> Result<Self> {
         let path = dir.join("model.json");
-        let text = std::fs::read_to_string(&path).map_err(|e| ckpt_err(&path, e))?;
+        let text = flowhoi_hoi_repr::npy::read_text(&path).map_err(|e| ckpt_err(&path, e))?;
         Self::from_json(&text).map_err(|e| ckpt_err(&path, e))
     }
 

@@ -409,7 +409,7 @@ impl LogisticActionClassifier {
     /// [`Error::Checkpoint`](crate::Error::Checkpoint) for an unreadable file or inconsistent
     /// sizes.
     pub fn load(path: &Path) -> Result<Self> {
-        let text = std::fs::read_to_string(path).map_err(|e| ckpt_err(path, e))?;
+        let text = flowhoi_hoi_repr::npy::read_text(path).map_err(|e| ckpt_err(path, e))?;
         let c: LogisticActionClassifier =
             serde_json::from_str(&text).map_err(|e| ckpt_err(path, e))?;
         let ok = c.mean.len() == FEATURES

@@ -402,7 +402,7 @@ impl TrainConfig {
     /// [`Error::Config`] naming the file for unreadable TOML, an unknown key, or a bad value.
     pub fn from_file(path: impl AsRef<Path>) -> Result<Self> {
         let path = path.as_ref();
-        let text = std::fs::read_to_string(path).map_err(|e| Error::Config {
+        let text = flowhoi_hoi_repr::npy::read_text(path).map_err(|e| Error::Config {
             path: path.to_path_buf(),
             reason: e.to_string(),
         })?;

@@ -116,7 +116,7 @@ impl AdamW {
     /// [`Error::Checkpoint`](crate::Error::Checkpoint) for an unreadable file, a missing step
     /// or a key that is neither `m.` nor `v.`.
     pub fn load(path: &Path) -> Result<Self> {
-        let bytes = std::fs::read(path).map_err(|e| ckpt_err(path, e))?;
+        let bytes = flowhoi_hoi_repr::npy::read_file(path).map_err(|e| ckpt_err(path, e))?;
         let (_, meta) =
             safetensors::SafeTensors::read_metadata(&bytes).map_err(|e| ckpt_err(path, e))?;
         let step = meta

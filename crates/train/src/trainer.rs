@@ -434,7 +434,7 @@ fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<()> {
 /// [`Error::Checkpoint`] if it is missing or malformed.
 pub fn read_state(run_dir: &Path) -> Result<RunState> {
     let path = run_dir.join("state.json");
-    let text = std::fs::read_to_string(&path).map_err(|e| ckpt_err(&path, e))?;
+    let text = flowhoi_hoi_repr::npy::read_text(&path).map_err(|e| ckpt_err(&path, e))?;
     serde_json::from_str(&text).map_err(|e| ckpt_err(&path, e))
 }
 
@@ -445,7 +445,7 @@ pub fn read_state(run_dir: &Path) -> Result<RunState> {
 /// As [`TrainConfig::from_file`].
 pub fn run_config(run_dir: &Path) -> Result<TrainConfig> {
     let path = run_dir.join("config.toml");
-    let text = std::fs::read_to_string(&path).map_err(|e| ckpt_err(&path, e))?;
+    let text = flowhoi_hoi_repr::npy::read_text(&path).map_err(|e| ckpt_err(&path, e))?;
     let mut c: TrainConfig = toml::from_str(&text).map_err(|e| Error::Config {
         path: path.clone(),
         reason: e.to_string(),

@@ -54,7 +54,7 @@ fn read_args(path: &Path) -> Result<Value> {
         path: path.to_path_buf(),
         reason,
     };
-    let text = std::fs::read_to_string(path).map_err(|e| err(e.to_string()))?;
+    let text = flowhoi_hoi_repr::npy::read_text(path).map_err(|e| err(e.to_string()))?;
     serde_json::from_str(&text).map_err(|e| err(format!("not JSON: {e}")))
 }
 
