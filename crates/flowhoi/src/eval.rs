@@ -32,14 +32,26 @@ use flowhoi_export::decode::decode;
 
 use crate::mesh::load_object_mesh;
 
-/// Why an evaluation could not run.
+/// Why an evaluation could not run. Shown as `path: reason`, the path once: a reason that
+/// already begins with it (a reader's error names its file) is shown alone.
 #[derive(Debug, thiserror::Error)]
-#[error("{}: {reason}", path.display())]
 pub struct EvalError {
     /// The file or directory concerned.
     pub path: PathBuf,
     /// What went wrong.
     pub reason: String,
+}
+
+impl std::fmt::Display for EvalError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let path = self.path.display().to_string();
+        match self.reason.strip_prefix(&path) {
+            Some(rest) if rest.starts_with(':') || rest.starts_with('/') => {
+                f.write_str(&self.reason)
+            }
+            _ => write!(f, "{path}: {}", self.reason),
+        }
+    }
 }
 
 /// One hand, decoded for the metrics.

@@ -174,6 +174,72 @@ fn resume_refuses_checkpoints_without_a_state_and_touches_nothing() {
     );
 }
 
+/// `--resume-from`: the recovery the refusal above names. A run whose state.json is gone
+/// continues from its newest checkpoint to the same weights as a run never interrupted;
+/// an older checkpoint (newer ones would be replaced) or one of another run is refused.
+#[test]
+fn resume_from_continues_a_run_whose_state_is_gone() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("synth");
+    let o = flowhoi(&["synth", "--sequences", "6", "--out", s(&data)]);
+    assert!(o.status.success(), "{}", err(&o));
+    let cfg = tiny_config(dir.path(), &data, "grasp", 10);
+    let train = |run: &Path, extra: &[&str]| {
+        let mut a = vec!["train", "--quiet", "--out", s(run)];
+        a.extend_from_slice(extra);
+        flowhoi(&a)
+    };
+    let whole = dir.path().join("whole");
+    let o = train(&whole, &["--config", s(&cfg)]);
+    assert!(o.status.success(), "{}", err(&o));
+    // The same run, killed after its step-5 checkpoint and before its state was written.
+    let cut = dir.path().join("cut");
+    let o = train(&cut, &["--config", s(&cfg)]);
+    assert!(o.status.success(), "{}", err(&o));
+    std::fs::remove_dir_all(cut.join("checkpoints/step-00000010")).unwrap();
+    std::fs::remove_file(cut.join("state.json")).unwrap();
+    let o = train(&cut, &["--resume"]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(err(&o).contains("--resume-from"), "{}", err(&o));
+    // Another run's checkpoint, and (below) an older one of this run, are refused untouched.
+    let before = snapshot(&cut);
+    let o = train(
+        &cut,
+        &["--resume-from", s(&whole.join("checkpoints/step-00000010"))],
+    );
+    assert_eq!(o.status.code(), Some(1));
+    assert!(err(&o).contains("is not one of"), "{}", err(&o));
+    assert_eq!(snapshot(&cut), before);
+    let five = cut.join("checkpoints/step-00000005");
+    let o = train(&cut, &["--resume-from", s(&five)]);
+    assert!(o.status.success(), "{}", err(&o));
+    let state: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(cut.join("state.json")).unwrap()).unwrap();
+    assert_eq!(state["step"], 10);
+    let o = train(
+        &dir.path().join("whole"),
+        &["--resume-from", s(&whole.join("checkpoints/step-00000005"))],
+    );
+    assert_eq!(o.status.code(), Some(1));
+    assert!(err(&o).contains("has its state"), "{}", err(&o));
+    let weights = |run: &Path| {
+        std::fs::read(run.join("checkpoints/step-00000010/model.safetensors")).unwrap()
+    };
+    assert_eq!(
+        weights(&cut),
+        weights(&whole),
+        "resumed and whole runs differ"
+    );
+    // With its state gone too, the whole run refuses its older checkpoint: step-10 is newer.
+    std::fs::remove_file(whole.join("state.json")).unwrap();
+    let o = train(
+        &whole,
+        &["--resume-from", s(&whole.join("checkpoints/step-00000005"))],
+    );
+    assert_eq!(o.status.code(), Some(1));
+    assert!(err(&o).contains("newer checkpoints exist"), "{}", err(&o));
+}
+
 /// Outputs that are inputs, or inside them, are refused before any work; an existing output
 /// needs --force; the report and its plot cannot be one file.
 #[test]
@@ -817,6 +883,39 @@ fn messages_name_the_cause_and_the_flag() {
         assert_eq!(o.status.code(), Some(1));
         assert!(err(&o).contains(flag), "{flag}: {}", err(&o));
     }
+    // Each path once (it was `gen/x.npy: gen/x.npy: …`), and a classifier file is called so,
+    // not a "checkpoint".
+    let data = dir.path().join("synth");
+    let o = flowhoi(&["synth", "--sequences", "1", "--out", s(&data)]);
+    assert!(o.status.success(), "{}", err(&o));
+    let gen_dir = dir.path().join("gen");
+    std::fs::create_dir(&gen_dir).unwrap();
+    let report = dir.path().join("r.json");
+    let eval = |extra: &[&str]| {
+        let mut a = vec!["eval", "--dataset", s(&data), "--out", s(&report)];
+        a.extend_from_slice(extra);
+        flowhoi(&a)
+    };
+    let generated = gen_dir.join("synth_00000.npy");
+    for contents in [None, Some(&b"junk"[..])] {
+        if let Some(c) = contents {
+            std::fs::write(&generated, c).unwrap();
+        }
+        let o = eval(&["--generated", s(&gen_dir)]);
+        assert_eq!(o.status.code(), Some(1));
+        let e = err(&o);
+        assert_eq!(e.matches("synth_00000.npy").count(), 1, "{e}");
+    }
+    let classifier = dir.path().join("c.json");
+    std::fs::write(&classifier, "{}").unwrap();
+    let o = eval(&["--classifier", s(&classifier)]);
+    assert_eq!(o.status.code(), Some(1));
+    let e = err(&o);
+    assert!(
+        e.contains("classifier") && e.contains("labels") && !e.contains("checkpoint"),
+        "{e}"
+    );
+    assert!(!report.exists());
 }
 
 /// `generate --batch 100000` passed 8 GB of RSS in 38 s before anything came out; now the

@@ -50,7 +50,7 @@ use flowhoi_metrics::diversity::ActionClassifier;
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
-use crate::error::{Result, ckpt_err};
+use crate::error::{Result, classifier_err};
 
 const SEGMENTS: usize = 6;
 const PER_SEGMENT: usize = 3 + 6 + 6 + 1;
@@ -396,33 +396,36 @@ impl LogisticActionClassifier {
     /// Writes the classifier as JSON, atomically.
     ///
     /// # Errors
-    /// [`Error::Checkpoint`](crate::Error::Checkpoint) naming the file.
+    /// [`Error::Classifier`](crate::Error::Classifier) naming the file.
     pub fn save(&self, path: &Path) -> Result<()> {
-        let text = serde_json::to_string(self).map_err(|e| ckpt_err(path, e))?;
+        let text = serde_json::to_string(self).map_err(|e| classifier_err(path, e))?;
         flowhoi_hoi_repr::npy::atomic_write(path, |f| f.write_all(text.as_bytes()))
-            .map_err(|e| ckpt_err(path, e))
+            .map_err(|e| classifier_err(path, e))
     }
 
     /// Reads what [`LogisticActionClassifier::save`] wrote.
     ///
     /// # Errors
-    /// [`Error::Checkpoint`](crate::Error::Checkpoint) for an unreadable file or inconsistent
+    /// [`Error::Classifier`](crate::Error::Classifier) for an unreadable file or inconsistent
     /// sizes.
     pub fn load(path: &Path) -> Result<Self> {
-        let text = flowhoi_hoi_repr::npy::read_text(path).map_err(|e| ckpt_err(path, e))?;
+        let text = flowhoi_hoi_repr::npy::read_text(path).map_err(|e| classifier_err(path, e))?;
         let c: LogisticActionClassifier =
-            serde_json::from_str(&text).map_err(|e| ckpt_err(path, e))?;
+            serde_json::from_str(&text).map_err(|e| classifier_err(path, e))?;
         let ok = c.mean.len() == FEATURES
             && c.std.len() == FEATURES
             && c.weights.len() == c.labels.len()
             && c.weights.iter().all(|w| w.len() == FEATURES + 1);
         if !ok {
-            return Err(ckpt_err(path, "sizes do not match the feature layout"));
+            return Err(classifier_err(
+                path,
+                "sizes do not match the feature layout",
+            ));
         }
         // The features are z-scored with these: a zero, negative or non-finite standard
         // deviation turns every prediction into NaN (AR 0, silently).
         if let Some(j) = c.std.iter().position(|s| !(s.is_finite() && *s > 0.0)) {
-            return Err(ckpt_err(
+            return Err(classifier_err(
                 path,
                 format!(
                     "std[{j}] is {}: standard deviations must be finite and > 0",
@@ -432,10 +435,10 @@ impl LogisticActionClassifier {
         }
         let finite = |v: &[f64]| v.iter().all(|x| x.is_finite());
         if !finite(&c.mean) || !c.weights.iter().all(|w| finite(w)) {
-            return Err(ckpt_err(path, "non-finite mean or weights"));
+            return Err(classifier_err(path, "non-finite mean or weights"));
         }
         if !(c.smoothing_sigma.is_finite() && c.smoothing_sigma >= 0.0) {
-            return Err(ckpt_err(
+            return Err(classifier_err(
                 path,
                 format!(
                     "smoothing_sigma {} must be finite and ≥ 0",

@@ -28,4 +28,4 @@ pub mod trainer;
 pub use card::{ModelCard, TrainedModel};
 pub use config::{Stage, TrainConfig};
 pub use error::{Error, Result};
-pub use trainer::{StepStats, Trainer, train};
+pub use trainer::{StepStats, Trainer, train, train_resume_from};

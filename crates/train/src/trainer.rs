@@ -367,6 +367,16 @@ impl Trainer {
     /// unreadable (the message names the file); data errors.
     pub fn resume(run_dir: &Path, set: TrainSet, device: &Device) -> Result<Self> {
         let state = read_state(run_dir)?;
+        Self::resume_state(run_dir, &state, set, device)
+    }
+
+    /// [`Trainer::resume`] from `state` instead of the run's `state.json`.
+    fn resume_state(
+        run_dir: &Path,
+        state: &RunState,
+        set: TrainSet,
+        device: &Device,
+    ) -> Result<Self> {
         let config = run_config(run_dir)?;
         let dir = run_dir.join(&state.checkpoint);
         let model_path = dir.join("model.safetensors");
@@ -483,10 +493,13 @@ fn refuse_leftovers(run_dir: &Path, resume: bool) -> Result<()> {
             path: run_dir.to_path_buf(),
             reason: format!(
                 "holds {} checkpoint(s) (newest checkpoints/step-{newest:08}) but no state.json; \
-                 nothing was changed. To continue from that checkpoint, write state.json as \
-                 {{\"step\": {newest}, \"checkpoint\": \"checkpoints/step-{newest:08}\"}} and \
-                 pass --resume; to start over, choose another --out",
-                steps.len()
+                 nothing was changed. To continue from that checkpoint, pass \
+                 --resume-from {}; to start over, choose another --out",
+                steps.len(),
+                run_dir
+                    .join("checkpoints")
+                    .join(format!("step-{newest:08}"))
+                    .display()
             ),
         });
     }
@@ -584,6 +597,106 @@ impl MetricsLog {
             .and_then(|()| self.file.flush())
             .map_err(|e| ckpt_err(&self.path, e))
     }
+}
+
+/// Continues the run in `run_dir` from `checkpoint` (its `checkpoints/step-N`, the newest
+/// one) when the run's `state.json` is gone: a run killed before its first state write, or a
+/// state deleted by hand. The checkpoint's model and optimiser are checked against the run's
+/// `config.toml` (a `config` given too must match it) before anything is written; then the
+/// run goes on from step N and writes its `state.json` at its next checkpoint.
+///
+/// # Errors
+/// [`Error::Config`] if the run has a `state.json` (use [`train`] with `resume`), if
+/// `checkpoint` is not one of the run's checkpoints, or if newer ones exist (they would be
+/// replaced as training reaches their steps: resume from the newest instead); checkpoint,
+/// data and step errors.
+///
+/// # Example
+/// ```no_run
+/// let run = std::path::Path::new("target/runs/grasp");
+/// let t = flowhoi_train::trainer::train_resume_from(
+///     None,
+///     run,
+///     &run.join("checkpoints/step-00000400"),
+///     |_| {},
+/// )?;
+/// assert!(t.step >= 400);
+/// # Ok::<(), flowhoi_train::Error>(())
+/// ```
+pub fn train_resume_from(
+    config: Option<TrainConfig>,
+    run_dir: &Path,
+    checkpoint: &Path,
+    on_step: impl FnMut(&StepStats),
+) -> Result<Trainer> {
+    let refuse = |path: &Path, reason: String| Error::Config {
+        path: path.to_path_buf(),
+        reason,
+    };
+    if run_dir.join("state.json").exists() {
+        return Err(refuse(
+            &run_dir.join("state.json"),
+            "the run has its state: continue it with --resume".into(),
+        ));
+    }
+    let steps = checkpoint_steps(run_dir);
+    let inside = |p: &Path| std::fs::canonicalize(p).ok();
+    let step = steps.iter().copied().find(|s| {
+        let c = run_dir.join("checkpoints").join(format!("step-{s:08}"));
+        inside(&c).is_some() && inside(&c) == inside(checkpoint)
+    });
+    let Some(step) = step else {
+        return Err(refuse(
+            checkpoint,
+            format!(
+                "is not one of {}'s checkpoints ({})",
+                run_dir.display(),
+                if steps.is_empty() {
+                    "it has none".to_string()
+                } else {
+                    steps
+                        .iter()
+                        .map(|s| format!("checkpoints/step-{s:08}"))
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                }
+            ),
+        ));
+    };
+    let newer: Vec<String> = steps
+        .iter()
+        .filter(|&&s| s > step)
+        .map(|s| format!("checkpoints/step-{s:08}"))
+        .collect();
+    if !newer.is_empty() {
+        return Err(refuse(
+            checkpoint,
+            format!(
+                "newer checkpoints exist ({}), which training would replace as it reaches \
+                 their steps; resume from the newest",
+                newer.join(", ")
+            ),
+        ));
+    }
+    let host = Device::default();
+    let c = run_config(run_dir)?;
+    if let Some(given) = config.map(TrainConfig::with_absolute_paths)
+        && given != c
+    {
+        return Err(refuse(
+            &run_dir.join("config.toml"),
+            "the run was started with another configuration".into(),
+        ));
+    }
+    let state = RunState {
+        step,
+        checkpoint: format!("checkpoints/step-{step:08}"),
+    };
+    let enc = c.text.encoder(&host)?;
+    let set = TrainSet::load(&c, flowhoi_data::dataset::Part::Train, enc.as_ref())?;
+    let mut trainer = Trainer::resume_state(run_dir, &state, set, &host)?;
+    trainer.run(run_dir, on_step)?;
+    Ok(trainer)
 }
 
 /// Trains `config` into `run_dir` (a new run), or, with `resume`, continues the run already

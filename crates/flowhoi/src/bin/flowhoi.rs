@@ -13,6 +13,7 @@
 //! flowhoi eval --dataset target/synth --split random --generated gen/ --classifier target/classifier.json --out report.json
 //! flowhoi train --config configs/demo_interaction.toml --out target/runs/interaction
 //! flowhoi train --resume --out target/runs/interaction
+//! flowhoi train --resume-from target/runs/interaction/checkpoints/step-00000400 --out target/runs/interaction
 //! ```
 use std::collections::BTreeMap;
 use std::path::PathBuf;
@@ -274,6 +275,10 @@ enum Command {
         /// Continue the run in --out from its last complete checkpoint.
         #[arg(long)]
         resume: bool,
+        /// Continue the run in --out from this checkpoint (its newest checkpoints/step-N)
+        /// when the run's state.json is gone (a run killed before writing it).
+        #[arg(long, value_name = "CHECKPOINT", conflicts_with = "resume")]
+        resume_from: Option<PathBuf>,
         /// No progress bar (one line per logged step on stderr instead).
         #[arg(long)]
         quiet: bool,
@@ -327,7 +332,7 @@ fn main() -> ExitCode {
     let code = match result {
         Ok(code) => code,
         Err(e) => {
-            eprintln!("error: {e:#}");
+            eprintln!("error: {}", once_each(&format!("{e:#}")));
             ExitCode::FAILURE
         }
     };
@@ -344,6 +349,17 @@ fn main() -> ExitCode {
         );
     }
     code
+}
+
+/// `a: a: b` → `a: b`: where two layers of an error both name the file, it is shown once.
+fn once_each(message: &str) -> String {
+    let mut kept: Vec<&str> = Vec::new();
+    for part in message.split(": ") {
+        if kept.last() != Some(&part) {
+            kept.push(part);
+        }
+    }
+    kept.join(": ")
 }
 
 /// On SIGINT, SIGTERM or SIGHUP: remove every staged output (temporary files, unfinished
@@ -501,9 +517,10 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             config,
             out,
             resume,
+            resume_from,
             quiet,
             hands,
-        } => train(config, out, resume, quiet, &hands),
+        } => train(config, out, resume, resume_from, quiet, &hands),
         Command::Generate {
             text,
             object,
@@ -699,6 +716,7 @@ fn train(
     config: Option<PathBuf>,
     out: PathBuf,
     resume: bool,
+    resume_from: Option<PathBuf>,
     quiet: bool,
     hands: &HandArgs,
 ) -> anyhow::Result<ExitCode> {
@@ -731,14 +749,19 @@ fn train(
         .map_err(|e| anyhow::anyhow!("progress template: {e}"))?,
     );
     let t0 = std::time::Instant::now();
-    let trainer = flowhoi::train::train(config, &out, resume, |s| {
+    let on_step = |s: &flowhoi::train::StepStats| {
         bar.set_position(s.step as u64);
         bar.set_message(format!("{:.4}", s.loss));
         // One line per logged step (the config's log_every) and the last.
         if quiet && (s.step % run.log_every.max(1) == 0 || s.step == total) {
             eprintln!("step {} loss {:.5} lr {:.3e}", s.step, s.loss, s.lr);
         }
-    })?;
+    };
+    let trainer = match resume_from {
+        Some(checkpoint) => flowhoi::train::train_resume_from(config, &out, &checkpoint, on_step)
+            .with_context(|| format!("--resume-from {}", checkpoint.display()))?,
+        None => flowhoi::train::train(config, &out, resume, on_step)?,
+    };
     bar.finish();
     println!(
         "{} steps in {:.1} s; checkpoints in {}",
