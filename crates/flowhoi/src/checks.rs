@@ -132,7 +132,8 @@ pub fn mesh_scale_warning(what: &str, mesh: &ObjectMesh) -> Option<String> {
     (!(min..=max).contains(&d)).then(|| {
         format!(
             "{what}: the object is {d:.3} m across (bounding-box diagonal); flowhoi expects \
-             metres and tabletop objects ({min}-{max} m): is it in millimetres or centimetres?"
+             metres and tabletop objects ({min}-{max} m): if it is in millimetres or centimetres, \
+             say so with --mesh-unit mm|cm"
         )
     })
 }

@@ -15,6 +15,7 @@ use flowhoi_mano::hands::{HandModels, HandModelsRecord};
 use crate::generate::{
     DemoInputs, GenerateError, Generator, InitialState, Request, input, not_a_scene_model,
 };
+use crate::mesh::MeshUnit;
 use crate::preset::SamplerSettings;
 use crate::scene::SceneInput;
 
@@ -32,6 +33,8 @@ pub struct JobOptions {
     pub text: Option<String>,
     /// An object mesh (`.obj` or `.ply`; the demo's if absent).
     pub object: Option<PathBuf>,
+    /// The unit of `object`'s coordinates (metres by default), scaled to metres on load.
+    pub mesh_unit: MeshUnit,
     /// A scene for a scene-conditioned interaction model ([`SceneInput::load`]: a bundle
     /// directory, a `.safetensors` of point features, a `.ply` or a `.npy` occupancy grid).
     pub scene: Option<PathBuf>,
@@ -77,6 +80,7 @@ impl Default for JobOptions {
         JobOptions {
             text: None,
             object: None,
+            mesh_unit: MeshUnit::M,
             scene: None,
             init: None,
             checkpoint: None,
@@ -193,12 +197,20 @@ pub fn run_job_with_progress(
     if opts.batch == 0 {
         return Err(input("--batch", "must be at least 1"));
     }
+    if opts.mesh_unit != MeshUnit::M && opts.object.is_none() {
+        return Err(input(
+            "--mesh-unit",
+            "it scales --object, and none was given (the demo's and datasets' meshes are in \
+             metres)",
+        ));
+    }
     let mut warnings = Vec::new();
     let items = match &opts.dataset {
         Some(d) => dataset_items(opts, d)?,
         None => {
             let object = match &opts.object {
-                Some(p) => crate::mesh::load_object_mesh(p).map_err(|e| input("--object", e))?,
+                Some(p) => crate::mesh::load_object_mesh_in(p, opts.mesh_unit)
+                    .map_err(|e| input("--object", e))?,
                 None => demo.object()?,
             };
             let state = match &opts.init {

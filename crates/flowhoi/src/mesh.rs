@@ -15,6 +15,86 @@ pub struct MeshError {
     pub reason: String,
 }
 
+/// The length unit of a mesh file's coordinates. flowhoi works in metres; scanned and CAD
+/// meshes often come in millimetres or centimetres (`--mesh-unit`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum MeshUnit {
+    /// Metres (the default; GRAB's and the demo's meshes).
+    #[default]
+    M,
+    /// Centimetres.
+    Cm,
+    /// Millimetres.
+    Mm,
+}
+
+impl MeshUnit {
+    /// `m`, `cm` or `mm`.
+    ///
+    /// # Errors
+    /// [`MeshError`] (path `--mesh-unit`) naming the value for anything else.
+    ///
+    /// # Example
+    /// ```
+    /// use flowhoi::mesh::MeshUnit;
+    /// assert_eq!(MeshUnit::parse("mm")?.metres(), 0.001);
+    /// assert!(MeshUnit::parse("inch").is_err());
+    /// # Ok::<(), flowhoi::mesh::MeshError>(())
+    /// ```
+    pub fn parse(s: &str) -> Result<Self, MeshError> {
+        match s {
+            "m" => Ok(MeshUnit::M),
+            "cm" => Ok(MeshUnit::Cm),
+            "mm" => Ok(MeshUnit::Mm),
+            other => Err(MeshError {
+                path: "--mesh-unit".into(),
+                reason: format!("{other:?}: use m, cm or mm"),
+            }),
+        }
+    }
+
+    /// One unit in metres.
+    pub fn metres(self) -> f32 {
+        match self {
+            MeshUnit::M => 1.0,
+            MeshUnit::Cm => 0.01,
+            MeshUnit::Mm => 0.001,
+        }
+    }
+}
+
+/// [`load_object_mesh`], with coordinates in `unit` scaled to metres.
+///
+/// # Errors
+/// As [`load_object_mesh`].
+///
+/// # Example
+/// ```
+/// use flowhoi::mesh::{MeshUnit, load_object_mesh_in};
+/// let dir = tempfile::tempdir()?;
+/// let p = dir.path().join("tri.obj");
+/// std::fs::write(&p, "v 0 0 0\nv 80 0 0\nv 0 80 0\nf 1 2 3\n")?;
+/// let m = load_object_mesh_in(&p, MeshUnit::Mm)?;
+/// assert!((m.vertices()[1].x - 0.08).abs() < 1e-7);
+/// # Ok::<(), Box<dyn std::error::Error>>(())
+/// ```
+pub fn load_object_mesh_in(
+    path: impl AsRef<Path>,
+    unit: MeshUnit,
+) -> Result<ObjectMesh, MeshError> {
+    let path = path.as_ref();
+    let mesh = load_object_mesh(path)?;
+    if unit == MeshUnit::M {
+        return Ok(mesh);
+    }
+    let k = unit.metres();
+    let vertices = mesh.vertices().iter().map(|p| p * k).collect();
+    ObjectMesh::new(vertices, mesh.faces().to_vec()).map_err(|e| MeshError {
+        path: path.to_path_buf(),
+        reason: e.to_string(),
+    })
+}
+
 /// Loads an object mesh from `.obj` (all models merged, triangulated) or `.ply`.
 ///
 /// # Errors

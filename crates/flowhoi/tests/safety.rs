@@ -493,10 +493,24 @@ fn absurd_inputs_are_refused_or_flagged_before_any_work() {
     std::fs::write(&mm, obj).unwrap();
     let o = dry(&["--object", s(&mm)]);
     assert!(
-        err(&o).contains("warning:") && err(&o).contains("millimetres"),
+        err(&o).contains("warning:")
+            && err(&o).contains("millimetres")
+            && err(&o).contains("--mesh-unit mm"),
         "{}",
         err(&o)
     );
+    // Said so, it is scaled to metres: no warning. A unit without --object is refused.
+    let o = dry(&["--object", s(&mm), "--mesh-unit", "mm"]);
+    assert!(o.status.success(), "{}", err(&o));
+    assert!(!err(&o).contains("warning:"), "{}", err(&o));
+    for args in [
+        &["--mesh-unit", "mm"][..],
+        &["--object", s(&mm), "--mesh-unit", "in"],
+    ] {
+        let o = dry(args);
+        assert_eq!(o.status.code(), Some(1), "{args:?}");
+        assert!(err(&o).contains("--mesh-unit"), "{}", err(&o));
+    }
     assert!(!out.exists());
 
     // Classifier files with zero standard deviations, and a negative smoothing.

@@ -37,7 +37,7 @@ use flowhoi::hoi_repr::staging;
 use flowhoi::hoi_repr::{FrameLayout, HoiSequence};
 use flowhoi::mano::HandModels;
 use flowhoi::mano::load::LoadOptions;
-use flowhoi::mesh::load_object_mesh;
+use flowhoi::mesh::{MeshUnit, load_object_mesh, load_object_mesh_in};
 use flowhoi::outputs::check_outputs;
 use flowhoi::train::classifier::{ClassifierConfig, LogisticActionClassifier, train_classifier};
 use indicatif::{MultiProgress, ProgressBar, ProgressDrawTarget, ProgressStyle};
@@ -99,6 +99,9 @@ enum Command {
         /// The object mesh, .obj or .ply (default: the demo's mug).
         #[arg(long)]
         object: Option<PathBuf>,
+        /// The unit of --object's coordinates: m (default), cm or mm.
+        #[arg(long, default_value = "m", value_name = "m|cm|mm")]
+        mesh_unit: String,
         /// A scene for a scene-conditioned interaction model: a bundle directory
         /// (features.npy, semantic.npy, coords.npy [, occupancy.npy]), a .safetensors of
         /// point features, a .ply or a .npy occupancy grid.
@@ -304,6 +307,9 @@ enum Command {
         /// The object mesh (.obj or .ply).
         #[arg(long)]
         object: Option<PathBuf>,
+        /// The unit of --object's coordinates: m (default), cm or mm.
+        #[arg(long, default_value = "m", value_name = "m|cm|mm")]
+        mesh_unit: String,
         /// Output directory.
         #[arg(long)]
         out: PathBuf,
@@ -524,6 +530,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Generate {
             text,
             object,
+            mesh_unit,
             scene,
             init,
             checkpoint,
@@ -573,6 +580,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 &JobOptions {
                     text,
                     object,
+                    mesh_unit: MeshUnit::parse(&mesh_unit)?,
                     scene,
                     init,
                     checkpoint,
@@ -627,6 +635,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             id,
             motion,
             object,
+            mesh_unit,
             out,
             fps,
             force,
@@ -634,6 +643,10 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         } => {
             if !(fps.is_finite() && fps > 0.0) {
                 bail!("--fps {fps}: use a finite frame rate above 0");
+            }
+            let unit = MeshUnit::parse(&mesh_unit)?;
+            if unit != MeshUnit::M && object.is_none() {
+                bail!("--mesh-unit {mesh_unit}: it applies to --object, and none was given");
             }
             let models = match &dataset {
                 Some(dir) => hands.for_dataset(dir)?,
@@ -656,7 +669,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                         _ => bail!("give one of --index or --id with --dataset"),
                     };
                     let mesh = match &object {
-                        Some(p) => load_object_mesh(p)?,
+                        Some(p) => load_object_mesh_in(p, unit)?,
                         None => load_object_mesh(ds.object_mesh_path(&s.meta.object)?)?,
                     };
                     let world = uncanonicalize(&s.sequence, &s.meta.anchor.into());
@@ -675,7 +688,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                     let stem = m
                         .file_stem()
                         .map_or("sequence".into(), |s| s.to_string_lossy().into_owned());
-                    (seq, load_object_mesh(obj)?, stem)
+                    (seq, load_object_mesh_in(obj, unit)?, stem)
                 }
                 _ => bail!("give --dataset or --motion"),
             };
