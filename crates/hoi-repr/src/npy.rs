@@ -427,7 +427,9 @@ pub fn read_file(path: impl AsRef<Path>) -> std::io::Result<Vec<u8>> {
         ));
     }
     let len = meta.len();
-    let mut bytes = Vec::with_capacity(usize::try_from(len).unwrap_or(0));
+    // Preallocated up to 256 MiB: a sparse file may declare terabytes it does not hold; past
+    // that the buffer grows only as bytes actually arrive.
+    let mut bytes = Vec::with_capacity(usize::try_from(len.min(1 << 28)).unwrap_or(0));
     file.take(len).read_to_end(&mut bytes)?;
     Ok(bytes)
 }
