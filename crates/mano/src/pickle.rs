@@ -209,7 +209,10 @@ impl Pickle {
                     stack.pop().ok_or_else(|| underflow(&r))?;
                 }
                 b'1' => {
-                    let m = marks.pop().ok_or_else(|| underflow(&r))?;
+                    let m = marks
+                        .pop()
+                        .filter(|&m| m <= stack.len())
+                        .ok_or_else(|| underflow(&r))?;
                     stack.truncate(m);
                 }
                 b'2' => {
@@ -299,7 +302,10 @@ impl Pickle {
                 }
                 b')' => push!(Obj::Tuple(Vec::new())),
                 b't' => {
-                    let m = marks.pop().ok_or_else(|| underflow(&r))?;
+                    let m = marks
+                        .pop()
+                        .filter(|&m| m <= stack.len())
+                        .ok_or_else(|| underflow(&r))?;
                     let items = stack.split_off(m);
                     push!(Obj::Tuple(items))
                 }
@@ -314,7 +320,10 @@ impl Pickle {
                 b']' => push!(Obj::List(Vec::new())),
                 b'}' => push!(Obj::Dict(Vec::new())),
                 b'l' | b'd' => {
-                    let m = marks.pop().ok_or_else(|| underflow(&r))?;
+                    let m = marks
+                        .pop()
+                        .filter(|&m| m <= stack.len())
+                        .ok_or_else(|| underflow(&r))?;
                     let items = stack.split_off(m);
                     if op == b'l' {
                         push!(Obj::List(items))
@@ -330,7 +339,10 @@ impl Pickle {
                     let items = if op == b'a' {
                         vec![stack.pop().ok_or_else(|| underflow(&r))?]
                     } else {
-                        let m = marks.pop().ok_or_else(|| underflow(&r))?;
+                        let m = marks
+                            .pop()
+                            .filter(|&m| m <= stack.len())
+                            .ok_or_else(|| underflow(&r))?;
                         stack.split_off(m)
                     };
                     let list = *stack.last().ok_or_else(|| underflow(&r))?;
@@ -346,7 +358,10 @@ impl Pickle {
                         }
                         stack.split_off(stack.len() - 2)
                     } else {
-                        let m = marks.pop().ok_or_else(|| underflow(&r))?;
+                        let m = marks
+                            .pop()
+                            .filter(|&m| m <= stack.len())
+                            .ok_or_else(|| underflow(&r))?;
                         stack.split_off(m)
                     };
                     if !items.len().is_multiple_of(2) {
@@ -896,6 +911,17 @@ mod tests {
 
     fn parse(bytes: &[u8]) -> Result<Pickle> {
         Pickle::parse(Path::new("test.pkl"), bytes)
+    }
+
+    /// Found by fuzzing (`fuzz/regressions/mano_pickle/mark_below_stack`): a MARK whose items
+    /// were popped before the tuple that closes it made `split_off` panic. Every opcode that
+    /// pops a mark (`t l d u e 1`) now refuses one above the stack.
+    #[test]
+    fn a_mark_above_the_stack_is_an_error_not_a_panic() {
+        for closing in [b't', b'l', b'd', b'u', b'e', b'1'] {
+            let bytes = [b"\x80\x02}(0".as_slice(), &[closing, b'.']].concat();
+            assert!(parse(&bytes).is_err(), "{}", closing as char);
+        }
     }
 
     #[test]

@@ -377,7 +377,9 @@ pub fn read_ply(path: impl AsRef<Path>) -> Result<Scene> {
 /// atomically (a temporary file in the same directory, then a rename).
 ///
 /// # Errors
-/// [`Error::ShapeMismatch`] if the columns disagree in length; [`Error::Io`] on failure.
+/// [`Error::ShapeMismatch`] if the columns disagree in length; [`Error::NonFinite`] naming
+/// the first splat with a NaN or infinite value (nothing is written: [`read_ply`] would refuse
+/// the file); [`Error::Io`] on failure.
 ///
 /// # Example
 /// ```
@@ -416,6 +418,23 @@ pub fn write_splats_ply(path: impl AsRef<Path>, splats: &GaussianSplats) -> Resu
             expected: "one entry per splat (sh_rest: sh_rest_per_splat per splat)",
             got: splats.opacity_logits.len(),
         });
+    }
+    // The reader refuses non-finite splats, so the writer never makes a file it would refuse.
+    for i in 0..n {
+        let finite = splats.positions[i].iter().all(|v| v.is_finite())
+            && splats.opacity_logits[i].is_finite()
+            && splats.log_scales[i].iter().all(|v| v.is_finite())
+            && splats.rotations[i].iter().all(|v| v.is_finite())
+            && splats.sh_dc[i].iter().all(|v| v.is_finite())
+            && splats.sh_rest[i * k..(i + 1) * k]
+                .iter()
+                .all(|v| v.is_finite());
+        if !finite {
+            return Err(Error::NonFinite {
+                what: "splats to write",
+                index: i,
+            });
+        }
     }
     let mut header = format!(
         "ply\nformat binary_little_endian 1.0\nelement vertex {n}\n\
@@ -896,6 +915,27 @@ impl<'a> RowReader<'a> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Found by fuzzing (`fuzz/regressions/roundtrip_ply/nan_rotation`): the writer wrote a
+    /// NaN rotation that the reader then refused. Non-finite splats are refused before writing.
+    #[test]
+    fn non_finite_splats_are_not_written() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("s.ply");
+        let mut s = GaussianSplats {
+            positions: vec![[0.0; 3]; 2],
+            opacity_logits: vec![1.0; 2],
+            log_scales: vec![[-4.0; 3]; 2],
+            rotations: vec![[1.0, 0.0, 0.0, 0.0]; 2],
+            sh_dc: vec![[0.0; 3]; 2],
+            sh_rest: vec![],
+            sh_rest_per_splat: 0,
+        };
+        s.rotations[1][2] = f32::NAN;
+        let e = write_splats_ply(&p, &s).unwrap_err();
+        assert!(matches!(e, Error::NonFinite { index: 1, .. }), "{e}");
+        assert!(!p.exists());
+    }
 
     fn binary_cloud(n: usize, truncate: usize) -> Vec<u8> {
         let mut b = format!(

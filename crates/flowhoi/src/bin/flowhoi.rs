@@ -766,7 +766,7 @@ fn train(
         bar.set_position(s.step as u64);
         bar.set_message(format!("{:.4}", s.loss));
         // One line per logged step (the config's log_every) and the last.
-        if quiet && (s.step % run.log_every.max(1) == 0 || s.step == total) {
+        if quiet && (s.step.is_multiple_of(run.log_every.max(1)) || s.step == total) {
             eprintln!("step {} loss {:.5} lr {:.3e}", s.step, s.loss, s.lr);
         }
     };

@@ -1,0 +1,64 @@
+#!/usr/bin/env bash
+# Runs every cargo-fuzz target of fuzz/ for up to 1,000,000 executions or SECONDS seconds
+# (default 1800, the issue's 30 minutes), with the project's limits: no input may take over 1 s
+# (-timeout=1) or 2 GiB (-rss_limit_mb / -malloc_limit_mb). Two targets run at a time (this
+# machine has 2 cores). Prints one markdown row per target: executions, seconds, edges covered,
+# corpus size, peak RSS, and the crash/timeout/OOM files libFuzzer left (none is a pass).
+#
+#   cargo install cargo-fuzz            # once; needs the nightly toolchain
+#   bash scripts/fuzz_all.sh [SECONDS] [TARGET...]
+#
+# New corpus entries go to fuzz/target/corpus-work/<target> (the committed seeds under
+# fuzz/corpus/<target> are only read); crashes go to fuzz/artifacts/<target>/.
+set -euo pipefail
+cd "$(dirname "$0")/../fuzz"
+seconds=${1:-1800}
+shift || true
+if ! rustup toolchain list | grep -q '^nightly'; then
+  echo "no nightly toolchain: cargo fuzz needs one (rustup toolchain install nightly); skipping"
+  exit 0
+fi
+targets=("$@")
+if [ ${#targets[@]} -eq 0 ]; then
+  mapfile -t targets < <(cargo +nightly fuzz list)
+fi
+cargo +nightly fuzz build -O >/dev/null
+dict_for() {
+  case $1 in
+    npy | npz | grab_npz | roundtrip_npy) echo "-dict=dicts/npy.dict" ;;
+    ply_scene | ply_mesh | roundtrip_ply) echo "-dict=dicts/ply.dict" ;;
+    mano_pickle) echo "-dict=dicts/pickle.dict" ;;
+    *) echo "" ;;
+  esac
+}
+run_one() {
+  local t=$1 log=target/fuzz-logs/$1.log
+  mkdir -p target/fuzz-logs "target/corpus-work/$t" "artifacts/$t"
+  # shellcheck disable=SC2046
+  cargo +nightly fuzz run -O "$t" "target/corpus-work/$t" "corpus/$t" -- \
+    -runs=1000000 -max_total_time="$seconds" -timeout=1 -rss_limit_mb=2048 \
+    -malloc_limit_mb=2048 -print_final_stats=1 -artifact_prefix="artifacts/$t/" \
+    $(dict_for "$t") >"$log" 2>&1 || true
+}
+running=0
+for t in "${targets[@]}"; do
+  run_one "$t" &
+  running=$((running + 1))
+  if [ "$running" -ge 2 ]; then
+    wait -n
+    running=$((running - 1))
+  fi
+done
+wait
+echo "| target | executions | seconds | edges (cov) | corpus | peak RSS MB | crashes, timeouts, OOMs |"
+echo "|---|---:|---:|---:|---:|---:|---|"
+for t in "${targets[@]}"; do
+  log=target/fuzz-logs/$t.log
+  execs=$(grep -o 'stat::number_of_executed_units: [0-9]*' "$log" | grep -o '[0-9]*$' || echo "?")
+  secs=$(grep -o 'Done [0-9]* runs in [0-9]* second' "$log" | grep -o 'in [0-9]*' | grep -o '[0-9]*' || echo "?")
+  cov=$(grep -o 'cov: [0-9]*' "$log" | tail -1 | grep -o '[0-9]*' || echo "?")
+  corp=$(grep -o 'corp: [0-9]*' "$log" | tail -1 | grep -o '[0-9]*' || echo "?")
+  rss=$(grep -o 'stat::peak_rss_mb: [0-9]*' "$log" | grep -o '[0-9]*$' || echo "?")
+  found=$(find "artifacts/$t" -type f 2>/dev/null | wc -l)
+  echo "| $t | $execs | $secs | $cov | $corp | $rss | $found |"
+done
