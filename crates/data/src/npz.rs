@@ -171,7 +171,10 @@ fn parse_npy(path: &Path, name: &str, b: &[u8]) -> Result<NpzValue> {
         }
         return Ok(NpzValue::Object(p, items));
     }
-    let (order, kind) = (descr.chars().next(), &descr[1.min(descr.len())..]);
+    // By characters: a corrupted descr may hold any UTF-8 (found by fuzzing: slicing at byte 1
+    // of 'ę' panicked).
+    let mut chars = descr.chars();
+    let (order, kind) = (chars.next(), chars.as_str());
     let little = order != Some('>');
     if let Some(chars) = kind.strip_prefix('U') {
         let k: usize = chars.parse().map_err(|_| bad(format!("dtype {descr}")))?;
@@ -229,6 +232,22 @@ fn parse_npy(path: &Path, name: &str, b: &[u8]) -> Result<NpzValue> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Found by fuzzing (`fuzz/regressions/grab_npz/multibyte_descr`): a dtype string starting
+    /// with a multi-byte character made the kind slice panic.
+    #[test]
+    fn a_multibyte_dtype_is_an_error_not_a_panic() {
+        let header = "{'descr': '\u{119}4', 'fortran_order': False, 'shape': (), }";
+        let mut b = b"\x93NUMPY\x01\x00".to_vec();
+        let h = format!(
+            "{header}{}\n",
+            " ".repeat(64 - (10 + header.len() + 1) % 64)
+        );
+        b.extend_from_slice(&(h.len() as u16).to_le_bytes());
+        b.extend_from_slice(h.as_bytes());
+        b.extend_from_slice(&[0; 8]);
+        assert!(parse_npy(Path::new("x.npz"), "x", &b).is_err());
+    }
 
     /// An entry whose headers declare 4 GB from a 60-byte deflate stream
     /// (`scripts/make_hostile_fixtures.py`) is refused before any allocation of that size.

@@ -214,8 +214,188 @@ fn ints<T: NpyElement, I: Into<f64>>(v: Vec<I>) -> Vec<T> {
     v.into_iter().map(|x| T::from_f64(x.into())).collect()
 }
 
-fn open_npy<R: Read>(reader: R, path: &Path) -> Result<NpyFile<R>> {
-    NpyFile::new(reader).map_err(|e| Error::npy(path, format!("not a valid .npy header: {e}")))
+/// numpy's own cap on an `.npy` header (`max_header_size` of `numpy.lib.format`, numpy ≥ 1.24).
+pub const MAX_HEADER_BYTES: usize = 10_000;
+
+/// A stream that starts with a checked, canonical prelude, then the array's data.
+type Checked<R> = std::io::Chain<std::io::Cursor<Vec<u8>>, R>;
+
+/// Reads and checks an `.npy` prelude (magic, version, header length, header) from `reader`,
+/// then hands npyz a canonical version-1 header rebuilt from what was parsed, followed by the
+/// rest of the stream. `available` is the stream's length in bytes.
+///
+/// npyz sized a buffer by the header length field before reading it (13 bytes declaring a
+/// 2.4 GB header), and its Python-literal parser backtracked without end on some headers
+/// (found by fuzzing): here the length is bounded by the bytes there are and by numpy's own
+/// cap, the header must be numpy's plain dict, and the data the shape declares must fit the
+/// bytes after it.
+fn open_npy<R: Read>(mut reader: R, available: u64, path: &Path) -> Result<NpyFile<Checked<R>>> {
+    let bad = |reason: String| Error::npy(path, format!("not a valid .npy header: {reason}"));
+    let mut lead = [0u8; 8];
+    reader
+        .read_exact(&mut lead)
+        .map_err(|_| bad("shorter than the 8-byte magic and version".into()))?;
+    if &lead[..6] != b"\x93NUMPY" {
+        return Err(bad("no \\x93NUMPY magic".into()));
+    }
+    let (len, prelude) = match lead[6] {
+        1 => {
+            let mut b = [0u8; 2];
+            reader
+                .read_exact(&mut b)
+                .map_err(|_| bad("truncated header length".into()))?;
+            (usize::from(u16::from_le_bytes(b)), 10u64)
+        }
+        2 | 3 => {
+            let mut b = [0u8; 4];
+            reader
+                .read_exact(&mut b)
+                .map_err(|_| bad("truncated header length".into()))?;
+            (
+                usize::try_from(u32::from_le_bytes(b)).unwrap_or(usize::MAX),
+                12,
+            )
+        }
+        v => return Err(bad(format!("unsupported version {v}.{}", lead[7]))),
+    };
+    let left = available.saturating_sub(prelude);
+    if len > MAX_HEADER_BYTES || len as u64 > left {
+        return Err(bad(format!(
+            "a header of {len} bytes, in a file with {left} bytes after the prelude (numpy \
+             writes at most {MAX_HEADER_BYTES})"
+        )));
+    }
+    let mut header = vec![0u8; len];
+    reader
+        .read_exact(&mut header)
+        .map_err(|_| bad(format!("truncated: the header declares {len} bytes")))?;
+    let text = std::str::from_utf8(&header)
+        .ok()
+        .filter(|t| t.is_ascii())
+        .ok_or_else(|| bad("the header is not ASCII".into()))?;
+    let dict = text
+        .strip_suffix('\n')
+        .map(|t| t.trim_end_matches(' '))
+        .filter(|d| d.starts_with('{') && d.ends_with('}'))
+        .ok_or_else(|| {
+            bad(format!(
+                "{len} bytes that do not end in a dict and a newline"
+            ))
+        })?;
+    let h = parse_header(dict).ok_or_else(|| bad(format!("malformed dict {dict:?}")))?;
+    let shape = match h.shape.as_slice() {
+        [] => "()".to_string(),
+        [d] => format!("({d},)"),
+        dims => format!(
+            "({})",
+            dims.iter()
+                .map(usize::to_string)
+                .collect::<Vec<_>>()
+                .join(", ")
+        ),
+    };
+    let size: u64 = h.descr[2..].parse().unwrap_or(0);
+    let bytes = h
+        .shape
+        .iter()
+        .try_fold(size, |n, &d| n.checked_mul(d as u64));
+    let after = left - len as u64;
+    if bytes.is_none_or(|b| b > after) {
+        return Err(Error::npy(
+            path,
+            format!(
+                "shape {:?} of {} needs {} bytes; {after} follow the header",
+                h.shape,
+                h.descr,
+                bytes.map_or("over 2^64".into(), |b| b.to_string())
+            ),
+        ));
+    }
+    let canonical = format!(
+        "{{'descr': '{}', 'fortran_order': {}, 'shape': {shape}, }}\n",
+        h.descr,
+        if h.fortran { "True" } else { "False" }
+    );
+    let mut out = b"\x93NUMPY\x01\x00".to_vec();
+    out.extend_from_slice(&(canonical.len() as u16).to_le_bytes());
+    out.extend_from_slice(canonical.as_bytes());
+    NpyFile::new(std::io::Cursor::new(out).chain(reader))
+        .map_err(|e| Error::npy(path, format!("not a valid .npy header: {e}")))
+}
+
+/// An `.npy` header's fields.
+struct Header {
+    descr: String,
+    fortran: bool,
+    shape: Vec<usize>,
+}
+
+/// Parses numpy's header dict: `{'descr': '<f4', 'fortran_order': False, 'shape': (3, 4), }`
+/// in any key order. The dtype must be a plain byte-order + kind + size code (`<f4`, `|u1`).
+fn parse_header(dict: &str) -> Option<Header> {
+    let inner = dict.strip_prefix('{')?.strip_suffix('}')?;
+    let (mut descr, mut fortran, mut shape) = (None, None, None);
+    let mut rest = inner.trim();
+    while !rest.is_empty() {
+        let r = rest.strip_prefix('\'')?;
+        let (key, r) = r.split_once('\'')?;
+        let r = r.trim_start().strip_prefix(':')?.trim_start();
+        let r = match key {
+            "descr" if descr.is_none() => {
+                let r = r.strip_prefix('\'')?;
+                let (d, r) = r.split_once('\'')?;
+                let b = d.as_bytes();
+                let ok = b.len() >= 3
+                    && b.len() <= 4
+                    && matches!(b[0], b'<' | b'>' | b'|' | b'=')
+                    && b[1].is_ascii_alphabetic()
+                    && b[2..].iter().all(u8::is_ascii_digit);
+                if !ok {
+                    return None;
+                }
+                descr = Some(d.to_string());
+                r
+            }
+            "fortran_order" if fortran.is_none() => {
+                if let Some(r) = r.strip_prefix("False") {
+                    fortran = Some(false);
+                    r
+                } else {
+                    fortran = Some(true);
+                    r.strip_prefix("True")?
+                }
+            }
+            "shape" if shape.is_none() => {
+                let r = r.strip_prefix('(')?;
+                let (dims, r) = r.split_once(')')?;
+                let dims = dims
+                    .split(',')
+                    .map(str::trim)
+                    .filter(|x| !x.is_empty())
+                    .map(|x| {
+                        // At most 19 digits: every such number fits a u64.
+                        (x.len() <= 19 && x.bytes().all(|c| c.is_ascii_digit()))
+                            .then(|| x.parse::<usize>().ok())
+                            .flatten()
+                    })
+                    .collect::<Option<Vec<usize>>>()?;
+                shape = Some(dims);
+                r
+            }
+            _ => return None,
+        };
+        let r = r.trim_start();
+        rest = match r.strip_prefix(',') {
+            Some(r) => r.trim_start(),
+            None if r.is_empty() => r,
+            None => return None,
+        };
+    }
+    Some(Header {
+        descr: descr?,
+        fortran: fortran?,
+        shape: shape?,
+    })
 }
 
 /// Reads a float `.npy` file (f32 or f64 on disk) as `T`.
@@ -237,7 +417,8 @@ fn open_npy<R: Read>(reader: R, path: &Path) -> Result<NpyFile<R>> {
 pub fn read_npy<T: NpyElement>(path: impl AsRef<Path>) -> Result<NpyArray<T>> {
     let path = path.as_ref();
     let file = File::open(path).map_err(|e| Error::io(path, e))?;
-    decode(open_npy(BufReader::new(file), path)?, path)
+    let len = file.metadata().map_err(|e| Error::io(path, e))?.len();
+    decode(open_npy(BufReader::new(file), len, path)?, path)
 }
 
 /// Writes a `.npy` file atomically (temporary file, then rename).
@@ -322,17 +503,21 @@ pub fn read_npz_array<T: NpyElement>(path: impl AsRef<Path>, name: &str) -> Resu
     read_npz_entry(&mut archive, path, name)
 }
 
-type Archive = npyz::npz::NpzArchive<BufReader<File>>;
+type Archive = zip::ZipArchive<BufReader<File>>;
 
 fn names_sorted(archive: &Archive) -> Vec<String> {
-    let mut names: Vec<String> = archive.array_names().map(str::to_string).collect();
+    let mut names: Vec<String> = archive
+        .file_names()
+        .filter_map(|n| n.strip_suffix(".npy"))
+        .map(str::to_string)
+        .collect();
     names.sort();
     names
 }
 
 fn open_npz(path: &Path) -> Result<Archive> {
     let file = File::open(path).map_err(|e| Error::io(path, e))?;
-    npyz::npz::NpzArchive::new(BufReader::new(file))
+    zip::ZipArchive::new(BufReader::new(file))
         .map_err(|e| Error::npy(path, format!("not a valid .npz (zip) archive: {e}")))
 }
 
@@ -343,15 +528,19 @@ fn read_npz_entry<T: NpyElement>(
 ) -> Result<NpyArray<T>> {
     let available = names_sorted(archive).join(", ");
     let entry_path = path.join(name);
-    let npy = archive
-        .by_name(name)
-        .map_err(|e| Error::npy(&entry_path, format!("cannot read entry: {e}")))?
-        .ok_or_else(|| Error::MissingArray {
-            path: path.to_path_buf(),
-            name: name.to_string(),
-            available,
-        })?;
-    decode(npy, &entry_path)
+    let entry = match archive.by_name(&format!("{name}.npy")) {
+        Ok(e) => e,
+        Err(zip::result::ZipError::FileNotFound) => {
+            return Err(Error::MissingArray {
+                path: path.to_path_buf(),
+                name: name.to_string(),
+                available,
+            });
+        }
+        Err(e) => return Err(Error::npy(&entry_path, format!("cannot read entry: {e}"))),
+    };
+    let size = entry.size();
+    decode(open_npy(entry, size, &entry_path)?, &entry_path)
 }
 
 /// Writes named arrays to an `.npz` archive that `numpy.load` reads, atomically.
@@ -614,9 +803,50 @@ mod tests {
         let at = bytes.windows(3).position(|w| w == b"<i2").unwrap();
         bytes[at + 1] = b'c';
         bytes[at + 2] = b'8';
+        // Two complex64 values: 16 bytes of data.
+        bytes.extend_from_slice(&[0; 12]);
         std::fs::write(&path, &bytes).unwrap();
         let e = read_npy::<f64>(&path).unwrap_err().to_string();
         assert!(e.contains("unsupported dtype"), "{e}");
+    }
+
+    /// Found by fuzzing (`fuzz/regressions/npy/huge_header_length`,
+    /// `fuzz/regressions/npz/slow_header`): 13 bytes declaring a 2.4 GB header made npyz
+    /// allocate it; a header dict outside numpy's plain form sent npyz's literal parser into
+    /// a search without end. Both are refused after reading at most the bytes there are.
+    #[test]
+    fn headers_are_bounded_and_plain_before_npyz_sees_them() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("h.npy");
+        std::fs::write(&path, b"\x93NUMPY\x03\x002v\x00\x93N").unwrap();
+        let e = read_npy::<f32>(&path).unwrap_err().to_string();
+        assert!(
+            e.contains("header of") && e.contains("bytes after the prelude"),
+            "{e}"
+        );
+        for dict in [
+            "{'descr': '<f4', 'fortran_order': False, 'shape': (1e999999999,), }",
+            "{'descr': '<f4', 'fortran_order': False, 'shape': (2,), 'extra': 1, }",
+            "{'descr': [('a', '<f4')], 'fortran_order': False, 'shape': (2,), }",
+            "{'descr': '<f4', 'fortran_order': False}",
+        ] {
+            let h = format!("{dict}\n");
+            let mut b = b"\x93NUMPY\x01\x00".to_vec();
+            b.extend_from_slice(&(h.len() as u16).to_le_bytes());
+            b.extend_from_slice(h.as_bytes());
+            b.extend_from_slice(&[0; 8]);
+            std::fs::write(&path, &b).unwrap();
+            let e = read_npy::<f32>(&path).unwrap_err().to_string();
+            assert!(e.contains("malformed dict"), "{dict}: {e}");
+        }
+        // Data that the shape declares but the file does not hold.
+        let h = "{'descr': '<f4', 'fortran_order': False, 'shape': (1000000000, 117), }\n";
+        let mut b = b"\x93NUMPY\x01\x00".to_vec();
+        b.extend_from_slice(&(h.len() as u16).to_le_bytes());
+        b.extend_from_slice(h.as_bytes());
+        std::fs::write(&path, &b).unwrap();
+        let e = read_npy::<f32>(&path).unwrap_err().to_string();
+        assert!(e.contains("468000000000 bytes; 0 follow"), "{e}");
     }
 
     #[test]

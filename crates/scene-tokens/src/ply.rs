@@ -261,6 +261,20 @@ pub fn parse_header(bytes: &[u8]) -> Result<Header> {
             }
             ["end_header"] => {
                 let format = format.ok_or_else(|| bad(line_no, "no format line".into()))?;
+                // Rows of no properties take no bytes, so no file size bounds how many there
+                // are: skipping 7.7e18 of them ran without end (found by fuzzing).
+                if let Some(e) = elements
+                    .iter()
+                    .find(|e| e.count > 0 && e.properties.is_empty())
+                {
+                    return Err(bad(
+                        line_no,
+                        format!(
+                            "element `{}` declares {} rows but no properties",
+                            e.name, e.count
+                        ),
+                    ));
+                }
                 return Ok(Header {
                     format,
                     elements,
@@ -915,6 +929,17 @@ impl<'a> RowReader<'a> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Found by fuzzing (`fuzz/regressions/ply_mesh/rows_without_properties`): an element of
+    /// 7.7e18 rows and no properties before the vertices was skipped row by row, forever.
+    #[test]
+    fn an_element_of_rows_without_properties_is_refused() {
+        let b = b"ply\nformat binary_little_endian 1.0\nelement junk 7777777777777762\n\
+                  element vertex 1\nproperty float x\nproperty float y\nproperty float z\n\
+                  end_header\n\0\0\0\0\0\0\0\0\0\0\0\0";
+        let e = parse_ply_mesh(b).unwrap_err().to_string();
+        assert!(e.contains("junk") && e.contains("no properties"), "{e}");
+    }
 
     /// Found by fuzzing (`fuzz/regressions/roundtrip_ply/nan_rotation`): the writer wrote a
     /// NaN rotation that the reader then refused. Non-finite splats are refused before writing.
