@@ -960,6 +960,44 @@ mod tests {
         assert!(e.contains("not scene-conditioned"), "{e}");
     }
 
+    /// The job reports every Euler step of both stages, then every sequence written, in
+    /// order within each stage and ending at its total.
+    #[test]
+    fn the_job_reports_its_progress() {
+        use crate::preset::SamplerSettings;
+        let dir = tempfile::tempdir().unwrap();
+        let seen = std::sync::Mutex::new(Vec::new());
+        let progress = |stage: &str, done: usize, total: usize| {
+            seen.lock().unwrap().push((stage.to_string(), done, total));
+        };
+        let o = run_job_with_progress(
+            &JobOptions {
+                sampler: Sampler::Settings(SamplerSettings {
+                    steps: Some(3),
+                    ..SamplerSettings::default()
+                }),
+                batch: 2,
+                out: dir.path().join("out"),
+                ..JobOptions::default()
+            },
+            &progress,
+        )
+        .unwrap();
+        assert_eq!(o.files.len(), 2);
+        let seen = seen.into_inner().unwrap();
+        for (stage, total) in [("sampling", 6), ("writing", 2)] {
+            let done: Vec<usize> = seen
+                .iter()
+                .filter(|r| r.0 == stage)
+                .map(|r| {
+                    assert_eq!(r.2, total, "{stage}");
+                    r.1
+                })
+                .collect();
+            assert_eq!(done, (0..=total).collect::<Vec<_>>(), "{stage}");
+        }
+    }
+
     /// With several `.pt` files beside args.json, the latest step is loaded.
     #[test]
     fn the_latest_released_checkpoint_is_loaded() {
