@@ -291,9 +291,8 @@ pub struct DatasetWriter {
     failures: Vec<(String, String)>,
     hands: HandModelsRecord,
     layout: &'static FrameLayout,
-    /// Whether `dir` was made by this writer (removed too when it is dropped unfinished).
-    made_dir: bool,
-    /// What a signal handler removes while this writer is unfinished.
+    /// What a signal handler, or dropping it unfinished, removes: `Dir` if this writer made
+    /// `dir`, `Contents` if `dir` was empty before.
     staged: Staged,
     finished: bool,
     /// Per-sequence sums for the statistics, kept so that a split can be chosen at the end.
@@ -415,7 +414,6 @@ impl DatasetWriter {
             failures: Vec::new(),
             hands: hands.clone(),
             layout: &FrameLayout::GRAB_117,
-            made_dir,
             staged,
             finished: false,
             sums: Vec::new(),
@@ -745,18 +743,9 @@ impl Drop for DatasetWriter {
             return;
         }
         staging::unstage(&self.staged);
-        if self.made_dir {
-            let _ = std::fs::remove_dir_all(&self.dir);
-        } else if let Ok(entries) = std::fs::read_dir(&self.dir) {
-            for e in entries.flatten() {
-                let p = e.path();
-                let _ = if p.is_dir() {
-                    std::fs::remove_dir_all(&p)
-                } else {
-                    std::fs::remove_file(&p)
-                };
-            }
-        }
+        // What a signal handler would remove: the directory if this writer made it
+        // (`Staged::Dir`), else what it put into it (`Staged::Contents`).
+        self.staged.remove();
     }
 }
 

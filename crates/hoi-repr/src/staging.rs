@@ -52,7 +52,10 @@ pub enum Staged {
 }
 
 impl Staged {
-    fn remove(&self) -> bool {
+    /// Removes the item now (a file; a directory with everything in it; a directory's
+    /// contents), returning whether that succeeded. Errors are not reported: what cannot go
+    /// is left as it is.
+    pub fn remove(&self) -> bool {
         match self {
             Staged::File(p) => std::fs::remove_file(p).is_ok(),
             Staged::Dir(p) => std::fs::remove_dir_all(p).is_ok(),
