@@ -6,12 +6,22 @@
 # corpus size, peak RSS, and the crash/timeout/OOM files libFuzzer left (none is a pass).
 #
 #   cargo install cargo-fuzz            # once; needs the nightly toolchain
-#   bash scripts/fuzz_all.sh [SECONDS] [TARGET...]
+#   bash scripts/fuzz_all.sh [--no-build] [SECONDS] [TARGET...]
+#
+# The targets are built once (cargo fuzz build -O, every target) and their binaries run
+# directly, so a source edit during a long run cannot trigger a rebuild mid-way;
+# --no-build runs the binaries already built; --report only prints the table of the last runs.
 #
 # New corpus entries go to fuzz/target/corpus-work/<target> (the committed seeds under
 # fuzz/corpus/<target> are only read); crashes go to fuzz/artifacts/<target>/.
 set -euo pipefail
 cd "$(dirname "$0")/../fuzz"
+build=1
+report_only=0
+case "${1:-}" in
+  --no-build) build=0 && shift ;;
+  --report) report_only=1 && shift ;;
+esac
 seconds=${1:-1800}
 shift || true
 if ! rustup toolchain list | grep -q '^nightly'; then
@@ -22,7 +32,13 @@ targets=("$@")
 if [ ${#targets[@]} -eq 0 ]; then
   mapfile -t targets < <(cargo +nightly fuzz list)
 fi
-cargo +nightly fuzz build -O >/dev/null
+if [ "$report_only" = 1 ]; then
+  build=0
+fi
+if [ "$build" = 1 ]; then
+  cargo +nightly fuzz build -O >/dev/null
+fi
+bin_dir=target/$(rustc -vV | sed -n 's/^host: //p')/release
 dict_for() {
   case $1 in
     npy | npz | grab_npz | roundtrip_npy) echo "-dict=dicts/npy.dict" ;;
@@ -35,13 +51,15 @@ run_one() {
   local t=$1 log=target/fuzz-logs/$1.log
   mkdir -p target/fuzz-logs "target/corpus-work/$t" "artifacts/$t"
   # shellcheck disable=SC2046
-  cargo +nightly fuzz run -O "$t" "target/corpus-work/$t" "corpus/$t" -- \
+  ASAN_OPTIONS=${ASAN_OPTIONS:-detect_odr_violation=0} \
+    "$bin_dir/$t" "target/corpus-work/$t" "corpus/$t" \
     -runs=1000000 -max_total_time="$seconds" -timeout=1 -rss_limit_mb=2048 \
     -malloc_limit_mb=2048 -print_final_stats=1 -artifact_prefix="artifacts/$t/" \
     $(dict_for "$t") >"$log" 2>&1 || true
 }
 running=0
 for t in "${targets[@]}"; do
+  [ "$report_only" = 1 ] && break
   run_one "$t" &
   running=$((running + 1))
   if [ "$running" -ge 2 ]; then

@@ -138,10 +138,63 @@ fn rest_joints(model: &HandModel) -> Result<Vec<Vector3<f32>>> {
     Ok(out.joints.iter().map(|p| p.coords).collect())
 }
 
+/// The first value written to the file that is not finite, named: a NaN or infinity in a
+/// glTF animation or mesh is garbage to every viewer (and `null` in a JSON bound).
+fn check_finite(decoded: &Decoded, object: &ObjectMesh) -> Result<()> {
+    let bad = |what: String| Err(Error::Input(format!("{what} is not finite")));
+    let n = decoded.frames;
+    let lengths = decoded
+        .hands
+        .iter()
+        .flat_map(|h| [h.params.len(), h.fullpose.len()])
+        .chain([
+            decoded.object_rotation.len(),
+            decoded.object_translation.len(),
+        ]);
+    if let Some(len) = lengths.into_iter().find(|&len| len != n) {
+        return Err(Error::Input(format!(
+            "a track of {len} frames in a sequence of {n}"
+        )));
+    }
+    for track in &decoded.hands {
+        let name = track.hand.name();
+        for (t, (p, full)) in track.params.iter().zip(&track.fullpose).enumerate() {
+            if !p.transl.iter().all(|v| v.is_finite()) {
+                return bad(format!("the {name} wrist translation at frame {t}"));
+            }
+            if !p.global_orient.iter().all(|v| v.is_finite()) {
+                return bad(format!("the {name} wrist rotation at frame {t}"));
+            }
+            if let Some(j) = full.iter().position(|v| !v.is_finite()) {
+                return bad(format!("{name} pose value {j} at frame {t}"));
+            }
+        }
+    }
+    for (t, (r, x)) in decoded
+        .object_rotation
+        .iter()
+        .zip(&decoded.object_translation)
+        .enumerate()
+    {
+        if !(r.iter().all(|v| v.is_finite()) && x.iter().all(|v| v.is_finite())) {
+            return bad(format!("the object pose at frame {t}"));
+        }
+    }
+    if let Some(i) = object
+        .vertices()
+        .iter()
+        .position(|p| !p.coords.iter().all(|v| v.is_finite()))
+    {
+        return bad(format!("object vertex {i}"));
+    }
+    Ok(())
+}
+
 /// Writes the `.glb` of a decoded sequence (atomically).
 ///
 /// # Errors
-/// [`Error::Input`] for mismatched frame counts; [`Error::Io`] on write.
+/// [`Error::Input`] for mismatched frame counts or a value that is not finite;
+/// [`Error::Io`] on write.
 pub fn write_glb(
     path: &Path,
     decoded: &Decoded,
@@ -164,9 +217,10 @@ pub fn glb_bytes(
     fps: f32,
 ) -> Result<Vec<u8>> {
     let n = decoded.frames;
-    if n == 0 || fps.is_nan() || fps <= 0.0 {
+    if n == 0 || !fps.is_finite() || fps <= 0.0 {
         return Err(Error::Input(format!("{n} frames at {fps} fps")));
     }
+    check_finite(decoded, object)?;
     let mut b = Builder::default();
     let times: Vec<f32> = (0..n).map(|t| t as f32 / fps).collect();
     let time_acc = b.floats(&times, "SCALAR", 1, None, true);

@@ -229,6 +229,34 @@ fn all_outputs_are_written_and_bad_input_writes_nothing() {
 }
 
 #[test]
+fn glb_bytes_refuses_what_is_not_finite_or_not_as_long_as_the_sequence() {
+    let (l, r) = (embedded_hand(Hand::Left), embedded_hand(Hand::Right));
+    let good = decode(&sequence(4), l, r).unwrap();
+    let err = |r: flowhoi_export::Result<Vec<u8>>| match r {
+        Ok(_) => panic!("a .glb was written"),
+        Err(e) => e.to_string(),
+    };
+    assert!(glb_bytes(&good, [l, r], &cube(), 20.0).is_ok());
+    let mut d = good.clone();
+    d.hands[1].params[2].transl.y = f32::NAN;
+    let e = err(glb_bytes(&d, [l, r], &cube(), 20.0));
+    assert!(e.to_string().contains("right wrist translation at frame 2"), "{e}");
+    let mut d = good.clone();
+    d.hands[0].fullpose[3][7] = f32::INFINITY;
+    let e = err(glb_bytes(&d, [l, r], &cube(), 20.0));
+    assert!(e.to_string().contains("left pose value 7 at frame 3"), "{e}");
+    let mut d = good.clone();
+    d.object_translation[1].x = f32::NEG_INFINITY;
+    let e = err(glb_bytes(&d, [l, r], &cube(), 20.0));
+    assert!(e.to_string().contains("object pose at frame 1"), "{e}");
+    let mut d = good.clone();
+    d.object_rotation.pop();
+    let e = err(glb_bytes(&d, [l, r], &cube(), 20.0));
+    assert!(e.to_string().contains("3 frames in a sequence of 4"), "{e}");
+    assert!(glb_bytes(&good, [l, r], &cube(), f32::INFINITY).is_err());
+}
+
+#[test]
 fn histograms_draw_titles_bars_and_labels() {
     use flowhoi_export::plot::{Series, histograms, short_number};
     assert_eq!(short_number(0.0123456), "0.0123");

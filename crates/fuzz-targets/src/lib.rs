@@ -32,7 +32,30 @@ pub const TARGETS: &[Target] = &[
     ("manifest", manifest),
     ("roundtrip_npy", roundtrip_npy),
     ("roundtrip_ply", roundtrip_ply),
+    ("scene_features", scene_features),
+    ("roundtrip_glb", roundtrip_glb),
+    #[cfg(feature = "heavy")]
+    ("safetensors", heavy::safetensors),
+    #[cfg(feature = "heavy")]
+    ("pt", heavy::pt),
+    #[cfg(feature = "heavy")]
+    ("args_json", heavy::args_json),
+    #[cfg(feature = "heavy")]
+    ("tokenizer", heavy::tokenizer),
+    #[cfg(feature = "heavy")]
+    ("t5_config", heavy::t5_config),
+    #[cfg(feature = "heavy")]
+    ("train_toml", heavy::train_toml),
+    #[cfg(feature = "heavy")]
+    ("init_state", heavy::init_state),
+    #[cfg(feature = "heavy")]
+    ("obj", heavy::obj),
+    #[cfg(feature = "heavy")]
+    ("roundtrip_safetensors", heavy::roundtrip_safetensors),
 ];
+
+#[cfg(feature = "heavy")]
+pub mod heavy;
 
 thread_local! {
     static SCRATCH: RefCell<Option<PathBuf>> = const { RefCell::new(None) };
@@ -298,6 +321,128 @@ pub fn roundtrip_ply(data: &[u8]) {
             if !s.positions.is_empty() {
                 panic!("written splats do not read back: {e}");
             }
+        }
+    }
+}
+
+/// Scene feature bundles (`.safetensors` of coords, spatial, semantic, mask). One that loads
+/// writes and reads back to the same features.
+pub fn scene_features(data: &[u8]) {
+    use flowhoi_scene_tokens::features::PointFeatures;
+    let p = file("features.safetensors", data);
+    let Ok(f) = PointFeatures::from_safetensors(&p) else {
+        return;
+    };
+    assert_eq!(f.spatial.len(), f.len() * f.spatial_dim);
+    assert_eq!(f.semantic.len(), f.len() * f.semantic_dim);
+    assert_eq!(f.mask.len(), f.len());
+    let q = scratch().join("features_back.safetensors");
+    if let Err(e) = f.write_safetensors(&q) {
+        panic!("loaded features do not write: {e}");
+    }
+    match PointFeatures::from_safetensors(&q) {
+        Ok(back) => assert_eq!(back, f),
+        Err(e) => panic!("written features do not read back: {e}"),
+    }
+}
+
+/// A 117-D sequence (1 to 4 frames, the input's f32s cycled; the first byte picks the frame
+/// count) and a cube scaled by the input decoded with the embedded MANO hands and written as
+/// `.glb`: either a typed error, or a file the `gltf` crate parses whose object mesh and object
+/// track are the written ones, bit for bit, with every accessor bound a number.
+pub fn roundtrip_glb(data: &[u8]) {
+    use flowhoi_export::decode::decode;
+    use flowhoi_export::glb::glb_bytes;
+    use flowhoi_hoi_repr::mesh::{ObjectMesh, unit_cube};
+    use flowhoi_hoi_repr::{FrameLayout, HoiSequence};
+    use flowhoi_mano::embedded::embedded_hand;
+    let Some((&head, rest)) = data.split_first() else {
+        return;
+    };
+    let pool: Vec<f32> = rest
+        .chunks_exact(4)
+        .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+        .collect();
+    let Some(&scale) = pool.first() else {
+        return;
+    };
+    let frames = 1 + usize::from(head % 4);
+    let dim = FrameLayout::GRAB_117.dim();
+    let values: Vec<f32> = (0..frames * dim).map(|i| pool[i % pool.len()]).collect();
+    let Ok(seq) = HoiSequence::new(&FrameLayout::GRAB_117, values) else {
+        return;
+    };
+    let (v, f) = unit_cube();
+    let Ok(mesh) = ObjectMesh::new(v.iter().map(|p| p * scale).collect(), f) else {
+        return;
+    };
+    let (l, r) = (embedded_hand(Hand::Left), embedded_hand(Hand::Right));
+    let Ok(dec) = decode(&seq, l, r) else {
+        return;
+    };
+    let Ok(bytes) = glb_bytes(&dec, [l, r], &mesh, 30.0) else {
+        return;
+    };
+    let g = match gltf::Gltf::from_slice(&bytes) {
+        Ok(g) => g,
+        Err(e) => panic!("a written .glb does not parse: {e}"),
+    };
+    for a in g.accessors() {
+        for bound in [a.min(), a.max()].into_iter().flatten() {
+            let ok = bound
+                .as_array()
+                .is_some_and(|b| b.iter().all(|x| x.as_f64().is_some_and(f64::is_finite)));
+            assert!(ok, "accessor {} has a bound that is not a number: {bound}", a.index());
+        }
+    }
+    let Some(blob) = g.blob.as_deref() else {
+        panic!("a written .glb has no binary chunk");
+    };
+    // Every float the file holds is finite.
+    for a in g.accessors() {
+        if a.data_type() != gltf::accessor::DataType::F32 {
+            continue;
+        }
+        let Some(view) = a.view() else {
+            panic!("accessor {} has no buffer view", a.index());
+        };
+        let start = view.offset() + a.offset();
+        let len = a.count() * a.dimensions().multiplicity() * 4;
+        let Some(bytes) = blob.get(start..start + len) else {
+            panic!("accessor {} runs past the binary chunk", a.index());
+        };
+        for (i, c) in bytes.chunks_exact(4).enumerate() {
+            let v = f32::from_le_bytes([c[0], c[1], c[2], c[3]]);
+            assert!(v.is_finite(), "accessor {} value {i} is {v}", a.index());
+        }
+    }
+    let bits = |v: &[[f32; 3]]| v.iter().flatten().map(|x| x.to_bits()).collect::<Vec<_>>();
+    let Some(object) = g.meshes().find(|m| m.name() == Some("object")) else {
+        panic!("no object mesh in the .glb");
+    };
+    for prim in object.primitives() {
+        let read: Vec<[f32; 3]> = prim
+            .reader(|_| Some(blob))
+            .read_positions()
+            .map(|it| it.collect())
+            .unwrap_or_default();
+        let written: Vec<[f32; 3]> = mesh.vertices().iter().map(|p| [p.x, p.y, p.z]).collect();
+        assert_eq!(bits(&read), bits(&written), "object vertices");
+    }
+    let Some(anim) = g.animations().next() else {
+        panic!("no animation in the .glb");
+    };
+    let Some(node) = g.nodes().find(|n| n.name() == Some("object")) else {
+        panic!("no object node in the .glb");
+    };
+    for ch in anim.channels().filter(|c| c.target().node().index() == node.index()) {
+        if let Some(gltf::animation::util::ReadOutputs::Translations(it)) =
+            ch.reader(|_| Some(blob)).read_outputs()
+        {
+            let read: Vec<[f32; 3]> = it.collect();
+            let written: Vec<[f32; 3]> =
+                dec.object_translation.iter().map(|t| [t.x, t.y, t.z]).collect();
+            assert_eq!(bits(&read), bits(&written), "object translation");
         }
     }
 }
