@@ -240,11 +240,17 @@ fn glb_bytes_refuses_what_is_not_finite_or_not_as_long_as_the_sequence() {
     let mut d = good.clone();
     d.hands[1].params[2].transl.y = f32::NAN;
     let e = err(glb_bytes(&d, [l, r], &cube(), 20.0));
-    assert!(e.to_string().contains("right wrist translation at frame 2"), "{e}");
+    assert!(
+        e.to_string().contains("right wrist translation at frame 2"),
+        "{e}"
+    );
     let mut d = good.clone();
     d.hands[0].fullpose[3][7] = f32::INFINITY;
     let e = err(glb_bytes(&d, [l, r], &cube(), 20.0));
-    assert!(e.to_string().contains("left pose value 7 at frame 3"), "{e}");
+    assert!(
+        e.to_string().contains("left pose value 7 at frame 3"),
+        "{e}"
+    );
     let mut d = good.clone();
     d.object_translation[1].x = f32::NEG_INFINITY;
     let e = err(glb_bytes(&d, [l, r], &cube(), 20.0));

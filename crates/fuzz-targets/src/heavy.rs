@@ -68,7 +68,11 @@ pub fn tokenizer(data: &[u8]) {
     let prompts = ["pick up the mug and drink", ""];
     if let Ok(tokens) = t.encode_batch(&prompts) {
         assert_eq!(tokens.batch(), prompts.len());
-        assert!(tokens.len() <= MAX, "{} tokens past max_length {MAX}", tokens.len());
+        assert!(
+            tokens.len() <= MAX,
+            "{} tokens past max_length {MAX}",
+            tokens.len()
+        );
         assert_eq!(tokens.ids().len(), tokens.batch() * tokens.len());
         assert_eq!(tokens.mask().len(), tokens.ids().len());
     }

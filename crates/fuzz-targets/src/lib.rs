@@ -392,7 +392,11 @@ pub fn roundtrip_glb(data: &[u8]) {
             let ok = bound
                 .as_array()
                 .is_some_and(|b| b.iter().all(|x| x.as_f64().is_some_and(f64::is_finite)));
-            assert!(ok, "accessor {} has a bound that is not a number: {bound}", a.index());
+            assert!(
+                ok,
+                "accessor {} has a bound that is not a number: {bound}",
+                a.index()
+            );
         }
     }
     let Some(blob) = g.blob.as_deref() else {
@@ -435,13 +439,19 @@ pub fn roundtrip_glb(data: &[u8]) {
     let Some(node) = g.nodes().find(|n| n.name() == Some("object")) else {
         panic!("no object node in the .glb");
     };
-    for ch in anim.channels().filter(|c| c.target().node().index() == node.index()) {
+    for ch in anim
+        .channels()
+        .filter(|c| c.target().node().index() == node.index())
+    {
         if let Some(gltf::animation::util::ReadOutputs::Translations(it)) =
             ch.reader(|_| Some(blob)).read_outputs()
         {
             let read: Vec<[f32; 3]> = it.collect();
-            let written: Vec<[f32; 3]> =
-                dec.object_translation.iter().map(|t| [t.x, t.y, t.z]).collect();
+            let written: Vec<[f32; 3]> = dec
+                .object_translation
+                .iter()
+                .map(|t| [t.x, t.y, t.z])
+                .collect();
             assert_eq!(bits(&read), bits(&written), "object translation");
         }
     }
