@@ -117,6 +117,50 @@ pub struct T5Tokenizer {
     source: PathBuf,
 }
 
+/// `tokenizer.json` as tokenizers reads it, without the two inputs on which tokenizers 0.22
+/// panics instead of returning an error (found by fuzzing, `fuzz/regressions/tokenizer/`):
+/// - a JSON syntax error inside the `decoder` object (`expect("Helper")` on the streaming
+///   deserializer): the file is parsed into a `serde_json::Value` first, and a value cannot
+///   fail that way;
+/// - a `Precompiled` normaliser whose `precompiled_charsmap` does not decode
+///   (`expect("Precompiled")`): each one is decoded here first, and an error returned.
+///
+/// Any other panic inside tokenizers is caught and returned as an error too.
+fn parse_tokenizer(bytes: &[u8]) -> std::result::Result<Tokenizer, String> {
+    let value: serde_json::Value =
+        serde_json::from_slice(bytes).map_err(|e| format!("not JSON: {e}"))?;
+    check_precompiled(&value)?;
+    guarded(move || serde_json::from_value::<Tokenizer>(value))
+}
+
+/// Runs a tokenizers call, its error or a panic inside it turned into a message.
+fn guarded<T, E: std::fmt::Display>(
+    f: impl FnOnce() -> std::result::Result<T, E>,
+) -> std::result::Result<T, String> {
+    std::panic::catch_unwind(std::panic::AssertUnwindSafe(f))
+        .map_err(|_| "the tokenizers crate panicked on this file".to_string())?
+        .map_err(|e| e.to_string())
+}
+
+/// Decodes every `{"type": "Precompiled", ...}` object of `v` (serde_json bounds the nesting
+/// at 128, so the recursion is shallow).
+fn check_precompiled(v: &serde_json::Value) -> std::result::Result<(), String> {
+    match v {
+        serde_json::Value::Object(map) => {
+            if map.get("type").and_then(|t| t.as_str()) == Some("Precompiled") {
+                // As tokenizers decodes it: from the object's text (the charsmap is read as
+                // borrowed bytes, which a `Value` cannot lend).
+                let text = v.to_string();
+                serde_json::from_str::<tokenizers::normalizers::Precompiled>(&text)
+                    .map_err(|e| format!("Precompiled normaliser: {e}"))?;
+            }
+            map.values().try_for_each(check_precompiled)
+        }
+        serde_json::Value::Array(items) => items.iter().try_for_each(check_precompiled),
+        _ => Ok(()),
+    }
+}
+
 impl T5Tokenizer {
     /// Loads `tokenizer.json`; prompts are padded and truncated to `max_length` tokens.
     ///
@@ -147,7 +191,7 @@ impl T5Tokenizer {
                 "max_length = {max_length} leaves no room for a token and </s>"
             )));
         }
-        let base = Tokenizer::from_bytes(bytes).map_err(|e| bad(e.to_string()))?;
+        let base = parse_tokenizer(bytes).map_err(bad)?;
         let pad_id = base
             .token_to_id("<pad>")
             .ok_or_else(|| bad("no <pad> token in the vocabulary".into()))?;
@@ -196,12 +240,12 @@ impl T5Tokenizer {
                 reason: "no prompts to tokenise".into(),
             });
         }
-        let enc = self
-            .padded
-            .encode_batch(prompts.to_vec(), true)
-            .map_err(|e| Error::Tokenizer {
-                path: self.source.clone(),
-                reason: e.to_string(),
+        let enc =
+            guarded(|| self.padded.encode_batch(prompts.to_vec(), true)).map_err(|reason| {
+                Error::Tokenizer {
+                    path: self.source.clone(),
+                    reason,
+                }
             })?;
         let mut ids = Vec::with_capacity(prompts.len() * self.max_length);
         let mut mask = Vec::with_capacity(prompts.len() * self.max_length);
@@ -217,12 +261,10 @@ impl T5Tokenizer {
     /// # Errors
     /// [`Error::Tokenizer`] if the tokenizer fails.
     pub fn encode_unpadded(&self, prompt: &str) -> Result<Tokens> {
-        let e = self
-            .unpadded
-            .encode(prompt, true)
-            .map_err(|e| Error::Tokenizer {
+        let e =
+            guarded(|| self.unpadded.encode(prompt, true)).map_err(|reason| Error::Tokenizer {
                 path: self.source.clone(),
-                reason: e.to_string(),
+                reason,
             })?;
         Ok(Tokens::single(e.get_ids().to_vec()))
     }

@@ -402,3 +402,24 @@ fn the_dit_takes_any_text_encoder() {
         .unwrap_err();
     assert!(e.to_string().contains("text features"), "{e}");
 }
+
+/// Two malformed `tokenizer.json` files on which tokenizers 0.22 itself panics (found by the
+/// `tokenizer` fuzz target; the fuzzer's inputs are under `fuzz/regressions/tokenizer/`) are
+/// errors naming the file.
+#[test]
+fn malformed_tokenizer_files_are_errors_not_panics() {
+    let cases: [&[u8]; 3] = [
+        // A syntax error inside the decoder object.
+        br#"{"decoder": {"type": "Fuse" 1}}"#,
+        // A Precompiled normaliser whose charsmap is 3 bytes.
+        br#"{"normalizer": {"type": "Precompiled", "precompiled_charsmap": "AAAA"}}"#,
+        br#"{"normalizer": {"type": "Sequence", "normalizers": [{"type": "Precompiled", "precompiled_charsmap": "!"}]}}"#,
+    ];
+    for bytes in cases {
+        let e = T5Tokenizer::from_bytes(bytes, 8, "bad/tokenizer.json").unwrap_err();
+        assert!(e.to_string().contains("bad/tokenizer.json"), "{e}");
+    }
+    // The real file still loads through the same path.
+    let t = T5Tokenizer::from_file(dir().join("tokenizer.json"), 8).unwrap();
+    assert_eq!(t.encode_batch(&["pick up the mug"]).unwrap().len(), 8);
+}
