@@ -30,6 +30,14 @@ pub struct SurfacePoint {
     pub inside: bool,
 }
 
+/// The largest coordinate an object mesh may have, in metres (1000 km). Beyond it a mesh is
+/// almost surely in other units, and past about 1.7e38 parry's BVH build overflows.
+pub const MAX_COORDINATE: Real = 1.0e6;
+
+/// Coordinates smaller than this in magnitude (metres) are set to 0 by [`ObjectMesh::new`], so
+/// that no two centroids differ by the sub-2e-38 amounts parry's BVH build cannot bin.
+pub const FLUSH_BELOW: Real = 1.0e-20;
+
 /// A triangle mesh in its local frame (metres), ready for distance queries.
 ///
 /// Construction validates indices and values, checks whether the mesh is watertight (every edge
@@ -138,7 +146,11 @@ impl ObjectMesh {
     ///
     /// # Errors
     /// [`Error::InvalidMesh`] if there are no triangles, an index is out of range, or a vertex is
-    /// not finite.
+    /// not finite or lies beyond [`MAX_COORDINATE`].
+    ///
+    /// Coordinates smaller than [`FLUSH_BELOW`] in magnitude are set to 0: parry's BVH build
+    /// indexes out of bounds when two triangle centroids differ by less than about 2e-38
+    /// (found by fuzzing; `fuzz/regressions/roundtrip_glb/denormal_cube`).
     ///
     /// # Example
     /// ```
@@ -151,7 +163,7 @@ impl ObjectMesh {
     /// assert!(!open.is_watertight());
     /// # Ok::<(), flowhoi_hoi_repr::Error>(())
     /// ```
-    pub fn new(vertices: Vec<Point3<Real>>, mut faces: Vec<[u32; 3]>) -> Result<Self> {
+    pub fn new(mut vertices: Vec<Point3<Real>>, mut faces: Vec<[u32; 3]>) -> Result<Self> {
         if faces.is_empty() {
             return Err(Error::InvalidMesh {
                 reason: "no triangles".into(),
@@ -172,6 +184,37 @@ impl ObjectMesh {
         {
             return Err(Error::InvalidMesh {
                 reason: format!("vertex {i} is not finite"),
+            });
+        }
+        if let Some((i, p)) = vertices
+            .iter()
+            .enumerate()
+            .find(|(_, p)| p.iter().any(|v| v.abs() > MAX_COORDINATE))
+        {
+            return Err(Error::InvalidMesh {
+                reason: format!(
+                    "vertex {i} ({}, {}, {}) lies beyond {MAX_COORDINATE:e} m of the origin (is the \
+                     mesh in another unit?)",
+                    p.x, p.y, p.z
+                ),
+            });
+        }
+        for v in vertices.iter_mut().flat_map(|p| p.iter_mut()) {
+            if v.abs() < FLUSH_BELOW {
+                *v = 0.0;
+            }
+        }
+        let extent = |k: usize| {
+            let (lo, hi) = vertices.iter().fold((Real::MAX, Real::MIN), |(lo, hi), p| {
+                (lo.min(p[k]), hi.max(p[k]))
+            });
+            hi - lo
+        };
+        if (0..3).all(|k| extent(k) == 0.0) {
+            return Err(Error::InvalidMesh {
+                reason: "every vertex is at the same point (after coordinates below \
+                         1e-20 m are set to 0)"
+                    .into(),
             });
         }
         let watertight = edge_defects(&faces).is_empty();
@@ -264,6 +307,40 @@ pub fn unit_cube() -> (Vec<Point3<Real>>, Vec<[u32; 3]>) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The fuzzer's input (`fuzz/regressions/roundtrip_glb/denormal_cube`) scaled a cube by
+    /// 8.4e-45: parry's BVH build indexed bin `usize::MAX`. Tiny coordinates are now set to 0,
+    /// far ones refused, and a mesh of one point refused.
+    #[test]
+    fn tiny_and_huge_coordinates_never_reach_parry_unguarded() {
+        let (v, f) = unit_cube();
+        let scaled = |s: Real| v.iter().map(|p| p * s).collect::<Vec<_>>();
+        for s in [8.4e-45, 1e-39, 1e-30] {
+            let e = ObjectMesh::new(scaled(s), f.clone())
+                .err()
+                .map(|e| e.to_string());
+            assert!(e.is_some_and(|e| e.contains("same point")), "scale {s}");
+        }
+        let e = ObjectMesh::new(scaled(1e7), f.clone())
+            .err()
+            .map(|e| e.to_string());
+        assert!(e.is_some_and(|e| e.contains("another unit")));
+        // A vertex near 0 among normal ones is flushed; the mesh is otherwise kept.
+        let mut w = v.clone();
+        w[0].x = -0.5 + 1e-40;
+        w[1].y = 3e-41;
+        let m = ObjectMesh::new(w, f.clone()).unwrap();
+        assert_eq!(m.vertices()[1].y, 0.0);
+        assert!(m.is_watertight());
+        // Two triangles whose centroids differ by a denormal amount build.
+        let t = vec![
+            Point3::new(0.0, 0.0, 0.0),
+            Point3::new(1e-40, 0.0, 0.0),
+            Point3::new(0.0, 1.0, 0.0),
+            Point3::new(0.0, 0.0, 1.0),
+        ];
+        assert!(ObjectMesh::new(t, vec![[0, 2, 3], [1, 2, 3]]).is_ok());
+    }
 
     #[test]
     fn cube_is_watertight_and_outward() {
