@@ -43,7 +43,11 @@ dict_for() {
   case $1 in
     npy | npz | grab_npz | roundtrip_npy) echo "-dict=dicts/npy.dict" ;;
     ply_scene | ply_mesh | roundtrip_ply) echo "-dict=dicts/ply.dict" ;;
-    mano_pickle) echo "-dict=dicts/pickle.dict" ;;
+    mano_pickle | pt) echo "-dict=dicts/pickle.dict" ;;
+    args_json | t5_config | tokenizer | init_state | manifest) echo "-dict=dicts/json.dict" ;;
+    train_toml) echo "-dict=dicts/toml.dict" ;;
+    obj) echo "-dict=dicts/obj.dict" ;;
+    safetensors | scene_features) echo "-dict=dicts/safetensors.dict" ;;
     *) echo "" ;;
   esac
 }
