@@ -125,12 +125,62 @@ pub struct T5Tokenizer {
 /// - a `Precompiled` normaliser whose `precompiled_charsmap` does not decode
 ///   (`expect("Precompiled")`): each one is decoded here first, and an error returned.
 ///
+/// - a `TemplateProcessing` post-processor read from JSON is not validated the way its
+///   builder validates one, and encoding then indexes a special token that is not there, the
+///   B sequence of a single prompt, or ids and tokens of different lengths: each template is
+///   checked here first ([`check_template`]).
+///
 /// Any other panic inside tokenizers is caught and returned as an error too.
 fn parse_tokenizer(bytes: &[u8]) -> std::result::Result<Tokenizer, String> {
     let value: serde_json::Value =
         serde_json::from_slice(bytes).map_err(|e| format!("not JSON: {e}"))?;
-    check_precompiled(&value)?;
+    check_nested(&value)?;
     guarded(move || serde_json::from_value::<Tokenizer>(value))
+}
+
+/// What the builder of a `TemplateProcessing` would refuse, and what encoding a single prompt
+/// would index out of bounds: a special token of `single` or `pair` missing from
+/// `special_tokens`, a special token with different numbers of ids and tokens, and the B
+/// sequence in the `single` template. Parts that are not of the expected JSON type are left for
+/// tokenizers' own deserialization to refuse.
+fn check_template(
+    map: &serde_json::Map<String, serde_json::Value>,
+) -> std::result::Result<(), String> {
+    use serde_json::Value;
+    let special = map.get("special_tokens").and_then(Value::as_object);
+    if let Some(special) = special {
+        for (name, tok) in special {
+            let len = |k: &str| tok.get(k).and_then(Value::as_array).map(Vec::len);
+            if let (Some(ids), Some(tokens)) = (len("ids"), len("tokens"))
+                && ids != tokens
+            {
+                return Err(format!(
+                    "post_processor: special token {name:?} has {ids} ids but {tokens} tokens"
+                ));
+            }
+        }
+    }
+    for (template, b_allowed) in [("single", false), ("pair", true)] {
+        let Some(pieces) = map.get(template).and_then(Value::as_array) else {
+            continue;
+        };
+        for piece in pieces {
+            if let Some(id) = piece.pointer("/SpecialToken/id").and_then(Value::as_str)
+                && !special.is_some_and(|s| s.contains_key(id))
+            {
+                return Err(format!(
+                    "post_processor: the {template} template uses special token {id:?}, which \
+                     special_tokens does not define"
+                ));
+            }
+            if !b_allowed && piece.pointer("/Sequence/id").and_then(Value::as_str) == Some("B") {
+                return Err(format!(
+                    "post_processor: the {template} template uses sequence B"
+                ));
+            }
+        }
+    }
+    Ok(())
 }
 
 /// Runs a tokenizers call, its error or a panic inside it turned into a message.
@@ -142,11 +192,14 @@ fn guarded<T, E: std::fmt::Display>(
         .map_err(|e| e.to_string())
 }
 
-/// Decodes every `{"type": "Precompiled", ...}` object of `v` (serde_json bounds the nesting
-/// at 128, so the recursion is shallow).
-fn check_precompiled(v: &serde_json::Value) -> std::result::Result<(), String> {
+/// Checks every `TemplateProcessing` object of `v` as [`check_template`] and decodes every
+/// `Precompiled` one (serde_json bounds the nesting at 128, so the recursion is shallow).
+fn check_nested(v: &serde_json::Value) -> std::result::Result<(), String> {
     match v {
         serde_json::Value::Object(map) => {
+            if map.get("type").and_then(|t| t.as_str()) == Some("TemplateProcessing") {
+                check_template(map)?;
+            }
             if map.get("type").and_then(|t| t.as_str()) == Some("Precompiled") {
                 // As tokenizers decodes it: from the object's text (the charsmap is read as
                 // borrowed bytes, which a `Value` cannot lend).
@@ -154,9 +207,9 @@ fn check_precompiled(v: &serde_json::Value) -> std::result::Result<(), String> {
                 serde_json::from_str::<tokenizers::normalizers::Precompiled>(&text)
                     .map_err(|e| format!("Precompiled normaliser: {e}"))?;
             }
-            map.values().try_for_each(check_precompiled)
+            map.values().try_for_each(check_nested)
         }
-        serde_json::Value::Array(items) => items.iter().try_for_each(check_precompiled),
+        serde_json::Value::Array(items) => items.iter().try_for_each(check_nested),
         _ => Ok(()),
     }
 }

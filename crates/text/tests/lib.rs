@@ -419,6 +419,23 @@ fn malformed_tokenizer_files_are_errors_not_panics() {
         let e = T5Tokenizer::from_bytes(bytes, 8, "bad/tokenizer.json").unwrap_err();
         assert!(e.to_string().contains("bad/tokenizer.json"), "{e}");
     }
+    // Templates that tokenizers accepts from JSON (its builder would not) and whose encoding
+    // then indexes a special token that is not there, sequence B of a single prompt, or more
+    // ids than tokens.
+    let posts = [
+        r#"{"type": "TemplateProcessing", "single": [{"Sequence": {"id": "A", "type_id": 0}}, {"SpecialToken": {"id": "</x>", "type_id": 0}}], "pair": [], "special_tokens": {}}"#,
+        r#"{"type": "Sequence", "processors": [{"type": "TemplateProcessing", "single": [{"Sequence": {"id": "B", "type_id": 0}}], "pair": [], "special_tokens": {}}]}"#,
+        r#"{"type": "TemplateProcessing", "single": [{"Sequence": {"id": "A", "type_id": 0}}, {"SpecialToken": {"id": "</s>", "type_id": 0}}], "pair": [], "special_tokens": {"</s>": {"id": "</s>", "ids": [1, 2], "tokens": ["</s>"]}}}"#,
+    ];
+    for post in posts {
+        let json = format!(
+            r#"{{"version": "1.0", "truncation": null, "padding": null, "added_tokens": [], "normalizer": null,
+            "pre_tokenizer": {{"type": "Whitespace"}}, "post_processor": {post}, "decoder": null,
+            "model": {{"type": "WordLevel", "vocab": {{"<pad>": 0, "</s>": 1, "<unk>": 2, "mug": 3}}, "unk_token": "<unk>"}}}}"#
+        );
+        let e = T5Tokenizer::from_bytes(json.as_bytes(), 8, "bad/tokenizer.json").unwrap_err();
+        assert!(e.to_string().contains("post_processor"), "{e}");
+    }
     // The real file still loads through the same path.
     let t = T5Tokenizer::from_file(dir().join("tokenizer.json"), 8).unwrap();
     assert_eq!(t.encode_batch(&["pick up the mug"]).unwrap().len(), 8);
