@@ -112,6 +112,97 @@ fn isometry_from_pose(pose: &urdf_rs::Pose) -> Isometry3<f64> {
     )
 }
 
+/// The deepest element nesting a URDF may have. Real ones nest 5 to 8 deep (robot, link,
+/// visual, geometry, mesh; gazebo and transmission blocks); urdf-rs converts elements
+/// recursively and overflows the stack at a few thousand levels (a stack overflow aborts the
+/// process: no error can be returned from it).
+pub const MAX_URDF_DEPTH: usize = 64;
+
+/// `urdf_rs::read_from_string` after [`xml_depth`] has bounded the nesting.
+fn parse_urdf(text: &str, origin: &str) -> Result<urdf_rs::Robot> {
+    let depth = xml_depth(text.as_bytes(), MAX_URDF_DEPTH);
+    if depth > MAX_URDF_DEPTH {
+        return Err(Error::UrdfParse {
+            origin: origin.into(),
+            message: format!("elements nested more than {MAX_URDF_DEPTH} deep"),
+        });
+    }
+    urdf_rs::read_from_string(text).map_err(|e| Error::UrdfParse {
+        origin: origin.into(),
+        message: e.to_string(),
+    })
+}
+
+/// The element nesting depth of XML text, counted conservatively (never less than a parser
+/// sees): comments, CDATA, processing instructions and declarations are skipped, quoted
+/// attribute values may hold `>`, and `<a/>` opens nothing. Stops as soon as the depth passes
+/// `limit` (so it returns `limit + 1` at most) or the text ends inside a construct (the parser
+/// then reports the error). Linear in the text.
+fn xml_depth(text: &[u8], limit: usize) -> usize {
+    let find = |from: usize, pat: &[u8]| {
+        text.get(from..)
+            .and_then(|rest| rest.windows(pat.len()).position(|w| w == pat))
+            .map(|i| from + i + pat.len())
+    };
+    let (mut i, mut depth, mut deepest) = (0, 0usize, 0usize);
+    while let Some(lt) = text
+        .get(i..)
+        .and_then(|r| r.iter().position(|&b| b == b'<'))
+    {
+        let at = i + lt;
+        let rest = &text[at..];
+        let next = if rest.starts_with(b"<!--") {
+            find(at + 4, b"-->")
+        } else if rest.starts_with(b"<![CDATA[") {
+            find(at + 9, b"]]>")
+        } else if rest.starts_with(b"<?") {
+            find(at + 2, b"?>")
+        } else if rest.starts_with(b"<!") {
+            // A declaration; an internal DTD subset in [...] may hold '>'.
+            let mut brackets = 0i64;
+            text[at..].iter().enumerate().find_map(|(k, &b)| {
+                match b {
+                    b'[' => brackets += 1,
+                    b']' => brackets -= 1,
+                    b'>' if brackets <= 0 => return Some(at + k + 1),
+                    _ => {}
+                }
+                None
+            })
+        } else if rest.starts_with(b"</") {
+            depth = depth.saturating_sub(1);
+            find(at + 2, b">")
+        } else {
+            // An opening tag: to its '>' outside quotes.
+            let mut quote = None;
+            let end = text[at + 1..].iter().enumerate().find_map(|(k, &b)| {
+                match (quote, b) {
+                    (None, b'"' | b'\'') => quote = Some(b),
+                    (Some(q), _) if b == q => quote = None,
+                    (None, b'>') => return Some(at + 1 + k),
+                    _ => {}
+                }
+                None
+            });
+            if let Some(e) = end
+                && text[e - 1] != b'/'
+            {
+                depth += 1;
+                deepest = deepest.max(depth);
+                if deepest > limit {
+                    return deepest;
+                }
+            }
+            end.map(|e| e + 1)
+        };
+        match next {
+            Some(n) => i = n,
+            None => break,
+        }
+    }
+    deepest
+}
+
 impl KinematicTree {
     /// Reads a URDF file. Relative mesh paths resolve against the file's folder.
     pub fn from_urdf_file(path: impl AsRef<Path>) -> Result<Self> {
@@ -120,20 +211,14 @@ impl KinematicTree {
             path: path.to_path_buf(),
             source,
         })?;
-        let robot = urdf_rs::read_from_string(&text).map_err(|e| Error::UrdfParse {
-            origin: path.display().to_string(),
-            message: e.to_string(),
-        })?;
+        let robot = parse_urdf(&text, &path.display().to_string())?;
         Self::from_robot(&robot, path.parent().map(Path::to_path_buf))
     }
 
     /// Parses URDF text. `base_dir` is where relative mesh paths resolve (None: meshes with
     /// relative paths cannot be resolved, kinematics still work).
     pub fn from_urdf_str(text: &str, base_dir: Option<&Path>) -> Result<Self> {
-        let robot = urdf_rs::read_from_string(text).map_err(|e| Error::UrdfParse {
-            origin: "<string>".into(),
-            message: e.to_string(),
-        })?;
+        let robot = parse_urdf(text, "<string>")?;
         Self::from_robot(&robot, base_dir.map(Path::to_path_buf))
     }
 
@@ -606,5 +691,46 @@ impl KinematicTree {
             .iter()
             .map(|p| Point3::from(p.translation.vector))
             .collect())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn xml_depth_counts_elements_not_markup() {
+        let d = |s: &str| xml_depth(s.as_bytes(), 100);
+        assert_eq!(d("<robot><link><visual/></link></robot>"), 2);
+        assert_eq!(
+            d("<?xml version=\"1.0\"?><!-- <a><b><c> --><r><![CDATA[<x><y>]]></r>"),
+            1
+        );
+        assert_eq!(
+            d("<!DOCTYPE r [<!ENTITY e \"<a>\">]><r a=\"x>y\" b='<z>'><s/></r>"),
+            1
+        );
+        assert_eq!(d("<r><a><b>"), 3);
+        assert_eq!(d("<r a=\"unterminated"), 0);
+        assert_eq!(d(""), 0);
+        // Stops just past the limit.
+        assert_eq!(xml_depth("<a>".repeat(1000).as_bytes(), 10), 11);
+    }
+
+    /// 5,000 nested elements (80 KB) overflowed urdf-rs's stack, which aborts the process.
+    #[test]
+    fn deeply_nested_urdf_is_an_error_not_a_stack_overflow() {
+        let text = format!(
+            "<robot name=\"r\">{}{}</robot>",
+            "<link name=\"a\">".repeat(5000),
+            "</link>".repeat(5000)
+        );
+        let e = KinematicTree::from_urdf_str(&text, None)
+            .err()
+            .map(|e| e.to_string());
+        assert!(e.is_some_and(|e| e.contains("nested more than 64")));
+        // A real hand still parses.
+        let hand = include_str!("../assets/allegro/allegro_hand_right.urdf");
+        assert!(KinematicTree::from_urdf_str(hand, None).is_ok());
     }
 }
