@@ -192,12 +192,15 @@ fn guarded<T, E: std::fmt::Display>(
         .map_err(|e| e.to_string())
 }
 
-/// Checks every `TemplateProcessing` object of `v` as [`check_template`] and decodes every
+/// Checks every object of `v` that can deserialize as a `TemplateProcessing` as
+/// [`check_template`] and decodes every
 /// `Precompiled` one (serde_json bounds the nesting at 128, so the recursion is shallow).
 fn check_nested(v: &serde_json::Value) -> std::result::Result<(), String> {
     match v {
         serde_json::Value::Object(map) => {
-            if map.get("type").and_then(|t| t.as_str()) == Some("TemplateProcessing") {
+            // tokenizers reads post-processors untagged ("serde does not validate tags"): an
+            // object with any `type`, or none, becomes a template if its fields fit.
+            if map.contains_key("single") || map.contains_key("pair") {
                 check_template(map)?;
             }
             if map.get("type").and_then(|t| t.as_str()) == Some("Precompiled") {

@@ -426,6 +426,8 @@ fn malformed_tokenizer_files_are_errors_not_panics() {
         r#"{"type": "TemplateProcessing", "single": [{"Sequence": {"id": "A", "type_id": 0}}, {"SpecialToken": {"id": "</x>", "type_id": 0}}], "pair": [], "special_tokens": {}}"#,
         r#"{"type": "Sequence", "processors": [{"type": "TemplateProcessing", "single": [{"Sequence": {"id": "B", "type_id": 0}}], "pair": [], "special_tokens": {}}]}"#,
         r#"{"type": "TemplateProcessing", "single": [{"Sequence": {"id": "A", "type_id": 0}}, {"SpecialToken": {"id": "</s>", "type_id": 0}}], "pair": [], "special_tokens": {"</s>": {"id": "</s>", "ids": [1, 2], "tokens": ["</s>"]}}}"#,
+        // The fuzzer's second find: tokenizers does not check the tag of a post-processor.
+        r#"{"type": "TemplateProcessinG", "single": [{"Sequence": {"id": "A", "type_id": 0}}, {"SpecialToken": {"id": "</x>", "type_id": 0}}], "pair": [], "special_tokens": {}}"#,
     ];
     for post in posts {
         let json = format!(
