@@ -213,7 +213,16 @@ pub fn ply_mesh(data: &[u8]) {
 }
 
 /// URDF robot descriptions (the Allegro hands' format).
+///
+/// Under libFuzzer (feature `libfuzzer`), inputs that declare or use XML namespaces are
+/// skipped: RustyXML's printer inside urdf-rs panics on some of them, `from_urdf_str` catches
+/// that panic and returns an error, but libFuzzer's panic hook aborts on any panic, caught or
+/// not, so every such input would stop the run. The replay test (no such hook) still runs
+/// them, `fuzz/regressions/urdf/namespace_prefix_panic` included, through the full loader.
 pub fn urdf(data: &[u8]) {
+    if cfg!(feature = "libfuzzer") && data.windows(4).any(|w| w == b"xmln" || w == b"xml:") {
+        return;
+    }
     if let Ok(text) = std::str::from_utf8(data) {
         let _ = flowhoi_retarget::tree::KinematicTree::from_urdf_str(text, None);
     }

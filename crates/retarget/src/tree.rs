@@ -127,7 +127,19 @@ fn parse_urdf(text: &str, origin: &str) -> Result<urdf_rs::Robot> {
             message: format!("elements nested more than {MAX_URDF_DEPTH} deep"),
         });
     }
-    urdf_rs::read_from_string(text).map_err(|e| Error::UrdfParse {
+    // urdf-rs parses with RustyXML, reorders the elements and prints them back before serde
+    // reads them; RustyXML's printer `expect`s a namespace prefix that some namespaced inputs
+    // lack (found by fuzzing, `fuzz/regressions/urdf/namespace_prefix_panic`). The call only
+    // reads `text`, so a panic inside it is caught and returned as a parse error.
+    let parsed = std::panic::catch_unwind(|| urdf_rs::read_from_string(text)).map_err(|_| {
+        Error::UrdfParse {
+            origin: origin.into(),
+            message: "urdf-rs panicked on this file (an XML namespace its printer cannot \
+                      bind)"
+                .into(),
+        }
+    })?;
+    parsed.map_err(|e| Error::UrdfParse {
         origin: origin.into(),
         message: e.to_string(),
     })
@@ -729,6 +741,12 @@ mod tests {
             .err()
             .map(|e| e.to_string());
         assert!(e.is_some_and(|e| e.contains("nested more than 64")));
+        // A namespace RustyXML's printer cannot bind panicked inside urdf-rs.
+        let crash = include_str!("../../../fuzz/regressions/urdf/namespace_prefix_panic");
+        let e = KinematicTree::from_urdf_str(crash, None)
+            .err()
+            .map(|e| e.to_string());
+        assert!(e.is_some_and(|e| e.contains("panicked")));
         // A real hand still parses.
         let hand = include_str!("../assets/allegro/allegro_hand_right.urdf");
         assert!(KinematicTree::from_urdf_str(hand, None).is_ok());
