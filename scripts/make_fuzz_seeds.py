@@ -165,6 +165,12 @@ def write_safetensors_seeds(out):
     parts = [bytes([2, 2, 3]) + f32s([0.5, -1.0, 2.0, 0.25, 0.0, 3.5]), bytes([1, 4]) + f32s([1.0, 2.0]), bytes([0]) + f32s([7.0])]
     with open(os.path.join(d, "three_tensors"), "wb") as f:
         f.write(b"\xff".join(parts))
+    # roundtrip_npz: the same parts, each ending in a byte that picks the array's name.
+    d = os.path.join(out, "roundtrip_npz")
+    os.makedirs(d, exist_ok=True)
+    parts = [bytes([2, 2, 3]) + f32s([0.5, -1.0, 2.0, 0.25, 0.0, 3.5]) + bytes([0]), bytes([1, 4]) + f32s([1.0, 2.0]) + bytes([6])]
+    with open(os.path.join(d, "two_arrays"), "wb") as f:
+        f.write(b"\xff".join(parts))
 
 
 def write_tokenizer_seeds(out):

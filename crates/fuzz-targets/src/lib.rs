@@ -32,6 +32,7 @@ pub const TARGETS: &[Target] = &[
     ("manifest", manifest),
     ("roundtrip_npy", roundtrip_npy),
     ("roundtrip_ply", roundtrip_ply),
+    ("roundtrip_npz", roundtrip_npz),
     ("scene_features", scene_features),
     ("roundtrip_glb", roundtrip_glb),
     #[cfg(feature = "heavy")]
@@ -281,6 +282,51 @@ pub fn roundtrip_npy(data: &[u8]) {
     assert_eq!(back.shape(), shape.as_slice());
     let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
     assert_eq!(bits(back.data()), bits(&vals));
+}
+
+/// `write_npz` then `read_npz`: the input, split at its `0xFF` bytes, gives up to four arrays
+/// (see [`shaped_floats`]), each named by its part's last byte from a list that includes
+/// awkward names (empty, a path, `.npy` already on, non-ASCII, a duplicate). Either a typed
+/// error, or every array reads back under its name with the same shape and bits.
+pub fn roundtrip_npz(data: &[u8]) {
+    use flowhoi_hoi_repr::npy::{read_npz, write_npz};
+    const NAMES: [&str; 7] = ["motion", "a/b", "", "x.npy", "\u{fc}ber", "motion", "Mean"];
+    let mut arrays = Vec::new();
+    for part in data.split(|&b| b == 0xFF).take(4) {
+        let Some(&last) = part.last() else {
+            continue;
+        };
+        let Some((shape, vals)) = shaped_floats(part) else {
+            continue;
+        };
+        let Ok(a) = NpyArray::new(shape, vals) else {
+            continue;
+        };
+        arrays.push((NAMES[usize::from(last) % NAMES.len()], a));
+    }
+    let p = scratch().join("rt.npz");
+    let refs: Vec<(&str, &NpyArray<f32>)> = arrays.iter().map(|(n, a)| (*n, a)).collect();
+    if write_npz(&p, &refs).is_err() {
+        return;
+    }
+    let back = match read_npz::<f32>(&p) {
+        Ok(b) => b,
+        Err(e) => panic!("a written .npz does not read back: {e}"),
+    };
+    assert_eq!(
+        back.len(),
+        arrays.len(),
+        "{:?}",
+        back.iter().map(|(n, _)| n).collect::<Vec<_>>()
+    );
+    let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+    for (name, a) in &arrays {
+        let Some((_, b)) = back.iter().find(|(n, _)| n == name) else {
+            panic!("{name:?} is missing after the round trip");
+        };
+        assert_eq!(b.shape(), a.shape(), "{name:?}");
+        assert_eq!(bits(b.data()), bits(a.data()), "{name:?}");
+    }
 }
 
 /// `write_splats_ply` then `read_ply` gives back the same splats, bit for bit.
