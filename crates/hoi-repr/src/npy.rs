@@ -546,7 +546,8 @@ fn read_npz_entry<T: NpyElement>(
 /// Writes named arrays to an `.npz` archive that `numpy.load` reads, atomically.
 ///
 /// # Errors
-/// [`Error::Io`] if the directory is not writable.
+/// [`Error::Io`] if the directory is not writable; [`Error::Npy`] if two arrays share a name
+/// (one would be lost on reading), before anything is written.
 ///
 /// # Example
 /// ```
@@ -565,6 +566,15 @@ pub fn write_npz<T: NpyElement>(
     arrays: &[(&str, &NpyArray<T>)],
 ) -> Result<()> {
     let path = path.as_ref();
+    // Two arrays of one name would both be written, and one of them lost on reading.
+    for (i, (name, _)) in arrays.iter().enumerate() {
+        if arrays[..i].iter().any(|(n, _)| n == name) {
+            return Err(Error::Npy {
+                path: path.to_path_buf(),
+                reason: format!("two arrays are named `{name}`"),
+            });
+        }
+    }
     atomic_write(path, |file| {
         let mut npz = npyz::npz::NpzWriter::new(BufWriter::new(file));
         // A fixed entry time (the zip epoch, 1980-01-01) instead of the clock: the same arrays
@@ -765,6 +775,21 @@ impl HoiSequence {
 
 #[cfg(test)]
 mod tests {
+
+    /// The `roundtrip_npz` fuzz target's find (`fuzz/regressions/roundtrip_npz/`): two arrays
+    /// of one name were both written, and reading kept one.
+    #[test]
+    fn write_npz_refuses_a_name_twice_and_writes_nothing() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("twice.npz");
+        let a = NpyArray::new(vec![1], vec![1.0f32]).unwrap();
+        let b = NpyArray::new(vec![2], vec![2.0f32, 3.0]).unwrap();
+        let e = write_npz(&p, &[("Mean", &a), ("Std", &b), ("Mean", &b)]).unwrap_err();
+        assert!(e.to_string().contains("two arrays are named `Mean`"), "{e}");
+        assert!(!p.exists());
+        write_npz(&p, &[("Mean", &a), ("Std", &b)]).unwrap();
+        assert_eq!(read_npz::<f32>(&p).unwrap().len(), 2);
+    }
     use super::*;
 
     #[test]
