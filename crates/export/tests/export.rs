@@ -141,7 +141,15 @@ fn the_glb_reads_back_and_skins_to_the_mano_vertices() {
         .index();
     let p = world(obj).transform_point(&Point3::new(0.04, 0.04, 0.04));
     let q = dec.object_vertices(
-        &ObjectMesh::new(vec![Point3::new(0.04, 0.04, 0.04); 3], vec![[0, 1, 2]]).unwrap(),
+        &ObjectMesh::new(
+            vec![
+                Point3::new(0.04, 0.04, 0.04),
+                Point3::new(0.05, 0.04, 0.04),
+                Point3::new(0.04, 0.05, 0.04),
+            ],
+            vec![[0, 1, 2]],
+        )
+        .unwrap(),
         k,
     )[0];
     assert!((p - q).norm() < 1e-5);
