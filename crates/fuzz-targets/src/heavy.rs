@@ -134,7 +134,7 @@ pub fn obj(data: &[u8]) {
 }
 
 /// `WeightMap::write_safetensors` then `from_safetensors`: the same keys, shapes and bits.
-/// The input, split at its `0xFF` bytes, gives up to four tensors (see [`shaped_floats`]).
+/// The input, split at its `0xFF` bytes, gives up to four tensors (see `shaped_floats`).
 pub fn roundtrip_safetensors(data: &[u8]) {
     let mut w = WeightMap::new("fuzz");
     for (i, part) in data.split(|&b| b == 0xFF).take(4).enumerate() {

@@ -285,7 +285,7 @@ pub fn roundtrip_npy(data: &[u8]) {
 }
 
 /// `write_npz` then `read_npz`: the input, split at its `0xFF` bytes, gives up to four arrays
-/// (see [`shaped_floats`]), each named by its part's last byte from a list that includes
+/// (see `shaped_floats`), each named by its part's last byte from a list that includes
 /// awkward names (empty, a path, `.npy` already on, non-ASCII, a duplicate). Either a typed
 /// error, or every array reads back under its name with the same shape and bits.
 pub fn roundtrip_npz(data: &[u8]) {
