@@ -8,7 +8,7 @@ use flowhoi::generate::InitialState;
 use flowhoi::text::{T5Config, T5Tokenizer};
 use flowhoi::train::TrainConfig;
 
-use crate::{file, scratch, shaped_floats, zip_of};
+use crate::{file, raw_or_zip, scratch, shaped_floats};
 
 /// What a loaded weight map promises: every tensor holds as many values as its shape.
 fn check_weights(w: &WeightMap) {
@@ -29,21 +29,18 @@ pub fn safetensors(data: &[u8]) {
 /// `torch.save` zip built around the input: `archive/data.pkl` is the input up to its first
 /// `0xFF`, `archive/data/0` the rest, so that mutations reach the pickle and the storage.
 pub fn pt(data: &[u8]) {
-    let Some((&mode, rest)) = data.split_first() else {
-        return;
-    };
-    let bytes = if mode % 2 == 1 {
-        rest.to_vec()
-    } else {
+    let Some(bytes) = raw_or_zip(data, |rest| {
         let (pickle, storage) = match rest.iter().position(|&b| b == 0xFF) {
             Some(i) => (&rest[..i], &rest[i + 1..]),
             None => (rest, &[][..]),
         };
-        zip_of(&[
+        vec![
             ("archive/data.pkl", pickle),
             ("archive/data/0", storage),
             ("archive/version", b"3\n"),
-        ])
+        ]
+    }) else {
+        return;
     };
     let p = file("x.pt", &bytes);
     if let Ok(w) = WeightMap::from_pt(&p) {

@@ -136,18 +136,28 @@ fn zip_of(entries: &[(&str, &[u8])]) -> Vec<u8> {
     out.into_inner()
 }
 
+/// The structure-aware modes: the first byte chooses the file. Odd, the rest is the file as
+/// it is; even, the rest becomes the entries `entries` makes of it, stored in a valid zip.
+/// `None` for an empty input.
+fn raw_or_zip<'a>(
+    data: &'a [u8],
+    entries: impl FnOnce(&'a [u8]) -> Vec<(&'static str, &'a [u8])>,
+) -> Option<Vec<u8>> {
+    let (&mode, rest) = data.split_first()?;
+    Some(if mode % 2 == 1 {
+        rest.to_vec()
+    } else {
+        zip_of(&entries(rest))
+    })
+}
+
 /// `.npz` archives read by name (`render --motion x.npz`, released statistics). The first
 /// byte chooses the shape of the input: odd, the rest is the archive as it is; even, the rest
 /// is the `motion.npy` entry of a valid archive built around it, so that mutations reach the
 /// array parser instead of dying on the zip directory.
 pub fn npz(data: &[u8]) {
-    let Some((&mode, rest)) = data.split_first() else {
+    let Some(bytes) = raw_or_zip(data, |rest| vec![("motion.npy", rest)]) else {
         return;
-    };
-    let bytes = if mode % 2 == 1 {
-        rest.to_vec()
-    } else {
-        zip_of(&[("motion.npy", rest)])
     };
     let p = file("x.npz", &bytes);
     if let Ok(a) = read_npz_array::<f32>(&p, "motion") {
@@ -160,23 +170,18 @@ pub fn npz(data: &[u8]) {
 /// bytes into the entries of a GRAB file (`framerate.npy`, `n_frames.npy`, `object.npy`,
 /// `rhand.npy`, `lhand.npy`, `table.npy`) inside a valid archive.
 pub fn grab_npz(data: &[u8]) {
-    let Some((&mode, rest)) = data.split_first() else {
+    const NAMES: [&str; 6] = [
+        "framerate.npy",
+        "n_frames.npy",
+        "object.npy",
+        "rhand.npy",
+        "lhand.npy",
+        "table.npy",
+    ];
+    let Some(bytes) = raw_or_zip(data, |rest| {
+        NAMES.into_iter().zip(rest.split(|&b| b == 0xFF)).collect()
+    }) else {
         return;
-    };
-    let bytes = if mode % 2 == 1 {
-        rest.to_vec()
-    } else {
-        const NAMES: [&str; 6] = [
-            "framerate.npy",
-            "n_frames.npy",
-            "object.npy",
-            "rhand.npy",
-            "lhand.npy",
-            "table.npy",
-        ];
-        let parts: Vec<&[u8]> = rest.split(|&b| b == 0xFF).collect();
-        let entries: Vec<(&str, &[u8])> = NAMES.iter().copied().zip(parts).collect();
-        zip_of(&entries)
     };
     let p = file("x.npz", &bytes);
     let _ = flowhoi_data::npz::read_npz(&p);

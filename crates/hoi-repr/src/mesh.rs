@@ -212,9 +212,10 @@ impl ObjectMesh {
         };
         if (0..3).all(|k| extent(k) == 0.0) {
             return Err(Error::InvalidMesh {
-                reason: "every vertex is at the same point (after coordinates below \
-                         1e-20 m are set to 0)"
-                    .into(),
+                reason: format!(
+                    "every vertex is at the same point (after coordinates below \
+                     {FLUSH_BELOW:e} m are set to 0)"
+                ),
             });
         }
         let watertight = edge_defects(&faces).is_empty();
