@@ -87,6 +87,14 @@ pub enum Error {
         /// What is wrong.
         reason: String,
     },
+    /// A link's collision geometry or inertial is not a valid size, mass or pose.
+    #[error("URDF: link `{link}`: {reason}")]
+    InvalidLink {
+        /// The link.
+        link: String,
+        /// What is wrong.
+        reason: String,
+    },
     /// A link name that the robot does not have.
     #[error("robot `{robot}` has no link `{name}` (links: {available})")]
     UnknownLink {

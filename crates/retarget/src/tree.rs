@@ -47,6 +47,10 @@ pub struct Joint {
     pub limits: (f64, f64),
     /// The degree of freedom this joint drives, if it is movable.
     pub dof: Option<usize>,
+    /// URDF `<limit effort>`: the actuator's force (N) or torque (N·m) bound; 0 when absent.
+    pub effort: f64,
+    /// URDF `<limit velocity>`: the speed bound (rad/s or m/s); 0 when absent.
+    pub velocity: f64,
 }
 
 /// A visual mesh of a link, with its file resolved.
@@ -60,11 +64,76 @@ pub struct VisualMesh {
     pub origin: Isometry3<f64>,
 }
 
+/// The geometry of a collision element (URDF `<collision><geometry>`), in metres.
+#[derive(Debug, Clone, PartialEq)]
+#[non_exhaustive]
+pub enum CollisionShape {
+    /// A box with these full side lengths, centred on the origin.
+    Box {
+        /// Side lengths along x, y, z.
+        size: [f64; 3],
+    },
+    /// A sphere about the origin.
+    Sphere {
+        /// Radius.
+        radius: f64,
+    },
+    /// A cylinder along the origin's z axis, centred on it.
+    Cylinder {
+        /// Radius.
+        radius: f64,
+        /// Full length.
+        length: f64,
+    },
+    /// A capsule along z: a cylinder of `length` capped by hemispheres.
+    Capsule {
+        /// Radius.
+        radius: f64,
+        /// Length of the cylindrical part.
+        length: f64,
+    },
+    /// A mesh file, resolved like the visual meshes.
+    Mesh {
+        /// The resolved path on disk.
+        path: PathBuf,
+        /// Per-axis scale.
+        scale: [f64; 3],
+    },
+}
+
+/// A collision element of a link.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Collision {
+    /// Its geometry.
+    pub shape: CollisionShape,
+    /// `link_T_geometry`.
+    pub origin: Isometry3<f64>,
+}
+
+/// The mass properties of a link (URDF `<inertial>`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Inertial {
+    /// Mass, kg.
+    pub mass: f64,
+    /// `link_T_inertial`: the centre of mass and the frame of [`Self::inertia`].
+    pub origin: Isometry3<f64>,
+    /// The inertia tensor about the centre of mass, kg·m², in the inertial frame.
+    pub inertia: nalgebra::Matrix3<f64>,
+}
+
+#[derive(Debug, Clone)]
+enum RawShape {
+    Resolved(CollisionShape),
+    Mesh(String, [f64; 3]),
+}
+
 #[derive(Debug, Clone)]
 struct Link {
     name: String,
     parent_joint: Option<usize>,
     meshes: Vec<(String, [f64; 3], Isometry3<f64>)>,
+    collisions: Vec<(RawShape, Isometry3<f64>)>,
+    inertial: Option<Inertial>,
     /// Degrees of freedom on the path from the root to this link, root first.
     dof_chain: Vec<usize>,
 }
@@ -110,6 +179,15 @@ fn isometry_from_pose(pose: &urdf_rs::Pose) -> Isometry3<f64> {
         Translation3::new(x, y, z),
         UnitQuaternion::from_euler_angles(r, p, yaw),
     )
+}
+
+fn finite_isometry(p: &Isometry3<f64>) -> bool {
+    p.translation.vector.iter().all(|v| v.is_finite())
+        && p.rotation.coords.iter().all(|v| v.is_finite())
+}
+
+fn finite_or_zero(v: f64) -> f64 {
+    if v.is_finite() && v >= 0.0 { v } else { 0.0 }
 }
 
 /// The deepest element nesting a URDF may have. Real ones nest 5 to 8 deep (robot, link,
@@ -341,6 +419,82 @@ impl KinematicTree {
                     meshes.push((filename.clone(), scale, isometry_from_pose(&visual.origin)));
                 }
             }
+            let mut collisions = Vec::new();
+            for c in &src.collision {
+                let bad = |what: &str| Error::InvalidLink {
+                    link: src.name.clone(),
+                    reason: format!("collision {what} is not positive and finite"),
+                };
+                let positive = |v: f64| v.is_finite() && v > 0.0;
+                let shape = match &c.geometry {
+                    urdf_rs::Geometry::Box { size } => {
+                        if !size.0.iter().all(|&v| positive(v)) {
+                            return Err(bad("box size"));
+                        }
+                        RawShape::Resolved(CollisionShape::Box { size: size.0 })
+                    }
+                    urdf_rs::Geometry::Sphere { radius } => {
+                        if !positive(*radius) {
+                            return Err(bad("sphere radius"));
+                        }
+                        RawShape::Resolved(CollisionShape::Sphere { radius: *radius })
+                    }
+                    urdf_rs::Geometry::Cylinder { radius, length } => {
+                        if !positive(*radius) || !positive(*length) {
+                            return Err(bad("cylinder size"));
+                        }
+                        RawShape::Resolved(CollisionShape::Cylinder {
+                            radius: *radius,
+                            length: *length,
+                        })
+                    }
+                    urdf_rs::Geometry::Capsule { radius, length } => {
+                        if !positive(*radius) || !(length.is_finite() && *length >= 0.0) {
+                            return Err(bad("capsule size"));
+                        }
+                        RawShape::Resolved(CollisionShape::Capsule {
+                            radius: *radius,
+                            length: *length,
+                        })
+                    }
+                    urdf_rs::Geometry::Mesh { filename, scale } => {
+                        let scale = scale.map(|s| s.0).unwrap_or([1.0; 3]);
+                        if !scale.iter().all(|v| v.is_finite() && *v != 0.0) {
+                            return Err(bad("mesh scale"));
+                        }
+                        RawShape::Mesh(filename.clone(), scale)
+                    }
+                };
+                let origin = isometry_from_pose(&c.origin);
+                if !finite_isometry(&origin) {
+                    return Err(bad("origin"));
+                }
+                collisions.push((shape, origin));
+            }
+            let inertial = {
+                let i = &src.inertial;
+                let t = &i.inertia;
+                let inertia = nalgebra::Matrix3::new(
+                    t.ixx, t.ixy, t.ixz, t.ixy, t.iyy, t.iyz, t.ixz, t.iyz, t.izz,
+                );
+                let origin = isometry_from_pose(&i.origin);
+                let m = i.mass.value;
+                if !(m.is_finite() && m >= 0.0)
+                    || !inertia.iter().all(|v| v.is_finite())
+                    || !finite_isometry(&origin)
+                {
+                    return Err(Error::InvalidLink {
+                        link: src.name.clone(),
+                        reason: "inertial mass, origin or tensor is negative or not finite".into(),
+                    });
+                }
+                // urdf-rs fills an absent <inertial> with zeros: no mass properties.
+                (m > 0.0).then_some(Inertial {
+                    mass: m,
+                    origin,
+                    inertia,
+                })
+            };
             let (parent_joint, dof_chain) = match parent_of[old] {
                 None => (None, Vec::new()),
                 Some(j) => {
@@ -405,6 +559,8 @@ impl KinematicTree {
                         axis,
                         limits,
                         dof: dof_of_joint[j],
+                        effort: finite_or_zero(uj.limit.effort),
+                        velocity: finite_or_zero(uj.limit.velocity),
                     });
                     (Some(joints.len() - 1), chain)
                 }
@@ -413,6 +569,8 @@ impl KinematicTree {
                 name: src.name.clone(),
                 parent_joint,
                 meshes,
+                collisions,
+                inertial,
                 dof_chain,
             });
         }
@@ -643,52 +801,91 @@ impl KinematicTree {
         Ok(jac)
     }
 
+    fn link(&self, link: usize) -> Result<&Link> {
+        self.links.get(link).ok_or_else(|| Error::ShapeMismatch {
+            what: "link index".into(),
+            expected: format!("< {}", self.links.len()),
+            got: link.to_string(),
+        })
+    }
+
+    /// A URDF mesh filename of `link` as a path on disk.
+    fn resolve(&self, link: &Link, filename: &str) -> Result<PathBuf> {
+        let fail = |reason: String| Error::UnresolvedMesh {
+            link: link.name.clone(),
+            filename: filename.to_string(),
+            reason,
+        };
+        let path = if let Some(rest) = filename.strip_prefix("package://") {
+            let (pkg, sub) = rest.split_once('/').unwrap_or((rest, ""));
+            let root = self.package_roots.get(pkg).ok_or_else(|| {
+                fail(format!(
+                    "no root for package `{pkg}` (use with_package_root)"
+                ))
+            })?;
+            root.join(sub)
+        } else if let Some(abs) = filename.strip_prefix("file://") {
+            PathBuf::from(abs)
+        } else if Path::new(filename).is_absolute() {
+            PathBuf::from(filename)
+        } else {
+            let base = self
+                .base_dir
+                .as_ref()
+                .ok_or_else(|| fail("relative path and the URDF was read from a string".into()))?;
+            base.join(filename)
+        };
+        if !path.is_file() {
+            return Err(fail(format!("{} does not exist", path.display())));
+        }
+        Ok(path)
+    }
+
     /// The visual meshes of `link`, with `package://` paths resolved through
     /// [`Self::with_package_root`] and relative paths against the URDF's folder.
     pub fn visual_meshes(&self, link: usize) -> Result<Vec<VisualMesh>> {
-        let Some(l) = self.links.get(link) else {
-            return Err(Error::ShapeMismatch {
-                what: "link index".into(),
-                expected: format!("< {}", self.links.len()),
-                got: link.to_string(),
-            });
-        };
+        let l = self.link(link)?;
         l.meshes
             .iter()
             .map(|(filename, scale, origin)| {
-                let fail = |reason: String| Error::UnresolvedMesh {
-                    link: l.name.clone(),
-                    filename: filename.clone(),
-                    reason,
-                };
-                let path = if let Some(rest) = filename.strip_prefix("package://") {
-                    let (pkg, sub) = rest.split_once('/').unwrap_or((rest, ""));
-                    let root = self.package_roots.get(pkg).ok_or_else(|| {
-                        fail(format!(
-                            "no root for package `{pkg}` (use with_package_root)"
-                        ))
-                    })?;
-                    root.join(sub)
-                } else if let Some(abs) = filename.strip_prefix("file://") {
-                    PathBuf::from(abs)
-                } else if Path::new(filename).is_absolute() {
-                    PathBuf::from(filename)
-                } else {
-                    let base = self.base_dir.as_ref().ok_or_else(|| {
-                        fail("relative path and the URDF was read from a string".into())
-                    })?;
-                    base.join(filename)
-                };
-                if !path.is_file() {
-                    return Err(fail(format!("{} does not exist", path.display())));
-                }
                 Ok(VisualMesh {
-                    path,
+                    path: self.resolve(l, filename)?,
                     scale: *scale,
                     origin: *origin,
                 })
             })
             .collect()
+    }
+
+    /// The collision elements of `link`, mesh paths resolved as in [`Self::visual_meshes`].
+    pub fn collisions(&self, link: usize) -> Result<Vec<Collision>> {
+        let l = self.link(link)?;
+        l.collisions
+            .iter()
+            .map(|(raw, origin)| {
+                let shape = match raw {
+                    RawShape::Resolved(s) => s.clone(),
+                    RawShape::Mesh(filename, scale) => CollisionShape::Mesh {
+                        path: self.resolve(l, filename)?,
+                        scale: *scale,
+                    },
+                };
+                Ok(Collision {
+                    shape,
+                    origin: *origin,
+                })
+            })
+            .collect()
+    }
+
+    /// The mass properties of `link`; `None` when its URDF has no `<inertial>` or a zero mass.
+    pub fn inertial(&self, link: usize) -> Result<Option<Inertial>> {
+        Ok(self.link(link)?.inertial)
+    }
+
+    /// The name of `link`.
+    pub fn link_name(&self, link: usize) -> Result<&str> {
+        Ok(self.link(link)?.name.as_str())
     }
 
     /// Index of the parent joint of `link` in [`Self::joints`] (None for the root).
