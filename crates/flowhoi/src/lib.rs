@@ -28,6 +28,8 @@ pub use flowhoi_retarget as retarget;
 #[doc(inline)]
 pub use flowhoi_scene_tokens as scene_tokens;
 #[doc(inline)]
+pub use flowhoi_sim as sim;
+#[doc(inline)]
 pub use flowhoi_text as text;
 #[doc(inline)]
 pub use flowhoi_train as train;

@@ -449,7 +449,7 @@ impl KinematicTree {
                         })
                     }
                     urdf_rs::Geometry::Capsule { radius, length } => {
-                        if !positive(*radius) || !(length.is_finite() && *length >= 0.0) {
+                        if !(positive(*radius) && length.is_finite() && *length >= 0.0) {
                             return Err(bad("capsule size"));
                         }
                         RawShape::Resolved(CollisionShape::Capsule {
@@ -479,10 +479,11 @@ impl KinematicTree {
                 );
                 let origin = isometry_from_pose(&i.origin);
                 let m = i.mass.value;
-                if !(m.is_finite() && m >= 0.0)
-                    || !inertia.iter().all(|v| v.is_finite())
-                    || !finite_isometry(&origin)
-                {
+                let valid = m.is_finite()
+                    && m >= 0.0
+                    && inertia.iter().all(|v| v.is_finite())
+                    && finite_isometry(&origin);
+                if !valid {
                     return Err(Error::InvalidLink {
                         link: src.name.clone(),
                         reason: "inertial mass, origin or tensor is negative or not finite".into(),

@@ -15,7 +15,9 @@ pub struct WorldConfig {
     pub gravity: f64,
     /// Physics rate, Hz. Default 240 (12 steps per 20 Hz frame); `[60, 10000]`.
     pub physics_hz: f64,
-    /// Solver iterations (rapier's soft-TGS substeps) per physics step. Default 4; `1..=64`.
+    /// Solver iterations (rapier's soft-TGS substeps) per physics step. Default 8: at 4, a
+    /// cube pinched with 1.5x the friction it needs crept down 8 mm/s (friction not
+    /// converged); at 8 it stays (`tests/physics.rs`). `1..=64`.
     pub solver_iterations: usize,
     /// Friction of the ground and the table. Default 0.5; `[0, 10]`.
     pub support_friction: f64,
@@ -34,7 +36,7 @@ impl Default for WorldConfig {
         WorldConfig {
             gravity: 9.81,
             physics_hz: 240.0,
-            solver_iterations: 4,
+            solver_iterations: 8,
             support_friction: 0.5,
             table_min_height: 0.05,
             table_half_extent: [0.6, 0.4],
@@ -105,6 +107,21 @@ pub struct RobotConfig {
     pub max_torque: f64,
     /// Friction of the robot's links. Default 1.0 (rubber fingertips); `[0, 10]`.
     pub friction: f64,
+    /// The smallest principal moment of inertia of a link, kg·m². The URDF gives the
+    /// proximal links (`link_0.0`, `link_12.0`) about 1e-6 kg·m², next to 8e-5 for the link
+    /// they carry; an iterative solver does not converge on a chain with that ratio (the
+    /// index finger then missed its targets by 0.4 rad). Raising the floor to 1e-5 is what
+    /// the real hand's gearbox does anyway (a motor's reflected inertia, MuJoCo's
+    /// `armature`). Default 1e-5; `[0, 1e-2]`.
+    pub min_inertia: f64,
+    /// The grip bias, rad: while the reference hand touches the object, the targets of the
+    /// flexion joints ([`crate::RobotModel::flexion`]) are moved this far toward closing
+    /// (ramped in and out over 4 frames), so a finger stopped by the surface presses on it
+    /// with up to `stiffness × grip_offset` (0.75 N·m by default, the motor bound caps it at
+    /// 0.7). Kinematic retargeting puts the fingers *on* the surface, where a PD drive
+    /// pushes with no force at all; DexTrack's learned residuals close the grasp the same
+    /// way. 0 turns it off. Default 0.25; `[0, 1]`.
+    pub grip_offset: f64,
 }
 
 impl Default for RobotConfig {
@@ -114,6 +131,8 @@ impl Default for RobotConfig {
             damping: 0.1,
             max_torque: 0.7,
             friction: 1.0,
+            min_inertia: 1e-5,
+            grip_offset: 0.25,
         }
     }
 }
@@ -158,6 +177,12 @@ pub struct ProtocolConfig {
     /// An object faster than this (m/s) or further than 2 m from where it started has blown up:
     /// the trial fails with [`crate::FailureCause::Blowup`]. Default 20; `(0, 1e4]`.
     pub blowup_speed: f64,
+    /// Hold the object still (kinematic, at its frame-0 pose) until the grasp frame `t_g`,
+    /// then release it to the dynamics: SR then measures the grasp and the manipulation, as
+    /// grasp benchmarks do (they start from the grasp pose), not whether the robot's bigger
+    /// fingers knock the object over on the way in. Off: the approach is simulated too
+    /// (`docs/simulation.md` gives SR both ways). Default true.
+    pub fix_object_until_grasp: bool,
 }
 
 impl Default for ProtocolConfig {
@@ -171,6 +196,7 @@ impl Default for ProtocolConfig {
             trials: 10,
             seed: 0,
             blowup_speed: 20.0,
+            fix_object_until_grasp: true,
         }
     }
 }
@@ -317,6 +343,8 @@ impl SimConfig {
         check("robot.damping", r.damping, 0.0, 1e3, false)?;
         check("robot.max_torque", r.max_torque, 0.0, 1e3, true)?;
         check("robot.friction", r.friction, 0.0, 10.0, false)?;
+        check("robot.min_inertia", r.min_inertia, 0.0, 1e-2, false)?;
+        check("robot.grip_offset", r.grip_offset, 0.0, 1.0, false)?;
         let p = &self.protocol;
         check("protocol.lift_height", p.lift_height, 0.0, 10.0, true)?;
         check(

@@ -7,7 +7,11 @@
 
 pub mod config;
 pub mod error;
+pub mod prepare;
+pub mod protocol;
 pub mod robot;
+pub mod sequence;
+pub mod trial;
 pub mod world;
 
 pub use config::{
@@ -15,5 +19,8 @@ pub use config::{
     WorldConfig,
 };
 pub use error::{Error, Result};
+pub use protocol::{SequenceResult, Summary, simulate, simulate_all};
 pub use robot::RobotModel;
+pub use sequence::{HandMotion, SimSequence};
+pub use trial::{Drawn, Failure, FailureCause, RecordedFrame, Scenario, TrialOutcome};
 pub use world::{BodyId, ContactSummary, Gains, RobotId, RobotSetup, World};

@@ -54,6 +54,7 @@ pub struct RobotModel {
     dof_names: Vec<String>,
     /// Tree link index → (body, `body_T_link`).
     link_body: HashMap<usize, (usize, Isometry3<f64>)>,
+    flexion: Vec<bool>,
 }
 
 impl std::fmt::Debug for RobotModel {
@@ -226,7 +227,7 @@ impl RobotModel {
             }
         }
         for b in &bodies {
-            if !(b.mass.mass() > 0.0) {
+            if b.mass.mass().partial_cmp(&0.0) != Some(std::cmp::Ordering::Greater) {
                 return Err(Error::Robot {
                     robot,
                     reason: format!("body `{}` has no mass (no <inertial> on its links)", b.name),
@@ -234,12 +235,18 @@ impl RobotModel {
             }
         }
         let link_body = body_of.iter().copied().enumerate().collect();
+        let flexion = tree
+            .limits()
+            .iter()
+            .map(|&(lo, hi)| hi - lo > 1.0 && hi > 0.9)
+            .collect();
         Ok(RobotModel {
             name: robot,
             bodies,
             dof_body,
             dof_names: tree.dof_names(),
             link_body,
+            flexion,
         })
     }
 
@@ -256,6 +263,13 @@ impl RobotModel {
     /// The actuated joints, in the tree's dof order.
     pub fn dof_names(&self) -> &[String] {
         &self.dof_names
+    }
+
+    /// Per dof, whether it is a flexion joint: a range over 1 rad that closes toward positive
+    /// angles (on the Allegro: joints 1–3 of each finger and all four thumb joints; not the
+    /// three ±0.47 rad abduction joints). The grip bias moves these.
+    pub fn flexion(&self) -> &[bool] {
+        &self.flexion
     }
 
     /// Total mass, kg.

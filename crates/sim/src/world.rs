@@ -4,10 +4,10 @@
 use nalgebra::{Isometry3, Point3, UnitQuaternion, Vector3};
 use rapier3d::prelude::{
     BroadPhaseBvh, CCDSolver, ColliderBuilder, ColliderHandle, ColliderSet, GenericJointBuilder,
-    Group, ImpulseJointSet, IntegrationParameters, InteractionGroups, InteractionTestMode,
-    IslandManager, JointAxesMask, JointAxis, MassProperties, MotorModel, MultibodyJointHandle,
+    Group, ImpulseJointHandle, ImpulseJointSet, IntegrationParameters, InteractionGroups,
+    InteractionTestMode, IslandManager, JointAxesMask, JointAxis, MassProperties, MotorModel,
     MultibodyJointSet, NarrowPhase, PhysicsPipeline, RigidBodyBuilder, RigidBodyHandle,
-    RigidBodySet, SharedShape,
+    RigidBodySet, RigidBodyType, SharedShape,
 };
 
 use crate::config::WorldConfig;
@@ -16,7 +16,13 @@ use crate::robot::RobotModel;
 
 const SUPPORT: Group = Group::GROUP_1;
 const OBJECT: Group = Group::GROUP_2;
-const ROBOT: Group = Group::GROUP_3;
+/// Robot `k` is in group `4 + k`.
+const MAX_ROBOTS: usize = 8;
+const ROBOTS: Group = Group::from_bits_truncate(0xff << 3);
+
+fn robot_group(k: usize) -> Group {
+    Group::from_bits_truncate(1 << (3 + k))
+}
 
 /// A dynamic or static body of the world.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -48,13 +54,16 @@ pub struct RobotSetup {
     pub mass_scale: f64,
     /// Whether it collides with the supports.
     pub touches_support: bool,
+    /// The smallest principal moment of inertia of a link, kg·m² (see
+    /// [`crate::RobotConfig::min_inertia`]).
+    pub min_inertia: f64,
 }
 
 struct Robot {
     /// Body handles, in the model's body order.
     bodies: Vec<RigidBodyHandle>,
-    /// The multibody joint of each non-root body (None for the root).
-    joints: Vec<Option<MultibodyJointHandle>>,
+    /// The joint of each non-root body and the dof it drives (None for the root).
+    joints: Vec<Option<(ImpulseJointHandle, usize)>>,
     /// `dof → body`.
     dof_body: Vec<usize>,
     /// The joint frames of each non-root body (frame1 in the parent, frame2 in the body).
@@ -170,7 +179,7 @@ impl World {
             .insert(RigidBodyBuilder::fixed().translation(point.coords.cast::<f32>()));
         let c = ColliderBuilder::new(SharedShape::halfspace(n))
             .friction(friction as f32)
-            .collision_groups(groups(SUPPORT, OBJECT | ROBOT))
+            .collision_groups(groups(SUPPORT, OBJECT | ROBOTS))
             .build();
         self.colliders.insert_with_parent(c, body, &mut self.bodies);
         BodyId(body)
@@ -188,7 +197,7 @@ impl World {
             .insert(RigidBodyBuilder::fixed().pose(pose.cast::<f32>()));
         let c = ColliderBuilder::cuboid(half.x as f32, half.y as f32, half.z as f32)
             .friction(friction as f32)
-            .collision_groups(groups(SUPPORT, OBJECT | ROBOT))
+            .collision_groups(groups(SUPPORT, OBJECT | ROBOTS))
             .build();
         self.colliders.insert_with_parent(c, body, &mut self.bodies);
         BodyId(body)
@@ -213,7 +222,7 @@ impl World {
             .density(density as f32)
             .friction(friction as f32)
             .restitution(restitution as f32)
-            .collision_groups(groups(OBJECT, SUPPORT | ROBOT | OBJECT))
+            .collision_groups(groups(OBJECT, SUPPORT | ROBOTS | OBJECT))
             .build();
         self.colliders.insert_with_parent(c, body, &mut self.bodies);
         BodyId(body)
@@ -229,6 +238,18 @@ impl World {
     ) -> BodyId {
         let shape = SharedShape::cuboid(half.x as f32, half.y as f32, half.z as f32);
         self.add_object(shape, pose, density, friction, 0.0)
+    }
+
+    /// Makes a body dynamic (`true`) or kinematic, holding its pose (`false`).
+    pub fn set_dynamic(&mut self, body: BodyId, dynamic: bool) {
+        if let Some(b) = self.bodies.get_mut(body.0) {
+            let t = if dynamic {
+                RigidBodyType::Dynamic
+            } else {
+                RigidBodyType::KinematicPositionBased
+            };
+            b.set_body_type(t, true);
+        }
     }
 
     /// Mass of a body, kg.
@@ -268,11 +289,20 @@ impl World {
     }
 
     /// Puts `model` into the world with its root at `base` and joint angles `q` (the tree's dof
-    /// order). The root follows the targets of [`Self::drive_robot`] exactly (a kinematic
-    /// 6-DOF root: an arm that is stiff compared to the hand); the joints are PD motors.
+    /// order). Each link is a rigid body; the root is a kinematic position-based body that
+    /// follows the targets of [`Self::drive_robot`] exactly (an arm that is stiff compared to
+    /// the hand); the other links are dynamic, joined by rapier impulse joints (revolute,
+    /// URDF limits) whose PD motors track the joint targets.
+    ///
+    /// Why not a rapier multibody (reduced coordinates), measured on rapier 0.31: a multibody
+    /// step of one Allegro hand took 0.7 ms, 5x the impulse joints, its time spent in
+    /// `Multibody::update_inertias`; a multibody with a kinematic root panics in its
+    /// joint-limit constraints (a dimension mismatch in the LU solve); and with a free root
+    /// driven by velocity its joints settled 0.1–0.2 rad off their targets with no load. The
+    /// impulse joints reach their targets to 1e-4 rad (`tests/physics.rs`).
     ///
     /// # Errors
-    /// [`Error::Robot`] when `q` has the wrong length or rapier refuses a joint.
+    /// [`Error::Robot`] when `q` has the wrong length or the world has eight robots already.
     pub fn add_robot(
         &mut self,
         model: &RobotModel,
@@ -291,31 +321,67 @@ impl World {
                 model.dof_body.len()
             )));
         }
-        let filter = if setup.touches_support {
-            OBJECT | ROBOT | SUPPORT
-        } else {
-            OBJECT | ROBOT
-        };
         let robot_index = self.robots.len();
+        if robot_index >= MAX_ROBOTS {
+            return Err(bad(format!("at most {MAX_ROBOTS} robots per world")));
+        }
+        // Robots collide with objects, supports (optionally) and other robots, not themselves.
+        let own = robot_group(robot_index);
+        let others = ROBOTS.difference(own);
+        let filter = if setup.touches_support {
+            OBJECT | SUPPORT | others
+        } else {
+            OBJECT | others
+        };
+        let g = setup.gains;
+        // World poses of the bodies at `q`.
+        let mut world_poses: Vec<Isometry3<f32>> = Vec::with_capacity(model.bodies.len());
+        for spec in &model.bodies {
+            let pose = match (spec.parent, spec.joint) {
+                (Some(p), Some(j)) => {
+                    let turn = UnitQuaternion::from_axis_angle(&Vector3::x_axis(), q[j.dof] as f32);
+                    world_poses[p]
+                        * j.frame1
+                        * Isometry3::from_parts(Default::default(), turn)
+                        * j.frame2.inverse()
+                }
+                _ => base.cast::<f32>(),
+            };
+            world_poses.push(pose);
+        }
         let mut handles = Vec::with_capacity(model.bodies.len());
         let mut joints = Vec::with_capacity(model.bodies.len());
         let mut frames = Vec::with_capacity(model.bodies.len());
         let mut parents = Vec::with_capacity(model.bodies.len());
-        let g = setup.gains;
-        for spec in &model.bodies {
+        for (i, spec) in model.bodies.iter().enumerate() {
             let mut mass = spec.mass;
             mass.set_mass(mass.mass() * setup.mass_scale as f32, true);
-            let rb = RigidBodyBuilder::dynamic()
-                .pose(base.cast::<f32>())
-                .additional_mass_properties(mass)
-                .can_sleep(false);
-            let h = self.bodies.insert(rb);
+            let floor = setup.min_inertia as f32;
+            let principal = mass.principal_inertia().map(|v| v.max(floor));
+            mass = MassProperties::with_principal_inertia_frame(
+                mass.local_com,
+                mass.mass(),
+                principal,
+                mass.principal_inertia_local_frame,
+            );
+            let builder = if spec.parent.is_none() {
+                RigidBodyBuilder::kinematic_position_based()
+            } else {
+                RigidBodyBuilder::dynamic()
+            };
+            let pose = world_poses[i];
+            let h = self.bodies.insert(
+                builder
+                    .pose(pose)
+                    .additional_mass_properties(mass)
+                    .can_sleep(false),
+            );
             for (shape, origin) in &spec.colliders {
                 let c = ColliderBuilder::new(shape.clone())
                     .position(*origin)
                     .density(0.0)
                     .friction(setup.friction as f32)
-                    .collision_groups(groups(ROBOT, filter))
+                    .collision_groups(groups(own, filter))
                     .user_data(robot_index as u128 + 1)
                     .build();
                 self.colliders.insert_with_parent(c, h, &mut self.bodies);
@@ -338,48 +404,14 @@ impl World {
                         .motor_max_force(JointAxis::AngX, g.max_torque as f32)
                         .contacts_enabled(false)
                         .build();
-                    let jh = self
-                        .multibody_joints
-                        .insert(handles[p], h, joint, true)
-                        .ok_or_else(|| {
-                            bad(format!("rapier refused the joint of `{}`", spec.name))
-                        })?;
-                    joints.push(Some(jh));
+                    let jh = self.impulse_joints.insert(handles[p], h, joint, true);
+                    joints.push(Some((jh, j.dof)));
                     frames.push(Some((j.frame1, j.frame2)));
                 }
                 _ => {
                     joints.push(None);
                     frames.push(None);
                 }
-            }
-        }
-        // The root kinematic (its velocity is ours to set), no self-contacts, joints at `q`.
-        let first = joints.iter().flatten().next().copied();
-        if let Some(jh) = first {
-            let Some((mb, _)) = self.multibody_joints.get_mut(jh) else {
-                return Err(bad("the multibody vanished".into()));
-            };
-            mb.set_self_contacts_enabled(false);
-            mb.root_mut().joint.kinematic = true;
-            for spec in &model.bodies {
-                let Some(j) = spec.joint else { continue };
-                let body = model.dof_body[j.dof];
-                let Some(link) = self
-                    .multibody_joints
-                    .rigid_body_link(handles[body])
-                    .map(|l| l.id)
-                else {
-                    continue;
-                };
-                if let Some((mb, _)) = self.multibody_joints.get_mut(jh)
-                    && let Some(l) = mb.link_mut(link)
-                {
-                    l.joint.apply_displacement(&[q[j.dof] as f32]);
-                }
-            }
-            if let Some((mb, _)) = self.multibody_joints.get_mut(jh) {
-                mb.forward_kinematics(&self.bodies, true);
-                mb.update_rigid_bodies(&mut self.bodies, true);
             }
         }
         self.robots.push(Robot {
@@ -402,71 +434,43 @@ impl World {
         q: &[f64],
         qd: &[f64],
     ) {
-        let dt = self.params.dt;
         let Some(r) = self.robots.get(robot.0) else {
             return;
         };
-        let Some(root) = self.bodies.get(r.bodies[0]) else {
-            return;
-        };
-        let now = *root.position();
-        let next = base_next.cast::<f32>();
-        let v = (next.translation.vector - now.translation.vector) / dt;
-        let w = (next.rotation * now.rotation.inverse()).scaled_axis() / dt;
         let g = r.gains;
-        let Some(jh) = r.joints.iter().flatten().next().copied() else {
-            return;
+        let next = base_next.cast::<f32>();
+        let motor = |data: &mut rapier3d::prelude::GenericJoint, dof: usize| {
+            let target = q.get(dof).copied().unwrap_or(0.0) as f32;
+            let vel = qd.get(dof).copied().unwrap_or(0.0) as f32;
+            data.set_motor(
+                JointAxis::AngX,
+                target,
+                vel,
+                g.stiffness as f32,
+                g.damping as f32,
+            );
         };
-        let links: Vec<(usize, usize)> = r
-            .dof_body
-            .iter()
-            .enumerate()
-            .filter_map(|(dof, &b)| {
-                self.multibody_joints
-                    .rigid_body_link(r.bodies[b])
-                    .map(|l| (dof, l.id))
-            })
-            .collect();
-        let Some((mb, _)) = self.multibody_joints.get_mut(jh) else {
-            return;
-        };
-        {
-            let mut gv = mb.generalized_velocity_mut();
-            if gv.len() >= 6 {
-                for k in 0..3 {
-                    gv[k] = v[k];
-                    gv[3 + k] = w[k];
-                }
+        for (h, dof) in r.joints.iter().flatten() {
+            if let Some(joint) = self.impulse_joints.get_mut(*h, false) {
+                motor(&mut joint.data, *dof);
             }
         }
-        for (dof, link) in links {
-            if let Some(l) = mb.link_mut(link) {
-                let target = q.get(dof).copied().unwrap_or(0.0) as f32;
-                let vel = qd.get(dof).copied().unwrap_or(0.0) as f32;
-                l.joint.data.set_motor(
-                    JointAxis::AngX,
-                    target,
-                    vel,
-                    g.stiffness as f32,
-                    g.damping as f32,
-                );
-            }
+        if let Some(root) = self.bodies.get_mut(r.bodies[0]) {
+            root.set_next_kinematic_position(next);
         }
     }
 
-    /// Changes a robot's gains (domain randomisation).
+    /// Changes a robot's gains (the stiffness and damping apply from the next
+    /// [`Self::drive_robot`]).
     pub fn set_gains(&mut self, robot: RobotId, gains: Gains) {
-        if let Some(r) = self.robots.get_mut(robot.0) {
-            r.gains = gains;
-            let handles: Vec<MultibodyJointHandle> = r.joints.iter().flatten().copied().collect();
-            for jh in handles {
-                if let Some((mb, link)) = self.multibody_joints.get_mut(jh)
-                    && let Some(l) = mb.link_mut(link)
-                {
-                    l.joint
-                        .data
-                        .set_motor_max_force(JointAxis::AngX, gains.max_torque as f32);
-                }
+        let Some(r) = self.robots.get_mut(robot.0) else {
+            return;
+        };
+        r.gains = gains;
+        let m = gains.max_torque as f32;
+        for (h, _) in r.joints.iter().flatten() {
+            if let Some(joint) = self.impulse_joints.get_mut(*h, false) {
+                joint.data.set_motor_max_force(JointAxis::AngX, m);
             }
         }
     }
@@ -539,7 +543,7 @@ impl World {
                 let member = oc.collision_groups().memberships;
                 if member.contains(SUPPORT) {
                     s.support = true;
-                } else if member.contains(ROBOT) {
+                } else if member.intersects(ROBOTS) {
                     s.robot_bodies += 1;
                     s.robot_force += f64::from(pair.total_impulse_magnitude()) / dt;
                 }

@@ -14,8 +14,8 @@ fn a_box_resting_on_the_ground_drifts_less_than_a_millimetre_in_ten_seconds() {
     w.add_ground(Point3::origin(), Vector3::z(), 0.5);
     let start = Isometry3::translation(0.0, 0.0, 0.05);
     let b = w.add_box(Vector3::repeat(0.05), start, 500.0, 0.5);
-    // Let it settle onto its contact skin first.
-    for _ in 0..24 {
+    // Let it settle onto its contact skin first (a quarter second).
+    for _ in 0..60 {
         w.step();
     }
     let settled = w.pose(b).translation.vector;
@@ -24,7 +24,7 @@ fn a_box_resting_on_the_ground_drifts_less_than_a_millimetre_in_ten_seconds() {
     }
     let end = w.pose(b).translation.vector;
     let drift = (end - settled).norm();
-    assert!(drift < 1e-3, "drift {drift} m");
+    assert!(drift < 1e-3, "drift {drift} m: {:?}", end - settled);
     assert!((settled.z - 0.05).abs() < 2e-3, "rests at {}", settled.z);
 }
 
@@ -98,6 +98,7 @@ fn setup() -> RobotSetup {
         friction: 1.0,
         mass_scale: 1.0,
         touches_support: true,
+        min_inertia: 1e-5,
     }
 }
 
@@ -129,10 +130,10 @@ fn the_simulated_allegro_hand_has_the_urdf_kinematics() {
         let r = w.add_robot(&model, base, &q, &setup()).unwrap();
         let poses = w.robot_bodies(r);
         let fk = tree.link_poses(&q).unwrap();
-        for link in 0..tree.num_links() {
+        for (link, fk_link) in fk.iter().enumerate() {
             let (body, body_t_link) = model.link_body(link).unwrap();
             let sim = poses[body] * body_t_link;
-            let want = base * fk[link];
+            let want = base * fk_link;
             let e = (sim.translation.vector - want.translation.vector).norm();
             let a = sim.rotation.angle_to(&want.rotation);
             assert!(e < 1e-5 && a < 1e-4, "{side:?} link {link}: {e} m, {a} rad");
@@ -140,6 +141,97 @@ fn the_simulated_allegro_hand_has_the_urdf_kinematics() {
         let measured = w.robot_q(r);
         for (m, want) in measured.iter().zip(&q) {
             assert!((m - want).abs() < 1e-4, "{measured:?} vs {q:?}");
+        }
+    }
+}
+
+/// Two PD-driven fingers (Allegro-sized links, ball pads of 1 cm) hanging from pivots beside
+/// a 4 cm cube of `mass`; each motor saturates at `torque`. Returns how far the cube fell in
+/// the second after it was let go, and in its second half (the first half lets the soft
+/// contacts and the fingers settle under the load: about 1 cm).
+fn squeeze(torque: f64, mass: f64, mu: f64) -> (f64, f64) {
+    const L: f64 = 0.06;
+    let finger = |name: &str, x: f64, axis: &str| {
+        format!(
+            r#"<link name="{name}"><inertial><mass value="0.03"/><origin xyz="0 0 -0.03"/>
+                 <inertia ixx="1e-5" ixy="0" ixz="0" iyy="1e-5" iyz="0" izz="1e-5"/></inertial>
+               <collision><origin xyz="0 0 -{L}"/><geometry><sphere radius="0.01"/></geometry></collision></link>
+               <joint name="j_{name}" type="revolute"><parent link="base"/><child link="{name}"/>
+                 <origin xyz="{x} 0 {L}"/><axis xyz="{axis}"/>
+                 <limit lower="-1" upper="1" effort="1" velocity="3"/></joint>"#
+        )
+    };
+    let urdf = format!(
+        r#"<robot name="pinch"><link name="base"><inertial><mass value="0.4"/>
+             <inertia ixx="1e-4" ixy="0" ixz="0" iyy="1e-4" iyz="0" izz="1e-4"/></inertial></link>
+           {}{}</robot>"#,
+        finger("left", -0.03, "0 -1 0"),
+        finger("right", 0.03, "0 1 0")
+    );
+    let tree = flowhoi_retarget::tree::KinematicTree::from_urdf_str(&urdf, None).unwrap();
+    let model = RobotModel::from_tree(&tree).unwrap();
+    let mut w = world();
+    w.add_ground(Point3::new(0.0, 0.0, -0.5), Vector3::z(), mu);
+    let half = 0.02;
+    let density = mass / (2.0 * half).powi(3);
+    let cube = w.add_box(Vector3::repeat(half), Isometry3::identity(), density, mu);
+    w.set_dynamic(cube, false);
+    let gains = Gains {
+        stiffness: 3.0,
+        damping: 0.1,
+        max_torque: torque,
+    };
+    let r = w
+        .add_robot(
+            &model,
+            Isometry3::identity(),
+            &[0.0, 0.0],
+            &RobotSetup {
+                gains,
+                friction: mu,
+                ..setup()
+            },
+        )
+        .unwrap();
+    // Targets 0.5 rad past contact: the motors saturate at `torque`.
+    let target = [0.5, 0.5];
+    for _ in 0..120 {
+        w.drive_robot(r, &Isometry3::identity(), &target, &[0.0, 0.0]);
+        w.step();
+    }
+    w.set_dynamic(cube, true);
+    let start = w.pose(cube).translation.vector.z;
+    let mut half_way = 0.0;
+    for s in 0..240 {
+        if s == 120 {
+            half_way = w.pose(cube).translation.vector.z;
+        }
+        w.drive_robot(r, &Isometry3::identity(), &target, &[0.0, 0.0]);
+        w.step();
+    }
+    let end = w.pose(cube).translation.vector.z;
+    (start - end, half_way - end)
+}
+
+#[test]
+fn a_box_pinched_by_two_pd_fingers_is_held_exactly_when_mu_times_the_grip_exceeds_its_weight() {
+    // Each finger presses with N = τ / L (the pad below its pivot); friction holds the cube
+    // while 2 μ N ≥ m g, i.e. τ ≥ m g L / (2 μ).
+    let (mass, mu) = (0.1, 0.5);
+    let critical = mass * 9.81 * 0.06 / (2.0 * mu);
+    for (k, expect_held) in [(0.8, false), (1.5, true), (2.0, true), (4.0, true)] {
+        let (fell, crept) = squeeze(k * critical, mass, mu);
+        if expect_held {
+            assert!(
+                crept < 1e-3 && fell < 0.02,
+                "with {k} x the critical grip it slid {fell} m ({crept} m in the last 0.5 s)"
+            );
+        } else {
+            // The ground is 0.5 m below.
+            assert!(
+                fell > 0.45,
+                "with {k} x the critical grip it fell only {fell} m"
+            );
         }
     }
 }

@@ -1,0 +1,689 @@
+//! One sequence's trials: the world built from the sequence, the robot driven along the
+//! interpolated targets at the physics rate, and what each trial measured.
+
+use flowhoi_hoi_repr::Hand;
+use flowhoi_hoi_repr::numpy_rng::LegacyRandomState;
+use nalgebra::{Isometry3, Point3, Translation3, Vector3};
+use rapier3d::prelude::SharedShape;
+use serde::Serialize;
+
+use crate::config::{ObjectShape, SimConfig, SuccessRule};
+use crate::error::{Error, Result};
+use crate::robot::RobotModel;
+use crate::sequence::SimSequence;
+use crate::world::{BodyId, Gains, RobotId, RobotSetup, World};
+
+/// Why a trial failed, at the first frame it did.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+#[non_exhaustive]
+pub enum FailureCause {
+    /// The object was never lifted off its support with the hand on it.
+    NeverLifted,
+    /// The object was in the air but the hand no longer touched it.
+    LostContact,
+    /// The object was held, then fell back onto the table or the ground.
+    Dropped,
+    /// Held, but further than the tolerance from the reference ([`SuccessRule::Track`]).
+    OffTarget,
+    /// The simulation exploded: the object moved faster than the blow-up speed, left the
+    /// scene, or its pose stopped being finite (deep penetrations do this).
+    Blowup,
+}
+
+/// Where and why a trial failed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+pub struct Failure {
+    /// The 20 Hz frame (the sequence's rate).
+    pub frame: usize,
+    /// Why.
+    pub cause: FailureCause,
+}
+
+/// The randomised values of one trial.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Drawn {
+    /// Friction scale.
+    pub friction: f64,
+    /// Object mass scale.
+    pub object_mass: f64,
+    /// Hand mass scale.
+    pub hand_mass: f64,
+    /// Stiffness scale.
+    pub stiffness: f64,
+    /// Damping scale.
+    pub damping: f64,
+}
+
+/// What one trial measured.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct TrialOutcome {
+    /// Trial index.
+    pub trial: usize,
+    /// Success under the configured rule.
+    pub success: bool,
+    /// Seconds the object was held stably (see [`crate::ProtocolConfig::slip_speed`]).
+    pub holding_time: f64,
+    /// Highest lift above the resting height, m.
+    pub max_lift: f64,
+    /// Largest displacement of the object in the holding wrist's frame from where it was when
+    /// first held, over the held frames, m.
+    pub slip: f64,
+    /// Frames with hand–object contact.
+    pub contact_frames: usize,
+    /// The first failure (none for a success).
+    pub failure: Option<Failure>,
+    /// RMS of the joint tracking error over all joints and frames, rad.
+    pub joint_rms: f64,
+    /// Largest wrist (root) position error, m.
+    pub wrist_error: f64,
+    /// Object mass in this trial, kg.
+    pub object_mass: f64,
+    /// The randomised scales.
+    pub drawn: Drawn,
+}
+
+/// One recorded frame (for `.glb` export and contact sheets).
+#[derive(Debug, Clone, PartialEq)]
+pub struct RecordedFrame {
+    /// `world_T_object`.
+    pub object: Isometry3<f64>,
+    /// Per hand, `world_T_body` of every robot body.
+    pub robots: Vec<Vec<Isometry3<f64>>>,
+    /// Robot bodies touching the object.
+    pub contact_bodies: usize,
+    /// Whether the object touches the table or the ground.
+    pub support: bool,
+    /// Normal force of the robot on the object, N.
+    pub force: f64,
+}
+
+/// One simulated hand: its side, robot, and base and joint targets per frame.
+struct SimHand(Hand, RobotModel, Vec<Isometry3<f64>>, Vec<Vec<f64>>);
+
+/// A sequence ready to simulate: the object's collision shape (one convex decomposition for
+/// all trials), the robot models, the support and the reference measures.
+pub struct Scenario {
+    name: String,
+    fps: f64,
+    config: SimConfig,
+    shape: SharedShape,
+    object_poses: Vec<Isometry3<f64>>,
+    hands: Vec<SimHand>,
+    /// Per hand and frame, the grip bias weight in `[0, 1]`.
+    grip: Vec<Vec<f64>>,
+    grasp_frame: usize,
+    /// Height of the support under the object (its lowest point at frame 0).
+    support: f64,
+    /// The reference object's lift above frame 0, per frame.
+    reference_lift: Vec<f64>,
+    /// The hand holding the object (closest root at the grasp frame).
+    holder: usize,
+}
+
+impl std::fmt::Debug for Scenario {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Scenario")
+            .field("name", &self.name)
+            .field("frames", &self.object_poses.len())
+            .field("hands", &self.hands.len())
+            .field("support", &self.support)
+            .finish()
+    }
+}
+
+/// A 64-bit FNV-1a hash (a stable per-sequence seed).
+fn fnv(bytes: &[u8]) -> u64 {
+    bytes.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, &b| {
+        (h ^ u64::from(b)).wrapping_mul(0x0000_0100_0000_01b3)
+    })
+}
+
+/// The object's collision shape: convex decomposition or hull, refusing a shape of no volume.
+pub fn object_shape(
+    name: &str,
+    mesh: &flowhoi_hoi_repr::mesh::ObjectMesh,
+    config: &SimConfig,
+) -> Result<SharedShape> {
+    let bad = |reason: String| Error::Mesh {
+        sequence: name.into(),
+        reason,
+    };
+    let v: Vec<Point3<f32>> = mesh.vertices().to_vec();
+    let f: Vec<[u32; 3]> = mesh.faces().to_vec();
+    let shape = match config.object.shape {
+        ObjectShape::ConvexHull => SharedShape::convex_hull(&v)
+            .ok_or_else(|| bad("the vertices have no convex hull (flat or degenerate)".into()))?,
+        ObjectShape::ConvexDecomposition => {
+            if f.is_empty() {
+                return Err(bad("no faces to decompose".into()));
+            }
+            let params = rapier3d::parry::transformation::vhacd::VHACDParameters {
+                resolution: config.object.vhacd_resolution,
+                ..Default::default()
+            };
+            // VHACD reads only the slices; a panic inside it on a degenerate mesh is an error.
+            std::panic::catch_unwind(|| {
+                SharedShape::convex_decomposition_with_params(&v, &f, &params)
+            })
+            .map_err(|_| bad("the convex decomposition failed (degenerate mesh)".into()))?
+        }
+    };
+    let volume = f64::from(shape.mass_properties(1.0).mass());
+    // A cubic millimetre: anything smaller cannot be grasped and makes the solver explode.
+    if !(volume.is_finite() && volume > 1e-9) {
+        return Err(bad(format!(
+            "its collision shape has no volume ({volume:.3e} m³): a flat or open surface"
+        )));
+    }
+    Ok(shape)
+}
+
+fn lerp_iso(a: &Isometry3<f64>, b: &Isometry3<f64>, t: f64) -> Isometry3<f64> {
+    let p = a.translation.vector.lerp(&b.translation.vector, t);
+    let r = a
+        .rotation
+        .try_slerp(&b.rotation, t, 1e-12)
+        .unwrap_or(b.rotation);
+    Isometry3::from_parts(Translation3::from(p), r)
+}
+
+/// Uniform draw in `[lo, hi]`.
+fn draw(rng: &mut LegacyRandomState, r: [f64; 2]) -> f64 {
+    if r[0] == r[1] {
+        r[0]
+    } else {
+        rng.uniform(r[0], r[1])
+    }
+}
+
+impl Scenario {
+    /// Prepares `seq` under `config`.
+    ///
+    /// # Errors
+    /// [`Error::Config`] for a bad config; [`Error::Sequence`], [`Error::NonFinite`] for a bad
+    /// sequence; [`Error::Mesh`] for a mesh with no volume; [`Error::Robot`] /
+    /// [`Error::Retarget`] for the robot.
+    pub fn new(seq: &SimSequence, config: &SimConfig) -> Result<Self> {
+        config.validate()?;
+        let mut hands = Vec::with_capacity(seq.hands.len());
+        for h in &seq.hands {
+            let tree = flowhoi_retarget::allegro::tree(h.side)?;
+            let model = RobotModel::from_tree(&tree)?;
+            hands.push(SimHand(h.side, model, h.base.clone(), h.joints.clone()));
+        }
+        let dofs = hands.first().map_or(0, |h| h.1.dof_names().len());
+        seq.validate(dofs)?;
+        let shape = object_shape(&seq.name, &seq.object, config)?;
+        let t = seq.object_poses.len();
+        let grip = seq
+            .hands
+            .iter()
+            .map(|h| {
+                // Ramped in and out over RAMP frames around the reference's contact.
+                const RAMP: usize = 4;
+                (0..t)
+                    .map(|f| {
+                        (0..=RAMP)
+                            .filter_map(|k| {
+                                let touching =
+                                    |g: usize| h.contact.get(g).copied().unwrap_or(false);
+                                let near = (f >= k && touching(f - k)) || touching(f + k);
+                                near.then(|| 1.0 - k as f64 / (RAMP + 1) as f64)
+                            })
+                            .fold(0.0, f64::max)
+                    })
+                    .collect()
+            })
+            .collect();
+        let p0 = seq.object_poses[0];
+        let support = seq
+            .object
+            .vertices()
+            .iter()
+            .map(|v| (p0 * v.cast::<f64>()).z)
+            .fold(f64::INFINITY, f64::min);
+        let z0 = p0.translation.vector.z;
+        let reference_lift = seq
+            .object_poses
+            .iter()
+            .map(|p| p.translation.vector.z - z0)
+            .collect();
+        let g = seq.grasp_frame;
+        let at = seq.object_poses[g].translation.vector;
+        let holder = hands
+            .iter()
+            .enumerate()
+            .map(|(i, h)| (i, (h.2[g].translation.vector - at).norm()))
+            .min_by(|a, b| a.1.total_cmp(&b.1))
+            .map_or(0, |(i, _)| i);
+        Ok(Scenario {
+            name: seq.name.clone(),
+            fps: seq.fps,
+            config: *config,
+            shape,
+            object_poses: seq.object_poses.clone(),
+            hands,
+            grip,
+            grasp_frame: g,
+            support,
+            reference_lift,
+            holder,
+        })
+    }
+
+    /// Frames of the sequence.
+    pub fn frames(&self) -> usize {
+        self.object_poses.len()
+    }
+
+    /// The robot models, one per hand, in input order.
+    pub fn robots(&self) -> impl Iterator<Item = (Hand, &RobotModel)> {
+        self.hands.iter().map(|h| (h.0, &h.1))
+    }
+
+    /// The support height under the object (table top or ground), m.
+    pub fn support_height(&self) -> f64 {
+        self.support
+    }
+
+    /// The frame at which a held-still object is released: the first frame a reference hand
+    /// touches it (the grasp window), at the latest the grasp frame; minus `RELEASE_LEAD`.
+    fn release_frame(&self) -> usize {
+        let first = self
+            .grip
+            .iter()
+            .filter_map(|w| w.iter().position(|&v| v >= 1.0))
+            .min()
+            .unwrap_or(self.grasp_frame);
+        first.min(self.grasp_frame).saturating_sub(
+            std::env::var("SIM_LEAD")
+                .ok()
+                .and_then(|v| v.parse().ok())
+                .unwrap_or(0),
+        )
+    }
+
+    fn seed(&self, trial: usize) -> u32 {
+        let h = fnv(self.name.as_bytes())
+            ^ self
+                .config
+                .protocol
+                .seed
+                .wrapping_mul(0x9e37_79b9_7f4a_7c15)
+            ^ (trial as u64).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+        (h ^ (h >> 32)) as u32
+    }
+
+    /// Runs trial `trial` (its randomisation drawn from the protocol seed, the sequence name
+    /// and the trial index: the same bits every time).
+    pub fn run_trial(&self, trial: usize) -> TrialOutcome {
+        self.simulate(trial, false).0
+    }
+
+    /// [`Self::run_trial`] and every frame's poses.
+    pub fn run_trial_recorded(&self, trial: usize) -> (TrialOutcome, Vec<RecordedFrame>) {
+        self.simulate(trial, true)
+    }
+
+    fn simulate(&self, trial: usize, record: bool) -> (TrialOutcome, Vec<RecordedFrame>) {
+        let cfg = &self.config;
+        let rnd = &cfg.randomization;
+        let mut rng = LegacyRandomState::new(self.seed(trial));
+        let drawn = if rnd.enabled {
+            Drawn {
+                friction: draw(&mut rng, rnd.friction),
+                object_mass: draw(&mut rng, rnd.object_mass),
+                hand_mass: draw(&mut rng, rnd.hand_mass),
+                stiffness: draw(&mut rng, rnd.stiffness),
+                damping: draw(&mut rng, rnd.damping),
+            }
+        } else {
+            Drawn {
+                friction: 1.0,
+                object_mass: 1.0,
+                hand_mass: 1.0,
+                stiffness: 1.0,
+                damping: 1.0,
+            }
+        };
+        let (obs_sigma, act_sigma) = if rnd.enabled {
+            (rnd.observation_noise, rnd.action_noise)
+        } else {
+            (0.0, 0.0)
+        };
+        // The world cannot fail here: its config was validated in `new`.
+        let mut world = match World::new(&cfg.world) {
+            Ok(w) => w,
+            Err(_) => return (self.failed(trial, drawn), Vec::new()),
+        };
+        let sf = cfg.world.support_friction * drawn.friction;
+        let p0 = self.object_poses[0];
+        if self.support > cfg.world.table_min_height {
+            world.add_ground(Point3::origin(), Vector3::z(), sf);
+            let [hx, hy] = cfg.world.table_half_extent;
+            let hz = self.support / 2.0;
+            let c = p0.translation.vector;
+            world.add_static_box(
+                Vector3::new(hx, hy, hz),
+                Isometry3::translation(c.x, c.y, hz),
+                sf,
+            );
+        } else {
+            world.add_ground(Point3::new(0.0, 0.0, self.support), Vector3::z(), sf);
+        }
+        let object = world.add_object(
+            self.shape.clone(),
+            p0,
+            cfg.object.density * drawn.object_mass,
+            cfg.object.friction * drawn.friction,
+            cfg.object.restitution,
+        );
+        let gains = Gains {
+            stiffness: cfg.robot.stiffness * drawn.stiffness,
+            damping: cfg.robot.damping * drawn.damping,
+            max_torque: cfg.robot.max_torque,
+        };
+        let setup = RobotSetup {
+            gains,
+            friction: cfg.robot.friction * drawn.friction,
+            mass_scale: drawn.hand_mass,
+            touches_support: cfg.world.robot_touches_support,
+            min_inertia: cfg.robot.min_inertia,
+        };
+        let release = self.release_frame();
+        let held_still = cfg.protocol.fix_object_until_grasp && release > 0;
+        if held_still {
+            world.set_dynamic(object, false);
+        }
+        let mut robots: Vec<RobotId> = Vec::with_capacity(self.hands.len());
+        for SimHand(_, model, base, q) in &self.hands {
+            match world.add_robot(model, base[0], &q[0], &setup) {
+                Ok(r) => robots.push(r),
+                Err(_) => return (self.failed(trial, drawn), Vec::new()),
+            }
+        }
+        let fps = self.fps;
+        let frames = self.frames();
+        let steps_per_frame = (cfg.world.physics_hz / fps).round().max(1.0) as usize;
+        let dt = 1.0 / (fps * steps_per_frame as f64);
+        let mut m = Meter::new(self, object, &world, &robots);
+        let mut recorded = Vec::new();
+        if record {
+            recorded.push(self.record(&world, object, &robots));
+        }
+        let mut target = vec![0.0; self.hands.first().map_or(0, |h| h.3[0].len())];
+        let mut velocity = target.clone();
+        'frames: for f in 0..frames - 1 {
+            if held_still && f == release {
+                world.set_dynamic(object, true);
+            }
+            for s in 0..steps_per_frame {
+                let a = (s + 1) as f64 / steps_per_frame as f64;
+                for (k, SimHand(_, model, base, q)) in self.hands.iter().enumerate() {
+                    let next = lerp_iso(&base[f], &base[f + 1], a);
+                    let w = self.grip[k][f] + (self.grip[k][f + 1] - self.grip[k][f]) * a;
+                    let bias = cfg.robot.grip_offset * w;
+                    for (j, (t, v)) in target.iter_mut().zip(velocity.iter_mut()).enumerate() {
+                        let (q0, q1) = (q[f][j], q[f + 1][j]);
+                        *t = q0 + (q1 - q0) * a;
+                        if model.flexion()[j] {
+                            *t += bias;
+                        }
+                        *v = (q1 - q0) * fps;
+                        if obs_sigma > 0.0 || act_sigma > 0.0 {
+                            *t += act_sigma * rng.standard_normal()
+                                - obs_sigma * rng.standard_normal();
+                        }
+                    }
+                    world.drive_robot(robots[k], &next, &target, &velocity);
+                }
+                world.step();
+                let _ = dt;
+            }
+            m.frame(self, f + 1, &world, object, &robots);
+            if record {
+                recorded.push(self.record(&world, object, &robots));
+            }
+            if m.blowup.is_some() {
+                break 'frames;
+            }
+        }
+        (m.finish(self, trial, drawn, world.mass(object)), recorded)
+    }
+
+    fn record(&self, world: &World, object: BodyId, robots: &[RobotId]) -> RecordedFrame {
+        let c = world.contacts(object);
+        RecordedFrame {
+            object: world.pose(object),
+            robots: robots.iter().map(|r| world.robot_bodies(*r)).collect(),
+            contact_bodies: c.robot_bodies,
+            support: c.support,
+            force: c.robot_force,
+        }
+    }
+
+    fn failed(&self, trial: usize, drawn: Drawn) -> TrialOutcome {
+        TrialOutcome {
+            trial,
+            success: false,
+            holding_time: 0.0,
+            max_lift: 0.0,
+            slip: 0.0,
+            contact_frames: 0,
+            failure: Some(Failure {
+                frame: 0,
+                cause: FailureCause::Blowup,
+            }),
+            joint_rms: f64::NAN,
+            wrist_error: f64::NAN,
+            object_mass: 0.0,
+            drawn,
+        }
+    }
+}
+
+/// Per-frame state of the measurement.
+#[derive(Debug, Clone, Copy)]
+struct FrameState {
+    lift: f64,
+    contact: bool,
+    support: bool,
+    held: bool,
+    position: Vector3<f64>,
+}
+
+struct Meter {
+    z0: f64,
+    start: Vector3<f64>,
+    states: Vec<FrameState>,
+    /// The object in the holder's root frame at the previous frame.
+    previous_in_wrist: Option<Vector3<f64>>,
+    first_held_in_wrist: Option<Vector3<f64>>,
+    slip: f64,
+    held_frames: usize,
+    sq_error: f64,
+    n_error: usize,
+    wrist_error: f64,
+    blowup: Option<usize>,
+}
+
+impl Meter {
+    fn new(s: &Scenario, object: BodyId, world: &World, robots: &[RobotId]) -> Self {
+        let p = world.pose(object).translation.vector;
+        let mut m = Meter {
+            z0: s.object_poses[0].translation.vector.z,
+            start: p,
+            states: Vec::with_capacity(s.frames()),
+            previous_in_wrist: None,
+            first_held_in_wrist: None,
+            slip: 0.0,
+            held_frames: 0,
+            sq_error: 0.0,
+            n_error: 0,
+            wrist_error: 0.0,
+            blowup: None,
+        };
+        m.frame(s, 0, world, object, robots);
+        m
+    }
+
+    /// Measures frame `f`.
+    fn frame(&mut self, s: &Scenario, f: usize, world: &World, object: BodyId, robots: &[RobotId]) {
+        let p = &s.config.protocol;
+        let pose = world.pose(object);
+        let pos = pose.translation.vector;
+        let speed = world.linvel(object).norm();
+        let finite = pos.iter().all(|v| v.is_finite()) && speed.is_finite();
+        if !finite || speed > p.blowup_speed || (pos - self.start).norm() > 2.0 {
+            self.blowup.get_or_insert(f);
+        }
+        let c = world.contacts(object);
+        let contact = c.robot_bodies > 0;
+        let lift = pos.z - self.z0;
+        let wrist = world.robot_base(robots[s.holder]);
+        let in_wrist = wrist.inverse_transform_point(&Point3::from(pos)).coords;
+        let slip_speed = self
+            .previous_in_wrist
+            .map_or(0.0, |prev| (in_wrist - prev).norm() * s.fps);
+        self.previous_in_wrist = Some(in_wrist);
+        let held = contact && !c.support && lift >= p.hold_min_lift && slip_speed < p.slip_speed;
+        if held {
+            self.held_frames += 1;
+            let first = *self.first_held_in_wrist.get_or_insert(in_wrist);
+            self.slip = self.slip.max((in_wrist - first).norm());
+        }
+        for (k, r) in robots.iter().enumerate() {
+            let SimHand(_, _, base, q) = &s.hands[k];
+            let e = (world.robot_base(*r).translation.vector - base[f].translation.vector).norm();
+            self.wrist_error = self.wrist_error.max(e);
+            for (a, b) in world.robot_q(*r).iter().zip(&q[f]) {
+                self.sq_error += (a - b) * (a - b);
+                self.n_error += 1;
+            }
+        }
+        self.states.push(FrameState {
+            lift,
+            contact,
+            support: c.support,
+            held,
+            position: pos,
+        });
+    }
+
+    fn finish(self, s: &Scenario, trial: usize, drawn: Drawn, object_mass: f64) -> TrialOutcome {
+        let p = &s.config.protocol;
+        let max_lift = self
+            .states
+            .iter()
+            .map(|st| st.lift)
+            .fold(f64::NEG_INFINITY, f64::max);
+        let contact_frames = self.states.iter().filter(|st| st.contact).count();
+        let (success, failure) = match self.blowup {
+            Some(frame) => (
+                false,
+                Some(Failure {
+                    frame,
+                    cause: FailureCause::Blowup,
+                }),
+            ),
+            None => match p.rule {
+                SuccessRule::Lift => self.lift_rule(s),
+                SuccessRule::Track => self.track_rule(s),
+            },
+        };
+        let holding_time = self.held_frames as f64 / s.fps;
+        TrialOutcome {
+            trial,
+            success,
+            holding_time,
+            max_lift,
+            slip: self.slip,
+            contact_frames,
+            failure,
+            joint_rms: (self.sq_error / self.n_error.max(1) as f64).sqrt(),
+            wrist_error: self.wrist_error,
+            object_mass,
+            drawn,
+        }
+    }
+
+    fn lift_rule(&self, s: &Scenario) -> (bool, Option<Failure>) {
+        let lh = s.config.protocol.lift_height;
+        if self.states.iter().any(|st| st.lift > lh && st.contact) {
+            return (true, None);
+        }
+        // Where it went wrong.
+        if let Some(f) = self.states.iter().position(|st| st.lift > lh) {
+            return (
+                false,
+                Some(Failure {
+                    frame: f,
+                    cause: FailureCause::LostContact,
+                }),
+            );
+        }
+        if let Some(last_held) = self.states.iter().rposition(|st| st.held) {
+            return (
+                false,
+                Some(Failure {
+                    frame: (last_held + 1).min(self.states.len() - 1),
+                    cause: FailureCause::Dropped,
+                }),
+            );
+        }
+        let should = s
+            .reference_lift
+            .iter()
+            .position(|&l| l > lh)
+            .unwrap_or(s.grasp_frame);
+        (
+            false,
+            Some(Failure {
+                frame: should,
+                cause: FailureCause::NeverLifted,
+            }),
+        )
+    }
+
+    fn track_rule(&self, s: &Scenario) -> (bool, Option<Failure>) {
+        let p = &s.config.protocol;
+        let t = self.states.len();
+        let g = s.grasp_frame.min(t.saturating_sub(1));
+        let window: Vec<usize> = (g..t)
+            .filter(|&f| s.reference_lift[f] > p.hold_min_lift)
+            .collect();
+        let window = if window.is_empty() {
+            (g..t).collect()
+        } else {
+            window
+        };
+        let mut was_held = false;
+        for f in 0..t {
+            was_held |= self.states[f].held;
+            if !window.contains(&f) {
+                continue;
+            }
+            let st = &self.states[f];
+            let reference = s.object_poses[f].translation.vector;
+            let far = (st.position - reference).norm() > p.target_tolerance;
+            let cause = if !st.contact {
+                if st.support {
+                    if was_held {
+                        FailureCause::Dropped
+                    } else {
+                        FailureCause::NeverLifted
+                    }
+                } else {
+                    FailureCause::LostContact
+                }
+            } else if far {
+                FailureCause::OffTarget
+            } else {
+                continue;
+            };
+            return (false, Some(Failure { frame: f, cause }));
+        }
+        (true, None)
+    }
+}

@@ -1,0 +1,200 @@
+//! Simulates the procedural data's ground truth on the Allegro hand: SR and HT of held-out
+//! sequences (issue 27's protocol check), and the controls that must fail.
+//!
+//! ```text
+//! cargo run --release --example sim_synth -- [SEQUENCES] [TRIALS] [DATASET_DIR]
+//! ```
+//! Synthesises 1000 sequences (seed 2026, 10 % held out) into `target/sim_synth/dataset`
+//! unless DATASET_DIR is given, takes the first SEQUENCES (default 100) of the test part, and
+//! prints one JSON line per sequence and a summary.
+use std::path::PathBuf;
+
+use flowhoi::data::dataset::{Dataset, Part};
+use flowhoi::data::synth::{SynthConfig, synthesize};
+use flowhoi::hoi_repr::canonical::uncanonicalize;
+use flowhoi::hoi_repr::mesh::ObjectMesh;
+use flowhoi::mano::HandModels;
+use flowhoi::scene_tokens::ply::read_ply_mesh;
+use flowhoi::sim::prepare::{HandSelection, allegro_retargeters, from_hoi};
+use flowhoi::sim::{SimConfig, SimSequence, Summary, simulate_all};
+
+fn main() -> anyhow::Result<()> {
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let n: usize = args.first().map_or(Ok(100), |a| a.parse())?;
+    let trials: usize = args.get(1).map_or(Ok(10), |a| a.parse())?;
+    let dir = match args.get(2) {
+        Some(d) => PathBuf::from(d),
+        None => {
+            let d = PathBuf::from("target/sim_synth/dataset");
+            if !d.join("manifest.json").is_file() {
+                let cfg = SynthConfig {
+                    sequences: 1000,
+                    ..SynthConfig::default()
+                };
+                synthesize(&d, &HandModels::embedded(), &cfg)?;
+            }
+            d
+        }
+    };
+    let hands = HandModels::embedded();
+    let ds = Dataset::open(&dir)?;
+    let samples = ds.load(Some(("random", Part::Test)))?;
+    let tg = ds.manifest.grasp_frames - 1;
+    let env = |k: &str| std::env::var(k).ok();
+    let mut rc = flowhoi::retarget::RetargetConfig::default();
+    if let Some(v) = env("SIM_SCALE") {
+        rc.keypoint_scale = v.parse()?;
+    }
+    if let Some(v) = env("SIM_WRIST") {
+        rc.weights.wrist_position = v.parse()?;
+    }
+    let retargeters = allegro_retargeters(&rc)?;
+    let t0 = std::time::Instant::now();
+    let mut seqs: Vec<SimSequence> = Vec::new();
+    for s in samples.iter().take(n) {
+        let m = read_ply_mesh(ds.object_mesh_path(&s.meta.object)?)?;
+        let mesh = ObjectMesh::new(m.vertices.iter().map(|&v| v.into()).collect(), m.faces)?;
+        let real = s.sequence.slice_frames(0..s.meta.length)?;
+        let world = uncanonicalize(&real, &s.meta.anchor.into());
+        let name = format!("{} {}", s.meta.id, s.meta.intent);
+        seqs.push(from_hoi(
+            &name,
+            &world,
+            hands.pair(),
+            &mesh,
+            tg,
+            HandSelection::Active,
+            &retargeters,
+        )?);
+    }
+    if env("SIM_DIAG").is_some() {
+        for s in &seqs {
+            let g = s.grasp_frame;
+            let pose = s.object_poses[g].cast::<f32>();
+            for h in &s.hands {
+                let tree = flowhoi::retarget::allegro::tree(h.side)?;
+                let poses = tree.link_poses(&h.joints[g])?;
+                let mut line = format!("{} {:?}:", s.name, h.side);
+                for name in [
+                    "link_3.0_tip",
+                    "link_7.0_tip",
+                    "link_11.0_tip",
+                    "link_15.0_tip",
+                    "base_link",
+                ] {
+                    let l = tree.link_index(name)?;
+                    let w = (h.base[g] * poses[l]).translation.vector.cast::<f32>();
+                    let local = pose.inverse_transform_point(&nalgebra::Point3::from(w));
+                    let sp = s.object.closest_point(&local);
+                    let d = (sp.point - local).norm() * if sp.inside { -1.0 } else { 1.0 };
+                    line += &format!(" {name}={:.1}cm", d * 100.0);
+                }
+                println!("{line}");
+            }
+        }
+    }
+    if env("SIM_FREE").is_some() {
+        for s in &mut seqs {
+            for p in &mut s.object_poses {
+                p.translation.vector.x += 5.0;
+            }
+        }
+    }
+    let prep = t0.elapsed().as_secs_f64();
+    let mut config = SimConfig::default();
+    config.protocol.trials = trials;
+    if let Some(v) = env("SIM_K") {
+        config.robot.stiffness = v.parse()?;
+    }
+    if let Some(v) = env("SIM_TAU") {
+        config.robot.max_torque = v.parse()?;
+    }
+    if let Some(v) = env("SIM_MU") {
+        config.robot.friction = v.parse()?;
+        config.object.friction = v.parse()?;
+    }
+    if let Some(v) = env("SIM_DENSITY") {
+        config.object.density = v.parse()?;
+    }
+    if env("SIM_APPROACH").is_some() {
+        config.protocol.fix_object_until_grasp = false;
+    }
+    if let Some(v) = env("SIM_GRIP") {
+        config.robot.grip_offset = v.parse()?;
+    }
+    if env("SIM_HULL").is_some() {
+        config.object.shape = flowhoi::sim::ObjectShape::ConvexHull;
+    }
+    if let Some(v) = env("SIM_ITERS") {
+        config.world.solver_iterations = v.parse()?;
+    }
+    if let Some(v) = env("SIM_HZ") {
+        config.world.physics_hz = v.parse()?;
+    }
+    if let Some(k) = env("SIM_TRACE") {
+        let k: usize = k.parse()?;
+        let s = &seqs[k];
+        let sc = flowhoi::sim::Scenario::new(s, &config)?;
+        let (o, frames) = sc.run_trial_recorded(0);
+        println!(
+            "{} support {:.3} outcome {:?}",
+            s.name,
+            sc.support_height(),
+            o.failure
+        );
+        let z0 = s.object_poses[0].translation.vector.z;
+        for (f, fr) in frames.iter().enumerate().skip(40).take(30) {
+            let r = s.object_poses[f].translation.vector;
+            let p = fr.object.translation.vector;
+            let wrist = fr.robots[0][0].translation.vector;
+            println!(
+                "f{f:3} ref_lift {:+.3} sim_lift {:+.3} dist {:.3} contact {} force {:.1} support {} grip {} wrist-obj {:.3} tilt {:.0}deg",
+                r.z - z0,
+                p.z - z0,
+                (p - r).norm(),
+                fr.contact_bodies,
+                fr.force,
+                fr.support,
+                s.hands[0].contact[f],
+                (wrist - p).norm(),
+                fr.object
+                    .rotation
+                    .angle_to(&s.object_poses[f].rotation)
+                    .to_degrees()
+            );
+        }
+        return Ok(());
+    }
+    let t1 = std::time::Instant::now();
+    let results = simulate_all(&seqs, &config, 0);
+    let sim = t1.elapsed().as_secs_f64();
+    let mut ok = Vec::new();
+    for r in results {
+        let r = r?;
+        let causes: Vec<String> = r
+            .trials
+            .iter()
+            .filter_map(|t| t.failure.map(|f| format!("{:?}@{}", f.cause, f.frame)))
+            .collect();
+        let t = &r.trials[0];
+        println!(
+            "{{\"sequence\":\"{}\",\"sr\":{:.2},\"ht\":{},\"max_lift\":{:.3},\"slip\":{:.3},\"joint_rms\":{:.3},\"wrist_err\":{:.4},\"mass\":{:.3},\"failures\":{:?}}}",
+            r.name,
+            r.success_rate,
+            r.holding_time.map_or("null".into(), |h| format!("{h:.2}")),
+            t.max_lift,
+            t.slip,
+            t.joint_rms,
+            t.wrist_error,
+            t.object_mass,
+            causes
+        );
+        ok.push(r);
+    }
+    let s = Summary::of(&ok);
+    println!(
+        "{{\"summary\":{},\"prepare_s\":{prep:.1},\"simulate_s\":{sim:.1}}}",
+        serde_json::to_string(&s)?
+    );
+    Ok(())
+}
