@@ -15,7 +15,7 @@ use flowhoi::hoi_repr::canonical::uncanonicalize;
 use flowhoi::hoi_repr::mesh::ObjectMesh;
 use flowhoi::mano::HandModels;
 use flowhoi::scene_tokens::ply::read_ply_mesh;
-use flowhoi::sim::prepare::{HandSelection, allegro_retargeters, from_hoi};
+use flowhoi::sim::prepare::{PrepareOptions, allegro_retargeters, from_hoi, sim_retarget_config};
 use flowhoi::sim::{SimConfig, SimSequence, Summary, simulate_all};
 
 fn main() -> anyhow::Result<()> {
@@ -41,14 +41,40 @@ fn main() -> anyhow::Result<()> {
     let samples = ds.load(Some(("random", Part::Test)))?;
     let tg = ds.manifest.grasp_frames - 1;
     let env = |k: &str| std::env::var(k).ok();
-    let mut rc = flowhoi::retarget::RetargetConfig::default();
+    let mut rc = sim_retarget_config();
     if let Some(v) = env("SIM_SCALE") {
         rc.keypoint_scale = v.parse()?;
     }
     if let Some(v) = env("SIM_WRIST") {
         rc.weights.wrist_position = v.parse()?;
     }
-    let retargeters = allegro_retargeters(&rc)?;
+    if let Some(v) = env("SIM_LOCAL") {
+        rc.weights.local_vector = v.parse()?;
+    }
+    let retargeters = if env("SIM_TIPS").is_some() {
+        let mk = |side| -> anyhow::Result<flowhoi::retarget::HandRetargeter> {
+            let m = flowhoi::retarget::allegro::mapping(side);
+            let keep = [0usize, 4, 5, 8, 9, 12, 13, 16];
+            let pairs: Vec<(usize, &str)> = m
+                .iter()
+                .filter(|(k, _)| keep.contains(k))
+                .map(|(k, n)| (*k, n.as_str()))
+                .collect();
+            let hand =
+                flowhoi::retarget::RobotHand::new(flowhoi::retarget::allegro::tree(side)?, &pairs)?;
+            Ok(flowhoi::retarget::HandRetargeter::new(hand, rc.clone())?)
+        };
+        [
+            mk(flowhoi::hoi_repr::Hand::Left)?,
+            mk(flowhoi::hoi_repr::Hand::Right)?,
+        ]
+    } else {
+        allegro_retargeters(&rc)?
+    };
+    let mut options = PrepareOptions::default();
+    if let Some(v) = env("SIM_SCENE") {
+        options.scene_scale = v.parse()?;
+    }
     let t0 = std::time::Instant::now();
     let mut seqs: Vec<SimSequence> = Vec::new();
     for s in samples.iter().take(n) {
@@ -56,14 +82,14 @@ fn main() -> anyhow::Result<()> {
         let mesh = ObjectMesh::new(m.vertices.iter().map(|&v| v.into()).collect(), m.faces)?;
         let real = s.sequence.slice_frames(0..s.meta.length)?;
         let world = uncanonicalize(&real, &s.meta.anchor.into());
-        let name = format!("{} {}", s.meta.id, s.meta.intent);
+        let name = format!("{} {} {}", s.meta.id, s.meta.intent, s.meta.object);
         seqs.push(from_hoi(
             &name,
             &world,
             hands.pair(),
             &mesh,
             tg,
-            HandSelection::Active,
+            &options,
             &retargeters,
         )?);
     }
@@ -115,6 +141,9 @@ fn main() -> anyhow::Result<()> {
     }
     if let Some(v) = env("SIM_DENSITY") {
         config.object.density = v.parse()?;
+    }
+    if env("SIM_NOTABLE").is_some() {
+        config.world.robot_touches_support = false;
     }
     if env("SIM_APPROACH").is_some() {
         config.protocol.fix_object_until_grasp = false;

@@ -31,14 +31,14 @@ const UNSIGNED_SHORT: u32 = 5123;
 const UNSIGNED_INT: u32 = 5125;
 
 #[derive(Default)]
-struct Builder {
-    bin: Vec<u8>,
-    views: Vec<Value>,
-    accessors: Vec<Value>,
+pub(crate) struct Builder {
+    pub(crate) bin: Vec<u8>,
+    pub(crate) views: Vec<Value>,
+    pub(crate) accessors: Vec<Value>,
 }
 
 impl Builder {
-    fn view(&mut self, bytes: &[u8], target: Option<u32>) -> usize {
+    pub(crate) fn view(&mut self, bytes: &[u8], target: Option<u32>) -> usize {
         while !self.bin.len().is_multiple_of(4) {
             self.bin.push(0);
         }
@@ -51,7 +51,7 @@ impl Builder {
         self.views.len() - 1
     }
 
-    fn floats(
+    pub(crate) fn floats(
         &mut self,
         data: &[f32],
         ty: &str,
@@ -89,7 +89,7 @@ impl Builder {
         self.accessors.len() - 1
     }
 
-    fn indices(&mut self, faces: &[[u32; 3]]) -> usize {
+    pub(crate) fn indices(&mut self, faces: &[[u32; 3]]) -> usize {
         let bytes: Vec<u8> = faces
             .iter()
             .flatten()
@@ -355,9 +355,6 @@ pub fn glb_bytes(
     channels.push(
         json!({"sampler": samplers.len() - 1, "target": {"node": obj_node, "path": "rotation"}}),
     );
-    while !b.bin.len().is_multiple_of(4) {
-        b.bin.push(0);
-    }
     let doc = json!({
         "asset": {"version": "2.0", "generator": concat!("flowhoi-export ", env!("CARGO_PKG_VERSION"))},
         "scene": 0,
@@ -367,10 +364,18 @@ pub fn glb_bytes(
         "materials": materials,
         "skins": skins,
         "animations": [{"name": "interaction", "samplers": samplers, "channels": channels}],
-        "accessors": b.accessors,
-        "bufferViews": b.views,
-        "buffers": [{"byteLength": b.bin.len()}],
     });
+    container(doc, b)
+}
+
+/// The binary glTF container of `doc` (its accessors, views and buffer added from `b`).
+pub(crate) fn container(mut doc: Value, mut b: Builder) -> Result<Vec<u8>> {
+    while !b.bin.len().is_multiple_of(4) {
+        b.bin.push(0);
+    }
+    doc["accessors"] = json!(b.accessors);
+    doc["bufferViews"] = json!(b.views);
+    doc["buffers"] = json!([{"byteLength": b.bin.len()}]);
     let mut js = serde_json::to_vec(&doc).map_err(|e| Error::Io(e.to_string()))?;
     while !js.len().is_multiple_of(4) {
         js.push(b' ');

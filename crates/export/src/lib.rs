@@ -9,6 +9,7 @@ mod error;
 pub mod glb;
 pub mod npz;
 pub mod plot;
+pub mod rigid;
 pub mod sheet;
 mod write;
 

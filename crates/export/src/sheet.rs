@@ -54,7 +54,7 @@ pub struct Image {
     pub rgb: Vec<u8>,
 }
 
-struct Camera {
+pub(crate) struct Camera {
     eye: Vector3<f32>,
     right: Vector3<f32>,
     up: Vector3<f32>,
@@ -65,7 +65,7 @@ struct Camera {
 impl Camera {
     /// Looks at the centre of `points` from the person's side (−y), raised, with all of them in
     /// view.
-    fn framing(points: &[Point3<f32>]) -> Camera {
+    pub(crate) fn framing(points: &[Point3<f32>]) -> Camera {
         let (mut lo, mut hi) = (
             Vector3::repeat(f32::INFINITY),
             Vector3::repeat(f32::NEG_INFINITY),
@@ -103,14 +103,14 @@ impl Camera {
     }
 }
 
-struct Canvas {
+pub(crate) struct Canvas {
     size: usize,
     rgb: Vec<f32>,
     depth: Vec<f32>,
 }
 
 impl Canvas {
-    fn new(size: usize) -> Canvas {
+    pub(crate) fn new(size: usize) -> Canvas {
         let mut rgb = vec![0.0; size * size * 3];
         for y in 0..size {
             let g = 0.97 - 0.12 * y as f32 / size as f32;
@@ -125,7 +125,13 @@ impl Canvas {
         }
     }
 
-    fn mesh(&mut self, cam: &Camera, v: &[Point3<f32>], faces: &[[u32; 3]], colour: [f32; 3]) {
+    pub(crate) fn mesh(
+        &mut self,
+        cam: &Camera,
+        v: &[Point3<f32>],
+        faces: &[[u32; 3]],
+        colour: [f32; 3],
+    ) {
         let s = self.size as f32;
         let light = (-cam.fwd + cam.up * 0.6 + cam.right * 0.3).normalize();
         let proj: Vec<Option<(f32, f32, f32)>> = v.iter().map(|p| cam.project(p, s)).collect();
@@ -170,7 +176,7 @@ impl Canvas {
     }
 
     /// Downsampled 2×2 to `size / 2`.
-    fn downsample(&self) -> Vec<u8> {
+    pub(crate) fn downsample(&self) -> Vec<u8> {
         let h = self.size / 2;
         let mut out = vec![0u8; h * h * 3];
         for y in 0..h {

@@ -117,10 +117,11 @@ pub struct RobotConfig {
     /// The grip bias, rad: while the reference hand touches the object, the targets of the
     /// flexion joints ([`crate::RobotModel::flexion`]) are moved this far toward closing
     /// (ramped in and out over 4 frames), so a finger stopped by the surface presses on it
-    /// with up to `stiffness × grip_offset` (0.75 N·m by default, the motor bound caps it at
-    /// 0.7). Kinematic retargeting puts the fingers *on* the surface, where a PD drive
-    /// pushes with no force at all; DexTrack's learned residuals close the grasp the same
-    /// way. 0 turns it off. Default 0.25; `[0, 1]`.
+    /// with `stiffness × grip_offset` more (0.3 N·m by default). Kinematic retargeting puts
+    /// the fingers *on* the surface, where a PD drive pushes with no force at all;
+    /// DexTrack's learned residuals close the grasp the same way. 0 turns it off. Default
+    /// 0.1 (0.1, 0.25 and 0.5 gave the same SR on the synthetic data; 0.1 the longest HT);
+    /// `[0, 1]`.
     pub grip_offset: f64,
 }
 
@@ -132,7 +133,7 @@ impl Default for RobotConfig {
             max_torque: 0.7,
             friction: 1.0,
             min_inertia: 1e-5,
-            grip_offset: 0.25,
+            grip_offset: 0.1,
         }
     }
 }

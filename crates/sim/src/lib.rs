@@ -7,6 +7,7 @@
 
 pub mod config;
 pub mod error;
+pub mod output;
 pub mod prepare;
 pub mod protocol;
 pub mod robot;

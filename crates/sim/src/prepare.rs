@@ -58,24 +58,65 @@ pub enum HandSelection {
 /// surface (or inside), m.
 pub const CONTACT_M: f32 = 0.01;
 
+/// How [`from_hoi`] turns a 117-D sequence into a simulation.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PrepareOptions {
+    /// Which hands.
+    pub hands: HandSelection,
+    /// The whole scene (hand keypoints, object mesh and trajectory) is scaled by this about
+    /// the object's resting point before retargeting, so the Allegro hand, 1.6x a human
+    /// hand (the paper's retargeting scale), grasps an object of its own size in the same
+    /// configuration. With the paper's alternative, scaling only the keypoints about the
+    /// wrist, the retargeted Allegro fingertips end 9–11 cm from the object surface at the
+    /// grasp frame (measured on the synthetic data), and nothing can be held. Retarget with
+    /// [`sim_retarget_config`] (keypoint scale 1: the keypoints are already scaled). The
+    /// simulation scales its thresholds and the object's mass back, so SR, HT and the
+    /// reported lifts are those of the original sequence. Default 1.6; 1 turns it off.
+    pub scene_scale: f64,
+}
+
+impl Default for PrepareOptions {
+    fn default() -> Self {
+        PrepareOptions {
+            hands: HandSelection::Active,
+            scene_scale: 1.6,
+        }
+    }
+}
+
+/// The retargeting configuration for a scene scaled by [`PrepareOptions::scene_scale`]: the
+/// defaults with a keypoint scale of 1.
+pub fn sim_retarget_config() -> RetargetConfig {
+    RetargetConfig {
+        keypoint_scale: 1.0,
+        ..RetargetConfig::default()
+    }
+}
+
 /// Prepares `seq` (world coordinates, 117-D) for simulation.
 ///
 /// # Errors
 /// [`Error::Sequence`] naming `name` for a failed decode, a sequence shorter than the grasp
-/// frame or with no active hand; the retarget crate's errors.
+/// frame or with no active hand, a scene scale that is not in `[0.1, 10]`; the retarget
+/// crate's errors.
 pub fn from_hoi(
     name: &str,
     seq: &HoiSequence,
     [left, right]: [&HandModel; 2],
     object: &ObjectMesh,
     grasp_frame: usize,
-    hands: HandSelection,
+    options: &PrepareOptions,
     retargeters: &[HandRetargeter; 2],
 ) -> Result<SimSequence> {
+    let hands = options.hands;
+    let k = options.scene_scale;
     let bad = |reason: String| Error::Sequence {
         sequence: name.into(),
         reason,
     };
+    if !(k.is_finite() && (0.1..=10.0).contains(&k)) {
+        return Err(bad(format!("scene scale {k} is not in [0.1, 10]")));
+    }
     let t = seq.frames();
     if grasp_frame >= t {
         return Err(bad(format!(
@@ -91,6 +132,16 @@ pub fn from_hoi(
                 .map_err(|e| bad(e.to_string()))
         })
         .collect::<Result<_>>()?;
+    // The centre of the scaling: the object's resting point (its frame-0 position, at the
+    // height of its lowest point), so the table keeps its height.
+    let p0 = object_poses[0];
+    let bottom = object
+        .vertices()
+        .iter()
+        .map(|v| (p0 * v.cast::<f64>()).z)
+        .fold(f64::INFINITY, f64::min);
+    let centre = nalgebra::Vector3::new(p0.translation.vector.x, p0.translation.vector.y, bottom);
+    let scale_point = |p: nalgebra::Vector3<f64>| centre + (p - centre) * k;
     let mut motions = Vec::with_capacity(2);
     for (track, solver) in decoded.hands.iter().zip(retargeters) {
         // The reference hand touches the object: a vertex (every fourth) within 1 cm of the
@@ -112,7 +163,14 @@ pub fn from_hoi(
         if !active {
             continue;
         }
-        let targets = hand_targets(track)?;
+        let mut scaled = track.clone();
+        for frame in &mut scaled.joints {
+            for j in frame.iter_mut() {
+                let p = scale_point(j.coords.cast::<f64>());
+                *j = nalgebra::Point3::from(p.cast::<f32>());
+            }
+        }
+        let targets = hand_targets(&scaled)?;
         let r = solver.solve_trajectory(&targets)?;
         let mut m = HandMotion::from_retargeted(track.hand, &r);
         m.contact = contact;
@@ -123,12 +181,27 @@ pub fn from_hoi(
             "no hand comes near the object after the transition: nothing to simulate".into(),
         ));
     }
+    let object = if k == 1.0 {
+        object.clone()
+    } else {
+        let v = object.vertices().iter().map(|p| p * (k as f32)).collect();
+        ObjectMesh::new(v, object.faces().to_vec()).map_err(|e| bad(e.to_string()))?
+    };
+    let object_poses = object_poses
+        .iter()
+        .map(|p| {
+            let mut q = *p;
+            q.translation.vector = scale_point(p.translation.vector);
+            q
+        })
+        .collect();
     Ok(SimSequence {
         name: name.into(),
         fps: 20.0,
-        object: object.clone(),
+        object,
         object_poses,
         hands: motions,
         grasp_frame,
+        scale: k,
     })
 }

@@ -11,6 +11,9 @@ use rapier3d::prelude::{MassProperties, SharedShape};
 
 use crate::error::{Error, Result};
 
+/// Vertices and triangles.
+pub type TriangleMesh = (Vec<Point3<f32>>, Vec<[u32; 3]>);
+
 /// One rigid body of the robot: one URDF link and the links fixed to it.
 #[derive(Clone)]
 pub(crate) struct BodySpec {
@@ -280,6 +283,36 @@ impl RobotModel {
     /// The body carrying tree link `link`, and `body_T_link`.
     pub fn link_body(&self, link: usize) -> Option<(usize, Isometry3<f64>)> {
         self.link_body.get(&link).copied()
+    }
+
+    /// The collision geometry of every body as one triangle mesh each, in the body frame
+    /// (what the physics sees: boxes, convex hulls, spheres; for `.glb` export and sheets).
+    pub fn body_meshes(&self) -> Vec<TriangleMesh> {
+        self.bodies
+            .iter()
+            .map(|b| {
+                let (mut v, mut f) = (Vec::new(), Vec::new());
+                for (shape, origin) in &b.colliders {
+                    let (pv, pf) = if let Some(c) = shape.as_cuboid() {
+                        c.to_trimesh()
+                    } else if let Some(c) = shape.as_convex_polyhedron() {
+                        c.to_trimesh()
+                    } else if let Some(c) = shape.as_ball() {
+                        c.to_trimesh(12, 6)
+                    } else if let Some(c) = shape.as_cylinder() {
+                        c.to_trimesh(16)
+                    } else if let Some(c) = shape.as_capsule() {
+                        c.to_trimesh(12, 6)
+                    } else {
+                        continue;
+                    };
+                    let base = v.len() as u32;
+                    v.extend(pv.iter().map(|p| origin * p));
+                    f.extend(pf.iter().map(|t| t.map(|i| i + base)));
+                }
+                (v, f)
+            })
+            .collect()
     }
 
     /// The name of body `i` (its first URDF link).

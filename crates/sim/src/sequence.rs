@@ -62,6 +62,11 @@ pub struct SimSequence {
     pub hands: Vec<HandMotion>,
     /// The transition frame `t_g` (end of the grasp stage).
     pub grasp_frame: usize,
+    /// The scale the scene was enlarged by ([`crate::prepare::PrepareOptions::scene_scale`];
+    /// 1 for none). Lengths the protocol measures or thresholds (lift, slip, tolerances) are
+    /// divided by it, and the object's density too by its cube, so the results are those of
+    /// the original sequence.
+    pub scale: f64,
 }
 
 fn finite_iso(p: &Isometry3<f64>) -> bool {
@@ -81,6 +86,9 @@ impl SimSequence {
             sequence: self.name.clone(),
             reason,
         };
+        if !(self.scale.is_finite() && (0.1..=10.0).contains(&self.scale)) {
+            return Err(bad(format!("scale {} is not in [0.1, 10]", self.scale)));
+        }
         if !(self.fps.is_finite() && self.fps > 0.0 && self.fps <= 1000.0) {
             return Err(bad(format!(
                 "frame rate {} is not in (0, 1000] Hz",

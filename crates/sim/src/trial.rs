@@ -119,6 +119,10 @@ pub struct Scenario {
     reference_lift: Vec<f64>,
     /// The hand holding the object (closest root at the grasp frame).
     holder: usize,
+    /// The sequence's scene scale.
+    scale: f64,
+    /// The object mesh (simulated size).
+    mesh: (Vec<Point3<f32>>, Vec<[u32; 3]>),
 }
 
 impl std::fmt::Debug for Scenario {
@@ -206,14 +210,24 @@ impl Scenario {
     /// [`Error::Retarget`] for the robot.
     pub fn new(seq: &SimSequence, config: &SimConfig) -> Result<Self> {
         config.validate()?;
+        let dofs = flowhoi_retarget::allegro::tree(Hand::Right)?.num_dofs();
+        seq.validate(dofs)?;
+        // A scene enlarged by `scale`: lengths measured against thresholds scale with it, the
+        // object's mass stays that of the original.
+        let k = seq.scale;
+        let mut config = *config;
+        config.protocol.lift_height *= k;
+        config.protocol.hold_min_lift *= k;
+        config.protocol.target_tolerance *= k;
+        config.protocol.slip_speed *= k;
+        config.object.density /= k * k * k;
+        let config = &config;
         let mut hands = Vec::with_capacity(seq.hands.len());
         for h in &seq.hands {
             let tree = flowhoi_retarget::allegro::tree(h.side)?;
             let model = RobotModel::from_tree(&tree)?;
             hands.push(SimHand(h.side, model, h.base.clone(), h.joints.clone()));
         }
-        let dofs = hands.first().map_or(0, |h| h.1.dof_names().len());
-        seq.validate(dofs)?;
         let shape = object_shape(&seq.name, &seq.object, config)?;
         let t = seq.object_poses.len();
         let grip = seq
@@ -269,7 +283,34 @@ impl Scenario {
             support,
             reference_lift,
             holder,
+            scale: k,
+            mesh: (seq.object.vertices().to_vec(), seq.object.faces().to_vec()),
         })
+    }
+
+    /// The sequence's name.
+    pub fn name(&self) -> &str {
+        &self.name
+    }
+
+    /// The frame rate, Hz.
+    pub fn fps(&self) -> f64 {
+        self.fps
+    }
+
+    /// The object mesh as simulated (vertices, triangles).
+    pub fn object_mesh(&self) -> (&[Point3<f32>], &[[u32; 3]]) {
+        (&self.mesh.0, &self.mesh.1)
+    }
+
+    /// The scale the scene was simulated at ([`SimSequence::scale`]).
+    pub fn scale(&self) -> f64 {
+        self.scale
+    }
+
+    /// The transition frame.
+    pub fn grasp_frame(&self) -> usize {
+        self.grasp_frame
     }
 
     /// Frames of the sequence.
@@ -285,23 +326,6 @@ impl Scenario {
     /// The support height under the object (table top or ground), m.
     pub fn support_height(&self) -> f64 {
         self.support
-    }
-
-    /// The frame at which a held-still object is released: the first frame a reference hand
-    /// touches it (the grasp window), at the latest the grasp frame; minus `RELEASE_LEAD`.
-    fn release_frame(&self) -> usize {
-        let first = self
-            .grip
-            .iter()
-            .filter_map(|w| w.iter().position(|&v| v >= 1.0))
-            .min()
-            .unwrap_or(self.grasp_frame);
-        first.min(self.grasp_frame).saturating_sub(
-            std::env::var("SIM_LEAD")
-                .ok()
-                .and_then(|v| v.parse().ok())
-                .unwrap_or(0),
-        )
     }
 
     fn seed(&self, trial: usize) -> u32 {
@@ -391,7 +415,7 @@ impl Scenario {
             touches_support: cfg.world.robot_touches_support,
             min_inertia: cfg.robot.min_inertia,
         };
-        let release = self.release_frame();
+        let release = self.grasp_frame;
         let held_still = cfg.protocol.fix_object_until_grasp && release > 0;
         if held_still {
             world.set_dynamic(object, false);
@@ -597,8 +621,8 @@ impl Meter {
             trial,
             success,
             holding_time,
-            max_lift,
-            slip: self.slip,
+            max_lift: max_lift / s.scale,
+            slip: self.slip / s.scale,
             contact_frames,
             failure,
             joint_rms: (self.sq_error / self.n_error.max(1) as f64).sqrt(),

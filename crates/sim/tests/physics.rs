@@ -172,7 +172,7 @@ fn squeeze(torque: f64, mass: f64, mu: f64) -> (f64, f64) {
     let model = RobotModel::from_tree(&tree).unwrap();
     let mut w = world();
     w.add_ground(Point3::new(0.0, 0.0, -0.5), Vector3::z(), mu);
-    let half = 0.02;
+    let half: f64 = 0.02;
     let density = mass / (2.0 * half).powi(3);
     let cube = w.add_box(Vector3::repeat(half), Isometry3::identity(), density, mu);
     w.set_dynamic(cube, false);
