@@ -126,6 +126,30 @@ fn main() -> anyhow::Result<()> {
             }
         }
     }
+    if env("SIM_RETDIAG").is_some() {
+        for s in samples.iter().take(n) {
+            let real = s.sequence.slice_frames(0..s.meta.length)?;
+            let world = uncanonicalize(&real, &s.meta.anchor.into());
+            let d = flowhoi::export::decode::decode(&world, hands.pair()[0], hands.pair()[1])?;
+            for (h, tr) in d.hands.iter().enumerate() {
+                let t = flowhoi::sim::prepare::hand_targets(tr)?;
+                let r = retargeters[h].solve_trajectory(&t)?;
+                let rot: f64 = r.wrist_rotation_errors.iter().sum::<f64>()
+                    / r.wrist_rotation_errors.len() as f64;
+                let tg = r.keypoint_errors[tg]
+                    .iter()
+                    .map(|e| format!("{:.1}", e * 100.0))
+                    .collect::<Vec<_>>()
+                    .join(" ");
+                println!(
+                    "{} hand {h}: mean kp err {:.1} cm, wrist rot {:.1} deg; at tg per kp cm: {tg}",
+                    s.meta.id,
+                    r.mean_keypoint_error() * 100.0,
+                    rot.to_degrees()
+                );
+            }
+        }
+    }
     let prep = t0.elapsed().as_secs_f64();
     let mut config = SimConfig::default();
     config.protocol.trials = trials;
@@ -225,5 +249,76 @@ fn main() -> anyhow::Result<()> {
         "{{\"summary\":{},\"prepare_s\":{prep:.1},\"simulate_s\":{sim:.1}}}",
         serde_json::to_string(&s)?
     );
+    // The controls that must fail.
+    for (name, f) in [
+        (
+            "fingers_open_from_60",
+            open_from as fn(&SimSequence) -> SimSequence,
+        ),
+        ("object_4cm_away", moved_away),
+        ("time_reversed", reversed),
+    ] {
+        let controls: Vec<SimSequence> = seqs.iter().map(f).collect();
+        let results: Vec<_> = simulate_all(&controls, &config, 0)
+            .into_iter()
+            .collect::<Result<_, _>>()?;
+        let held_late = results
+            .iter()
+            .flat_map(|r| &r.trials)
+            .filter(|t| t.success && t.failure.is_none() && t.holding_time > 60.0 / 20.0)
+            .count();
+        println!(
+            "{{\"control\":\"{name}\",\"summary\":{},\"trials_holding_past_3s\":{held_late}}}",
+            serde_json::to_string(&Summary::of(&results))?
+        );
+    }
     Ok(())
+}
+
+/// The hands open (their frame-0 joint angles, no grip) from frame 60 on.
+fn open_from(s: &SimSequence) -> SimSequence {
+    let mut s = s.clone();
+    for h in &mut s.hands {
+        let open = h.joints[0].clone();
+        for f in 60..h.joints.len() {
+            h.joints[f] = open.clone();
+            if let Some(c) = h.contact.get_mut(f) {
+                *c = false;
+            }
+        }
+    }
+    s
+}
+
+/// The object 4 cm further from the holding wrist at the transition, throughout.
+fn moved_away(s: &SimSequence) -> SimSequence {
+    let mut s = s.clone();
+    let g = s.grasp_frame;
+    let o = s.object_poses[g].translation.vector;
+    let w = s
+        .hands
+        .iter()
+        .map(|h| h.base[g].translation.vector)
+        .min_by(|a, b| (a - o).norm().total_cmp(&(b - o).norm()))
+        .unwrap_or(o);
+    let mut d = o - w;
+    d.z = 0.0;
+    let shift = d.try_normalize(1e-9).unwrap_or_else(nalgebra::Vector3::x) * 0.04 * s.scale;
+    for p in &mut s.object_poses {
+        p.translation.vector += shift;
+    }
+    s
+}
+
+/// The whole sequence played backwards.
+fn reversed(s: &SimSequence) -> SimSequence {
+    let mut s = s.clone();
+    s.object_poses.reverse();
+    for h in &mut s.hands {
+        h.base.reverse();
+        h.joints.reverse();
+        h.contact.reverse();
+    }
+    s.grasp_frame = s.object_poses.len() - 1 - s.grasp_frame;
+    s
 }

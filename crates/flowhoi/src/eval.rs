@@ -368,7 +368,11 @@ fn open_samples(
 /// [module docs](self)). `T` must be the dataset's window (`frames`, what `generate` writes)
 /// or the reference's real length: a file of another length would be scored against frames
 /// it does not have.
-fn read_generated(dir: &Path, s: &Sample, frames: usize) -> Result<HoiSequence, EvalError> {
+pub(crate) fn read_generated(
+    dir: &Path,
+    s: &Sample,
+    frames: usize,
+) -> Result<HoiSequence, EvalError> {
     let file = dir.join(format!("{}.npy", s.meta.id.replace('/', "_")));
     let seq = HoiSequence::read_npy(&file, &FrameLayout::GRAB_117).map_err(|e| EvalError {
         path: file.clone(),

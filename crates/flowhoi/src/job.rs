@@ -524,23 +524,4 @@ fn dataset_items(opts: &JobOptions, d: &DatasetJob) -> Result<Vec<Item>, Generat
     Ok(items)
 }
 
-/// A decoded hand's 21 joints per frame (OpenPose order) as retargeting targets.
-///
-/// # Errors
-/// The retarget crate's error for an empty track or non-finite joints.
-pub fn hand_targets(
-    track: &flowhoi_export::decode::HandTrack,
-) -> flowhoi_retarget::Result<flowhoi_retarget::HandTargets> {
-    let frames: Vec<[[f64; 3]; 21]> = track
-        .joints
-        .iter()
-        .map(|j| {
-            let mut f = [[0.0; 3]; 21];
-            for (d, p) in f.iter_mut().zip(j) {
-                *d = [f64::from(p.x), f64::from(p.y), f64::from(p.z)];
-            }
-            f
-        })
-        .collect();
-    flowhoi_retarget::HandTargets::new(frames)
-}
+pub use flowhoi_sim::prepare::hand_targets;

@@ -10,6 +10,7 @@ pub mod mesh;
 pub mod outputs;
 pub mod preset;
 pub mod scene;
+pub mod simulate;
 
 #[doc(inline)]
 pub use flowhoi_data as data;

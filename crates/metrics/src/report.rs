@@ -35,6 +35,26 @@ pub struct SequenceRow {
     /// Mean local angular acceleration of the finger joints' parent-relative rotations,
     /// rad/s² (when they are given).
     pub acc_local_rad_s2: Option<f64>,
+    /// Physics simulation of the sequence (`flowhoi-sim`), when run.
+    pub sim: Option<SimRow>,
+}
+
+/// The physics-simulation result of one sequence: SR and HT over its trials.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct SimRow {
+    /// Trials run.
+    pub trials: usize,
+    /// Successful trials.
+    pub successes: usize,
+    /// Mean holding time of the successful trials, s (none without a success).
+    pub holding_time_s: Option<f64>,
+}
+
+impl SimRow {
+    /// Successes over trials.
+    pub fn success_rate(&self) -> f64 {
+        self.successes as f64 / self.trials.max(1) as f64
+    }
 }
 
 impl SequenceRow {
@@ -52,6 +72,7 @@ impl SequenceRow {
             acc_local_m_s2: None,
             acc_global_rad_s2: None,
             acc_local_rad_s2: None,
+            sim: None,
         }
     }
 }
@@ -93,6 +114,10 @@ pub struct Aggregate {
     pub od: Option<f64>,
     /// Action-recognition accuracy (set-level).
     pub ar: Option<f64>,
+    /// Simulation success rate in `[0, 1]` over all trials of the simulated rows.
+    pub sr: Option<f64>,
+    /// Simulation holding time, s: the mean over all successful trials.
+    pub ht_s: Option<f64>,
 }
 
 /// A whole evaluation.
@@ -127,7 +152,22 @@ fn mean(values: impl Iterator<Item = f64>) -> Option<f64> {
 }
 
 const CSV_HEADER: &str = "name,iv_cm3,id_cm,cr,ivu_cm,phy,ge_m,fde_m,jerk_m_s3,angular_jerk_rad_s3,\
-acc_global_m_s2,acc_local_m_s2,acc_global_rad_s2,acc_local_rad_s2";
+acc_global_m_s2,acc_local_m_s2,acc_global_rad_s2,acc_local_rad_s2,sr,ht_s";
+
+/// Pooled SR and HT of the rows that were simulated (the paper's equations: SR over all
+/// trials, HT over the successful ones).
+fn pooled(rows: &[SequenceRow]) -> (Option<f64>, Option<f64>) {
+    let sims: Vec<&SimRow> = rows.iter().filter_map(|r| r.sim.as_ref()).collect();
+    let trials: usize = sims.iter().map(|s| s.trials).sum();
+    let ok: usize = sims.iter().map(|s| s.successes).sum();
+    let sr = (trials > 0).then(|| ok as f64 / trials as f64);
+    let held: f64 = sims
+        .iter()
+        .filter_map(|s| s.holding_time_s.map(|h| h * s.successes as f64))
+        .sum();
+    let ht = (ok > 0).then(|| held / ok as f64);
+    (sr, ht)
+}
 
 impl EvalReport {
     /// Aggregates `rows` (set-level SD, OD and AR start empty; set them on `aggregate`).
@@ -157,8 +197,26 @@ impl EvalReport {
             sd: None,
             od: None,
             ar: None,
+            sr: None,
+            ht_s: None,
         };
-        EvalReport { rows, aggregate }
+        let mut report = EvalReport { rows, aggregate };
+        (report.aggregate.sr, report.aggregate.ht_s) = pooled(&report.rows);
+        report
+    }
+
+    /// Attaches simulation results to the rows of the same name and updates SR and HT.
+    /// Returns the names that matched no row.
+    pub fn attach_sim(&mut self, sims: impl IntoIterator<Item = (String, SimRow)>) -> Vec<String> {
+        let mut unmatched = Vec::new();
+        for (name, sim) in sims {
+            match self.rows.iter_mut().find(|r| r.name == name) {
+                Some(r) => r.sim = Some(sim),
+                None => unmatched.push(name),
+            }
+        }
+        (self.aggregate.sr, self.aggregate.ht_s) = pooled(&self.rows);
+        unmatched
     }
 
     /// Pretty JSON of rows and aggregate.
@@ -200,6 +258,8 @@ impl EvalReport {
                 cell(r.acc_local_m_s2),
                 cell(r.acc_global_rad_s2),
                 cell(r.acc_local_rad_s2),
+                cell(r.sim.map(|s| s.success_rate())),
+                cell(r.sim.and_then(|s| s.holding_time_s)),
             ];
             out.push_str(&cols.join(","));
             out.push('\n');
@@ -230,6 +290,49 @@ mod tests {
     use super::*;
 
     #[test]
+    fn sr_pools_trials_and_ht_averages_the_successful_ones() {
+        let mut r = EvalReport::new(vec![
+            SequenceRow::new("a"),
+            SequenceRow::new("b"),
+            SequenceRow::new("c"),
+        ]);
+        let unmatched = r.attach_sim([
+            (
+                "a".to_string(),
+                SimRow {
+                    trials: 10,
+                    successes: 8,
+                    holding_time_s: Some(2.0),
+                },
+            ),
+            (
+                "b".to_string(),
+                SimRow {
+                    trials: 10,
+                    successes: 2,
+                    holding_time_s: Some(1.0),
+                },
+            ),
+            (
+                "z".to_string(),
+                SimRow {
+                    trials: 10,
+                    successes: 0,
+                    holding_time_s: None,
+                },
+            ),
+        ]);
+        assert_eq!(unmatched, vec!["z".to_string()]);
+        // 10 of 20 trials; HT = (8 * 2 + 2 * 1) / 10.
+        assert_eq!(r.aggregate.sr, Some(0.5));
+        assert!((r.aggregate.ht_s.unwrap() - 1.8).abs() < 1e-12);
+        let csv = r.to_csv();
+        assert!(csv.lines().next().unwrap().ends_with(",sr,ht_s"));
+        assert!(csv.lines().nth(1).unwrap().ends_with(",0.8,2"), "{csv}");
+        assert!(csv.lines().nth(3).unwrap().ends_with(",,"), "{csv}");
+    }
+
+    #[test]
     fn missing_metrics_are_empty_not_nan() {
         let r = EvalReport::new(vec![SequenceRow::new("a,b")]);
         assert_eq!(r.aggregate.iv_cm3, None);
@@ -239,6 +342,7 @@ mod tests {
             "{csv}"
         );
         assert!(!r.to_json().unwrap().contains("NaN"));
+        assert_eq!(r.aggregate.sr, None);
         let dir = tempfile::tempdir().unwrap();
         r.write(dir.path().join("r.csv")).unwrap();
         r.write(dir.path().join("r.json")).unwrap();

@@ -80,30 +80,30 @@ pub fn simulate(seq: &SimSequence, config: &SimConfig) -> Result<SequenceResult>
     Ok(SequenceResult::new(seq.name.clone(), trials))
 }
 
-/// [`simulate`] for each sequence, `threads` at a time (0: all cores), in input order. The
-/// results do not depend on the number of threads.
-pub fn simulate_all(
-    sequences: &[SimSequence],
-    config: &SimConfig,
+/// `f` over `items`, `threads` at a time (0: all cores), results in input order: each worker
+/// takes the next item, so the result does not depend on the number of threads. A panic in
+/// `f` is resumed on the caller's thread.
+pub fn parallel_map<T: Sync, R: Send>(
+    items: &[T],
     threads: usize,
-) -> Vec<Result<SequenceResult>> {
+    f: impl Fn(&T) -> R + Sync,
+) -> Vec<R> {
     let threads = if threads == 0 {
         std::thread::available_parallelism().map_or(1, |n| n.get())
     } else {
         threads
     }
-    .min(sequences.len().max(1));
+    .clamp(1, items.len().max(1));
     let next = AtomicUsize::new(0);
-    let slots: Vec<Mutex<Option<Result<SequenceResult>>>> =
-        sequences.iter().map(|_| Mutex::new(None)).collect();
+    let slots: Vec<Mutex<Option<R>>> = items.iter().map(|_| Mutex::new(None)).collect();
     std::thread::scope(|scope| {
         let workers: Vec<_> = (0..threads)
             .map(|_| {
                 scope.spawn(|| {
                     loop {
                         let i = next.fetch_add(1, Ordering::Relaxed);
-                        let Some(seq) = sequences.get(i) else { break };
-                        let r = simulate(seq, config);
+                        let Some(item) = items.get(i) else { break };
+                        let r = f(item);
                         if let Ok(mut slot) = slots[i].lock() {
                             *slot = Some(r);
                         }
@@ -117,16 +117,19 @@ pub fn simulate_all(
             }
         }
     });
+    // Every slot was filled: a worker that panicked was resumed above.
     slots
         .into_iter()
-        .zip(sequences)
-        .map(|(slot, seq)| {
-            slot.into_inner().ok().flatten().unwrap_or_else(|| {
-                Err(crate::Error::Sequence {
-                    sequence: seq.name.clone(),
-                    reason: "its worker stopped before finishing".into(),
-                })
-            })
-        })
+        .filter_map(|m| m.into_inner().ok().flatten())
         .collect()
+}
+
+/// [`simulate`] for each sequence, `threads` at a time (0: all cores), in input order. The
+/// results do not depend on the number of threads.
+pub fn simulate_all(
+    sequences: &[SimSequence],
+    config: &SimConfig,
+    threads: usize,
+) -> Vec<Result<SequenceResult>> {
+    parallel_map(sequences, threads, |s| simulate(s, config))
 }

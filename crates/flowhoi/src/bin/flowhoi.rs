@@ -237,6 +237,47 @@ enum Command {
         /// Replace the report and plot if they exist.
         #[arg(long)]
         force: bool,
+        /// Also simulate every sequence on the Allegro hand (flowhoi-sim): SR and HT columns.
+        #[arg(long)]
+        sim: bool,
+        #[command(flatten)]
+        sim_args: SimArgs,
+        #[command(flatten)]
+        hands: HandArgs,
+    },
+    /// Simulates one sequence on the Allegro hand (rapier physics): SR and HT of its trials,
+    /// and the first trial as an animated .glb and a PNG contact sheet.
+    Sim {
+        /// A dataset directory (with --index or --id).
+        #[arg(long, conflicts_with = "motion")]
+        dataset: Option<PathBuf>,
+        /// The sequence's position in the dataset.
+        #[arg(long)]
+        index: Option<usize>,
+        /// The sequence's id in the dataset.
+        #[arg(long)]
+        id: Option<String>,
+        /// A [T, 117] sequence in world coordinates (with --object): an .npy, or an .npz
+        /// with a `motion` array (what `generate` and `render` write).
+        #[arg(long, requires = "object")]
+        motion: Option<PathBuf>,
+        /// The object mesh (.obj or .ply).
+        #[arg(long)]
+        object: Option<PathBuf>,
+        /// The unit of --object's coordinates: m (default), cm or mm.
+        #[arg(long, default_value = "m", value_name = "m|cm|mm")]
+        mesh_unit: String,
+        /// The transition frame of --motion (a dataset gives its own).
+        #[arg(long, default_value_t = 49)]
+        grasp_frame: usize,
+        /// Output directory.
+        #[arg(long)]
+        out: PathBuf,
+        /// Replace the output files if they exist.
+        #[arg(long)]
+        force: bool,
+        #[command(flatten)]
+        sim_args: SimArgs,
         #[command(flatten)]
         hands: HandArgs,
     },
@@ -322,6 +363,132 @@ enum Command {
         #[command(flatten)]
         hands: HandArgs,
     },
+}
+
+/// Options of the physics simulation.
+#[derive(Args, Debug, Clone)]
+struct SimArgs {
+    /// Trials per sequence (domain randomisation drawn per trial).
+    #[arg(long, default_value_t = 10)]
+    sim_trials: usize,
+    /// The randomisation seed.
+    #[arg(long, default_value_t = 0)]
+    sim_seed: u64,
+    /// A TOML file of flowhoi_sim::SimConfig values (any subset; the rest default).
+    #[arg(long)]
+    sim_config: Option<PathBuf>,
+    /// The success rule: lift (the paper's SR) or track (within 5 cm of the reference).
+    #[arg(long, default_value = "lift", value_name = "lift|track")]
+    sim_rule: String,
+    /// Scale of the scene for the Allegro hand (1.6: its size over a human hand's; 1: none).
+    #[arg(long, default_value_t = 1.6)]
+    sim_scene_scale: f64,
+}
+
+impl SimArgs {
+    fn config(
+        &self,
+    ) -> anyhow::Result<(
+        flowhoi::sim::SimConfig,
+        flowhoi::sim::prepare::PrepareOptions,
+    )> {
+        let mut c = match &self.sim_config {
+            Some(p) => {
+                let text = std::fs::read_to_string(p)
+                    .with_context(|| format!("--sim-config {}", p.display()))?;
+                toml::from_str::<flowhoi::sim::SimConfig>(&text)
+                    .with_context(|| format!("--sim-config {}", p.display()))?
+            }
+            None => flowhoi::sim::SimConfig::default(),
+        };
+        c.protocol.trials = self.sim_trials;
+        c.protocol.seed = self.sim_seed;
+        c.protocol.rule = match self.sim_rule.as_str() {
+            "lift" => flowhoi::sim::SuccessRule::Lift,
+            "track" => flowhoi::sim::SuccessRule::Track,
+            other => bail!("--sim-rule {other:?}: use lift or track"),
+        };
+        c.validate().map_err(|e| match e {
+            flowhoi::sim::Error::Config {
+                field,
+                value,
+                reason,
+            } if field == "protocol.trials" => {
+                anyhow::anyhow!("--sim-trials {value}: {reason}")
+            }
+            other => anyhow::anyhow!("{other}"),
+        })?;
+        let options = flowhoi::sim::prepare::PrepareOptions {
+            scene_scale: self.sim_scene_scale,
+            ..Default::default()
+        };
+        if !(options.scene_scale.is_finite() && (0.1..=10.0).contains(&options.scene_scale)) {
+            bail!(
+                "--sim-scene-scale {}: use a value in [0.1, 10]",
+                options.scene_scale
+            );
+        }
+        Ok((c, options))
+    }
+}
+
+/// A sequence in world coordinates from a dataset (by index or id) or a motion file, its
+/// object mesh, a file stem, and its transition frame (a dataset's own, else `grasp_frame`).
+#[allow(clippy::too_many_arguments)]
+fn load_sequence(
+    dataset: Option<PathBuf>,
+    index: Option<usize>,
+    id: Option<String>,
+    motion: Option<PathBuf>,
+    object: Option<&std::path::Path>,
+    unit: MeshUnit,
+    grasp_frame: usize,
+) -> anyhow::Result<(
+    HoiSequence,
+    flowhoi::hoi_repr::mesh::ObjectMesh,
+    String,
+    usize,
+)> {
+    match (dataset, motion) {
+        (Some(dir), None) => {
+            let ds = Dataset::open(&dir)?;
+            let all = ds.load(None)?;
+            let s = match (index, id) {
+                (Some(i), None) => all
+                    .get(i)
+                    .with_context(|| format!("index {i} of {} sequences", all.len()))?,
+                (None, Some(id)) => all
+                    .iter()
+                    .find(|s| s.meta.id == id)
+                    .with_context(|| format!("no sequence {id:?} in {}", dir.display()))?,
+                _ => bail!("give one of --index or --id with --dataset"),
+            };
+            let mesh = match object {
+                Some(p) => load_object_mesh_in(p, unit)?,
+                None => load_object_mesh(ds.object_mesh_path(&s.meta.object)?)?,
+            };
+            let real = s.sequence.slice_frames(0..s.meta.length)?;
+            let world = uncanonicalize(&real, &s.meta.anchor.into());
+            let tg = ds.manifest.grasp_frames.saturating_sub(1);
+            Ok((world, mesh, s.meta.id.replace('/', "_"), tg))
+        }
+        (None, Some(m)) => {
+            let seq = if m.extension().is_some_and(|e| e == "npz") {
+                let a: flowhoi::hoi_repr::npy::NpyArray<f32> =
+                    flowhoi::hoi_repr::npy::read_npz_array(&m, "motion")?;
+                HoiSequence::new(&FrameLayout::GRAB_117, a.into_data())
+                    .with_context(|| format!("{}: motion", m.display()))?
+            } else {
+                HoiSequence::read_npy(&m, &FrameLayout::GRAB_117)?
+            };
+            let obj = object.context("--motion needs --object")?;
+            let stem = m
+                .file_stem()
+                .map_or("sequence".into(), |s| s.to_string_lossy().into_owned());
+            Ok((seq, load_object_mesh_in(obj, unit)?, stem, grasp_frame))
+        }
+        _ => bail!("give --dataset or --motion"),
+    }
 }
 
 fn main() -> ExitCode {
@@ -429,10 +596,13 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             classifier,
             out,
             force,
+            sim,
+            sim_args,
             hands,
         } => {
             let part = parse_part(&part)?;
             let split = split.as_deref().map(|s| (s, part));
+            let sim_config = if sim { Some(sim_args.config()?) } else { None };
             let plot = out.with_extension("png");
             let mut inputs = vec![dataset.as_path()];
             inputs.extend(generated.as_deref());
@@ -464,6 +634,29 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             bars.finish();
             let mut report = report?;
             report.aggregate.ar = ar;
+            if let Some((config, options)) = &sim_config {
+                let bars = Bars::new();
+                let sims = flowhoi::simulate::simulate_dataset(
+                    &dataset,
+                    split,
+                    generated.as_deref(),
+                    limit,
+                    &models,
+                    hands.allow_hand_mismatch,
+                    config,
+                    options,
+                    &bars,
+                );
+                bars.finish();
+                let rows = sims?
+                    .iter()
+                    .map(|(name, r)| (name.clone(), flowhoi::simulate::sim_row(r)))
+                    .collect::<Vec<_>>();
+                let unmatched = report.attach_sim(rows);
+                if !unmatched.is_empty() {
+                    bail!("simulated sequences without a report row: {unmatched:?}");
+                }
+            }
             if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
                 std::fs::create_dir_all(dir)
                     .with_context(|| format!("creating {}", dir.display()))?;
@@ -629,6 +822,84 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             }
             Ok(ExitCode::SUCCESS)
         }
+        Command::Sim {
+            dataset,
+            index,
+            id,
+            motion,
+            object,
+            mesh_unit,
+            grasp_frame,
+            out,
+            force,
+            sim_args,
+            hands,
+        } => {
+            let unit = MeshUnit::parse(&mesh_unit)?;
+            let (config, options) = sim_args.config()?;
+            let models = match &dataset {
+                Some(dir) => hands.for_dataset(dir)?,
+                None => hands.load()?,
+            };
+            let mut inputs: Vec<PathBuf> = Vec::new();
+            inputs.extend(dataset.clone());
+            inputs.extend(motion.clone());
+            inputs.extend(object.clone());
+            let (seq, mesh, stem, tg) = load_sequence(
+                dataset,
+                index,
+                id,
+                motion,
+                object.as_deref(),
+                unit,
+                grasp_frame,
+            )?;
+            let paths = flowhoi::sim::output::SimOutputs::paths(&out, &stem);
+            let inputs: Vec<&std::path::Path> = inputs.iter().map(|p| p.as_path()).collect();
+            check_outputs(
+                &[paths.json.clone(), paths.glb.clone(), paths.png.clone()],
+                &inputs,
+                force,
+            )?;
+            let retargeters = flowhoi::sim::prepare::allegro_retargeters(
+                &flowhoi::sim::prepare::sim_retarget_config(),
+            )?;
+            let t0 = std::time::Instant::now();
+            let sim = flowhoi::sim::prepare::from_hoi(
+                &stem,
+                &seq,
+                models.pair(),
+                &mesh,
+                tg,
+                &options,
+                &retargeters,
+            )?;
+            let scenario = flowhoi::sim::Scenario::new(&sim, &config)?;
+            let (first, frames) = scenario.run_trial_recorded(0);
+            let mut trials = vec![first.clone()];
+            trials.extend((1..config.protocol.trials).map(|k| scenario.run_trial(k)));
+            let result = flowhoi::sim::SequenceResult::new(stem.clone(), trials);
+            std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+            let written = flowhoi::sim::output::write_outputs(
+                &out, &stem, &scenario, &result, &first, &frames,
+            )?;
+            eprintln!(
+                "{} trials in {:.1} s: SR {:.2}, HT {}",
+                result.trials.len(),
+                t0.elapsed().as_secs_f64(),
+                result.success_rate,
+                result
+                    .holding_time
+                    .map_or("- (no success)".into(), |h| format!("{h:.2} s"))
+            );
+            println!(
+                "{}\n{}\n{}",
+                written.json.display(),
+                written.glb.display(),
+                written.png.display()
+            );
+            Ok(ExitCode::SUCCESS)
+        }
         Command::Render {
             dataset,
             index,
@@ -654,44 +925,8 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             };
             let (dataset_dir, motion_file, object_file) =
                 (dataset.clone(), motion.clone(), object.clone());
-            let (seq, mesh, stem) = match (dataset, motion) {
-                (Some(dir), None) => {
-                    let ds = Dataset::open(&dir)?;
-                    let all = ds.load(None)?;
-                    let s = match (index, id) {
-                        (Some(i), None) => all
-                            .get(i)
-                            .with_context(|| format!("index {i} of {} sequences", all.len()))?,
-                        (None, Some(id)) => all
-                            .iter()
-                            .find(|s| s.meta.id == id)
-                            .with_context(|| format!("no sequence {id:?} in {}", dir.display()))?,
-                        _ => bail!("give one of --index or --id with --dataset"),
-                    };
-                    let mesh = match &object {
-                        Some(p) => load_object_mesh_in(p, unit)?,
-                        None => load_object_mesh(ds.object_mesh_path(&s.meta.object)?)?,
-                    };
-                    let world = uncanonicalize(&s.sequence, &s.meta.anchor.into());
-                    (world, mesh, s.meta.id.replace('/', "_"))
-                }
-                (None, Some(m)) => {
-                    let seq = if m.extension().is_some_and(|e| e == "npz") {
-                        let a: flowhoi::hoi_repr::npy::NpyArray<f32> =
-                            flowhoi::hoi_repr::npy::read_npz_array(&m, "motion")?;
-                        HoiSequence::new(&FrameLayout::GRAB_117, a.into_data())
-                            .with_context(|| format!("{}: motion", m.display()))?
-                    } else {
-                        HoiSequence::read_npy(&m, &FrameLayout::GRAB_117)?
-                    };
-                    let obj = object.context("--motion needs --object")?;
-                    let stem = m
-                        .file_stem()
-                        .map_or("sequence".into(), |s| s.to_string_lossy().into_owned());
-                    (seq, load_object_mesh_in(obj, unit)?, stem)
-                }
-                _ => bail!("give --dataset or --motion"),
-            };
+            let (seq, mesh, stem, _) =
+                load_sequence(dataset, index, id, motion, object.as_deref(), unit, 0)?;
             if let Some(w) = flowhoi::checks::mesh_scale_warning("the object", &mesh) {
                 eprintln!("warning: {w}");
             }
