@@ -80,7 +80,7 @@ fn main() -> anyhow::Result<()> {
         by_hands[*h] += t;
         counts[*h] += 1;
     }
-    let mut timed = |threads| {
+    let timed = |threads| {
         let t = Instant::now();
         let r = simulate_all(&seqs, &config, threads);
         let s = t.elapsed().as_secs_f64();

@@ -18,6 +18,8 @@
 //! clean sequences only (the AR `docs/demo.md` reported before), which a few degrees of object offset
 //! fool.
 //! `FLOWHOI_CFG=<scale>` overrides the CFG scale of both stages (default: the paper's 2.5).
+//! `FLOWHOI_SIM=<trials>` also simulates every method's sequences on the Allegro hand
+//! (`flowhoi-sim`, default protocol, that many trials each): SR and HT per method.
 //!
 //! `start_jump_cm` / `start_turn_deg`: how far the object moves and turns from the
 //! transition frame (49, the given state) to the next, the start-pose error of a generator
@@ -229,6 +231,15 @@ fn main() -> anyhow::Result<()> {
     let [mut grasp_gt, mut grasp_x1, mut grasp_ablation] = <[Agg; 3]>::default();
     let mut sampling = 0.0;
     let mut per_sequence = Vec::new();
+    let sim_trials: Option<usize> = std::env::var("FLOWHOI_SIM")
+        .ok()
+        .map(|v| v.parse())
+        .transpose()?;
+    let retargeters =
+        flowhoi::sim::prepare::allegro_retargeters(&flowhoi::sim::prepare::sim_retarget_config())?;
+    let sim_options = flowhoi::sim::prepare::PrepareOptions::default();
+    // Per method (the order of the loop below), the sequences to simulate.
+    let mut to_simulate: [Vec<flowhoi::sim::SimSequence>; 5] = Default::default();
     for (k, s) in test.iter().enumerate() {
         let mesh = flowhoi::mesh::load_object_mesh(ds.object_mesh_path(&s.meta.object)?)?;
         let label = classifier.label_index(&s.meta.intent).unwrap_or(usize::MAX);
@@ -305,13 +316,27 @@ fn main() -> anyhow::Result<()> {
             (0..3).map(|k| o(len - 1)[k] - o(49)[k]).collect()
         };
         let mut names = Vec::with_capacity(5);
-        for (agg, seq) in [
+        for (m, (agg, seq)) in [
             (&mut gt, &real),
             (&mut model, &generated),
             (&mut nn, &retrieved),
             (&mut nn_keys, &retrieved_keys),
             (&mut free, &unconditional),
-        ] {
+        ]
+        .into_iter()
+        .enumerate()
+        {
+            if sim_trials.is_some() {
+                to_simulate[m].push(flowhoi::sim::prepare::from_hoi(
+                    &s.meta.id,
+                    &world(seq),
+                    hands,
+                    &mesh,
+                    49,
+                    &sim_options,
+                    &retargeters,
+                )?);
+            }
             let p = prepare(&s.meta.id, &world(seq), hands, &mesh, 49)?;
             let row = evaluate_prepared(&p, &mesh, Some((&reference, len - 1)))?;
             let plain = classifier.predict(seq, len).map_err(anyhow::Error::msg)?;
@@ -344,6 +369,31 @@ fn main() -> anyhow::Result<()> {
         eprint!("\r{}/{}", k + 1, test.len());
     }
     eprintln!();
+    let sim = match sim_trials {
+        None => None,
+        Some(trials) => {
+            let mut c = flowhoi::sim::SimConfig::default();
+            c.protocol.trials = trials;
+            let names = [
+                "ground_truth",
+                "flowhoi_demo",
+                "nearest_neighbour_retrieval",
+                "nearest_neighbour_keyframes_only",
+                "text_free",
+            ];
+            let mut out = serde_json::Map::new();
+            for (name, seqs) in names.iter().zip(&to_simulate) {
+                let results = flowhoi::sim::simulate_all(seqs, &c, 0)
+                    .into_iter()
+                    .collect::<Result<Vec<_>, _>>()?;
+                out.insert(
+                    name.to_string(),
+                    serde_json::to_value(flowhoi::sim::Summary::of(&results))?,
+                );
+            }
+            Some(serde_json::Value::Object(out))
+        }
+    };
     println!(
         "{}",
         serde_json::to_string_pretty(&json!({
@@ -358,6 +408,7 @@ fn main() -> anyhow::Result<()> {
             "nearest_neighbour_retrieval": nn.json(),
             "nearest_neighbour_keyframes_only": nn_keys.json(),
             "text_free": free.json(),
+            "simulation": sim,
             "grasp_stage_ablation": ablation.as_ref().map(|g| json!({
                 "frames": "0..=49 (stage 1), same noise per sequence",
                 "ablation_grasp_model": g.grasp.source,

@@ -492,3 +492,73 @@ fn panda_ik_recovers_reachable_poses_within_limits() {
         Err(Error::NonFinite { .. })
     ));
 }
+
+#[test]
+fn the_allegro_tree_keeps_its_collision_geometry_inertials_and_effort_limits() {
+    use flowhoi_retarget::tree::CollisionShape;
+    for side in [Hand::Right, Hand::Left] {
+        let tree = allegro::tree(side).unwrap();
+        let mut boxes = 0;
+        let mut meshes = 0;
+        let mut mass = 0.0;
+        for link in 0..tree.num_links() {
+            for c in tree.collisions(link).unwrap() {
+                match c.shape {
+                    CollisionShape::Box { size } => {
+                        assert!(size.iter().all(|&s| s > 0.0 && s < 0.2));
+                        boxes += 1;
+                    }
+                    CollisionShape::Mesh { path, .. } => {
+                        assert!(path.is_file(), "{}", path.display());
+                        meshes += 1;
+                    }
+                    other => panic!("unexpected {other:?}"),
+                }
+            }
+            if let Some(i) = tree.inertial(link).unwrap() {
+                assert!(i.inertia.symmetric_eigenvalues().iter().all(|&e| e > 0.0));
+                mass += i.mass;
+            }
+        }
+        // 19 boxes (3 on the palm, 16 on the finger links) and the four fingertip meshes;
+        // the <mass> values of the URDF sum to 0.9735 kg.
+        assert_eq!((boxes, meshes), (19, 4));
+        assert!((mass - 0.9735).abs() < 1e-9, "{mass}");
+        assert!(
+            tree.joints()
+                .iter()
+                .filter(|j| j.dof.is_some())
+                .all(|j| j.effort == 10.0 && (j.velocity - 3.0).abs() < 0.2)
+        );
+    }
+    // Bad sizes and masses are refused, naming the link.
+    let urdf = |geometry: &str, mass: &str| {
+        format!(
+            r#"<robot name="r"><link name="base"><inertial><mass value="{mass}"/>
+               <inertia ixx="1" ixy="0" ixz="0" iyy="1" iyz="0" izz="1"/></inertial>
+               <collision><geometry>{geometry}</geometry></collision></link></robot>"#
+        )
+    };
+    let e =
+        KinematicTree::from_urdf_str(&urdf(r#"<box size="0.1 -1 0.1"/>"#, "1"), None).unwrap_err();
+    assert!(
+        e.to_string().contains("`base`") && e.to_string().contains("box size"),
+        "{e}"
+    );
+    let e = KinematicTree::from_urdf_str(&urdf(r#"<sphere radius="0"/>"#, "1"), None).unwrap_err();
+    assert!(e.to_string().contains("sphere radius"), "{e}");
+    let e =
+        KinematicTree::from_urdf_str(&urdf(r#"<sphere radius="0.1"/>"#, "-2"), None).unwrap_err();
+    assert!(e.to_string().contains("inertial"), "{e}");
+    let t =
+        KinematicTree::from_urdf_str(&urdf(r#"<cylinder radius="0.1" length="0.2"/>"#, "1"), None)
+            .unwrap();
+    assert_eq!(
+        t.collisions(0).unwrap()[0].shape,
+        CollisionShape::Cylinder {
+            radius: 0.1,
+            length: 0.2
+        }
+    );
+    assert!(t.collisions(5).is_err());
+}

@@ -52,6 +52,10 @@ fn the_pd_controller_tracks_a_free_space_trajectory() {
     let seq = free_space(free_space_motion(200));
     let s = Scenario::new(&seq, &nominal()).unwrap();
     let o = s.run_trial(0);
+    eprintln!(
+        "free space, nominal: joint RMS {:.4} rad, wrist error {:.2e} m",
+        o.joint_rms, o.wrist_error
+    );
     assert!(o.joint_rms <= 0.05, "joint RMS {} rad", o.joint_rms);
     assert!(o.wrist_error <= 0.005, "wrist error {} m", o.wrist_error);
     assert_eq!(o.contact_frames, 0);
@@ -59,6 +63,7 @@ fn the_pd_controller_tracks_a_free_space_trajectory() {
     let mut c = SimConfig::default();
     c.protocol.trials = 1;
     let o = Scenario::new(&seq, &c).unwrap().run_trial(3);
+    eprintln!("free space, randomised: joint RMS {:.4} rad", o.joint_rms);
     assert!(
         o.joint_rms <= 0.05,
         "randomised: joint RMS {} rad",
