@@ -50,7 +50,8 @@ pub enum HandSelection {
     /// Both hands, always.
     Both,
     /// The hands that touch the object (a MANO vertex within [`CONTACT_M`] of its surface)
-    /// at some frame from the transition on; the other hand rests away.
+    /// at some frame from the transition on; the other hand rests away. When neither does
+    /// (a generated sequence that misses the object), both.
     Active,
 }
 
@@ -97,7 +98,7 @@ pub fn sim_retarget_config() -> RetargetConfig {
 ///
 /// # Errors
 /// [`Error::Sequence`] naming `name` for a failed decode, a sequence shorter than the grasp
-/// frame or with no active hand, a scene scale that is not in `[0.1, 10]`; the retarget
+/// frame, a scene scale that is not in `[0.1, 10]`; the retarget
 /// crate's errors.
 pub fn from_hoi(
     name: &str,
@@ -143,6 +144,7 @@ pub fn from_hoi(
     let centre = nalgebra::Vector3::new(p0.translation.vector.x, p0.translation.vector.y, bottom);
     let scale_point = |p: nalgebra::Vector3<f64>| centre + (p - centre) * k;
     let mut motions = Vec::with_capacity(2);
+    let mut candidates = Vec::with_capacity(2);
     for (track, solver) in decoded.hands.iter().zip(retargeters) {
         // The reference hand touches the object: a vertex (every fourth) within 1 cm of the
         // surface or inside it.
@@ -160,7 +162,13 @@ pub fn from_hoi(
             HandSelection::Both => true,
             HandSelection::Active => contact[grasp_frame..].iter().any(|&c| c),
         };
-        if !active {
+        candidates.push((track, solver, contact, active));
+    }
+    // A sequence whose hands never reach the object (a generator's miss) is simulated with
+    // both hands: nothing lifts the object, and its trials fail as they should.
+    let any_active = candidates.iter().any(|c| c.3);
+    for (track, solver, contact, active) in candidates {
+        if any_active && !active {
             continue;
         }
         let mut scaled = track.clone();
@@ -175,11 +183,6 @@ pub fn from_hoi(
         let mut m = HandMotion::from_retargeted(track.hand, &r);
         m.contact = contact;
         motions.push(m);
-    }
-    if motions.is_empty() {
-        return Err(bad(
-            "no hand comes near the object after the transition: nothing to simulate".into(),
-        ));
     }
     let object = if k == 1.0 {
         object.clone()
