@@ -31,13 +31,11 @@ use flowhoi::data::synth::{SynthConfig, synthesize_with_progress};
 use flowhoi::eval::{action_recognition, evaluate_dataset_with_progress, plot_distributions};
 use flowhoi::export::sheet::SheetConfig;
 use flowhoi::export::write_all;
-use flowhoi::hoi_repr::canonical::uncanonicalize;
 use flowhoi::hoi_repr::progress::Progress;
 use flowhoi::hoi_repr::staging;
-use flowhoi::hoi_repr::{FrameLayout, HoiSequence};
 use flowhoi::mano::HandModels;
 use flowhoi::mano::load::LoadOptions;
-use flowhoi::mesh::{MeshUnit, load_object_mesh, load_object_mesh_in};
+use flowhoi::mesh::{MeshUnit, load_object_mesh};
 use flowhoi::outputs::check_outputs;
 use flowhoi::train::classifier::{ClassifierConfig, LogisticActionClassifier, train_classifier};
 use indicatif::{MultiProgress, ProgressBar, ProgressDrawTarget, ProgressStyle};
@@ -248,25 +246,8 @@ enum Command {
     /// Simulates one sequence on the Allegro hand (rapier physics): SR and HT of its trials,
     /// and the first trial as an animated .glb and a PNG contact sheet.
     Sim {
-        /// A dataset directory (with --index or --id).
-        #[arg(long, conflicts_with = "motion")]
-        dataset: Option<PathBuf>,
-        /// The sequence's position in the dataset.
-        #[arg(long)]
-        index: Option<usize>,
-        /// The sequence's id in the dataset.
-        #[arg(long)]
-        id: Option<String>,
-        /// A [T, 117] sequence in world coordinates (with --object): an .npy, or an .npz
-        /// with a `motion` array (what `generate` and `render` write).
-        #[arg(long, requires = "object")]
-        motion: Option<PathBuf>,
-        /// The object mesh (.obj or .ply).
-        #[arg(long)]
-        object: Option<PathBuf>,
-        /// The unit of --object's coordinates: m (default), cm or mm.
-        #[arg(long, default_value = "m", value_name = "m|cm|mm")]
-        mesh_unit: String,
+        #[command(flatten)]
+        sequence: SequenceArgs,
         /// The transition frame of --motion (a dataset gives its own).
         #[arg(long, default_value_t = 49)]
         grasp_frame: usize,
@@ -332,25 +313,8 @@ enum Command {
     },
     /// Writes the decoded .npz, an animated .glb and a PNG contact sheet of a sequence.
     Render {
-        /// A dataset directory (with --index or --id).
-        #[arg(long, conflicts_with = "motion")]
-        dataset: Option<PathBuf>,
-        /// The sequence's position in the dataset.
-        #[arg(long)]
-        index: Option<usize>,
-        /// The sequence's id in the dataset.
-        #[arg(long)]
-        id: Option<String>,
-        /// A [T, 117] sequence in world coordinates (with --object): an .npy, or an .npz
-        /// with a `motion` array (what `generate` and `render` write).
-        #[arg(long, requires = "object")]
-        motion: Option<PathBuf>,
-        /// The object mesh (.obj or .ply).
-        #[arg(long)]
-        object: Option<PathBuf>,
-        /// The unit of --object's coordinates: m (default), cm or mm.
-        #[arg(long, default_value = "m", value_name = "m|cm|mm")]
-        mesh_unit: String,
+        #[command(flatten)]
+        sequence: SequenceArgs,
         /// Output directory.
         #[arg(long)]
         out: PathBuf,
@@ -365,131 +329,11 @@ enum Command {
     },
 }
 
-/// Options of the physics simulation.
-#[derive(Args, Debug, Clone)]
-struct SimArgs {
-    /// Trials per sequence (domain randomisation drawn per trial).
-    #[arg(long, default_value_t = 10)]
-    sim_trials: usize,
-    /// The randomisation seed.
-    #[arg(long, default_value_t = 0)]
-    sim_seed: u64,
-    /// A TOML file of flowhoi_sim::SimConfig values (any subset; the rest default).
-    #[arg(long)]
-    sim_config: Option<PathBuf>,
-    /// The success rule: lift (the paper's SR) or track (within 5 cm of the reference).
-    #[arg(long, default_value = "lift", value_name = "lift|track")]
-    sim_rule: String,
-    /// Scale of the scene for the Allegro hand (1.6: its size over a human hand's; 1: none).
-    #[arg(long, default_value_t = 1.6)]
-    sim_scene_scale: f64,
-}
+mod sequence;
+mod sim;
 
-impl SimArgs {
-    fn config(
-        &self,
-    ) -> anyhow::Result<(
-        flowhoi::sim::SimConfig,
-        flowhoi::sim::prepare::PrepareOptions,
-    )> {
-        let mut c = match &self.sim_config {
-            Some(p) => {
-                let text = std::fs::read_to_string(p)
-                    .with_context(|| format!("--sim-config {}", p.display()))?;
-                toml::from_str::<flowhoi::sim::SimConfig>(&text)
-                    .with_context(|| format!("--sim-config {}", p.display()))?
-            }
-            None => flowhoi::sim::SimConfig::default(),
-        };
-        c.protocol.trials = self.sim_trials;
-        c.protocol.seed = self.sim_seed;
-        c.protocol.rule = match self.sim_rule.as_str() {
-            "lift" => flowhoi::sim::SuccessRule::Lift,
-            "track" => flowhoi::sim::SuccessRule::Track,
-            other => bail!("--sim-rule {other:?}: use lift or track"),
-        };
-        c.validate().map_err(|e| match e {
-            flowhoi::sim::Error::Config {
-                field,
-                value,
-                reason,
-            } if field == "protocol.trials" => {
-                anyhow::anyhow!("--sim-trials {value}: {reason}")
-            }
-            other => anyhow::anyhow!("{other}"),
-        })?;
-        let options = flowhoi::sim::prepare::PrepareOptions {
-            scene_scale: self.sim_scene_scale,
-            ..Default::default()
-        };
-        if !(options.scene_scale.is_finite() && (0.1..=10.0).contains(&options.scene_scale)) {
-            bail!(
-                "--sim-scene-scale {}: use a value in [0.1, 10]",
-                options.scene_scale
-            );
-        }
-        Ok((c, options))
-    }
-}
-
-/// A sequence in world coordinates from a dataset (by index or id) or a motion file, its
-/// object mesh, a file stem, and its transition frame (a dataset's own, else `grasp_frame`).
-#[allow(clippy::too_many_arguments)]
-fn load_sequence(
-    dataset: Option<PathBuf>,
-    index: Option<usize>,
-    id: Option<String>,
-    motion: Option<PathBuf>,
-    object: Option<&std::path::Path>,
-    unit: MeshUnit,
-    grasp_frame: usize,
-) -> anyhow::Result<(
-    HoiSequence,
-    flowhoi::hoi_repr::mesh::ObjectMesh,
-    String,
-    usize,
-)> {
-    match (dataset, motion) {
-        (Some(dir), None) => {
-            let ds = Dataset::open(&dir)?;
-            let all = ds.load(None)?;
-            let s = match (index, id) {
-                (Some(i), None) => all
-                    .get(i)
-                    .with_context(|| format!("index {i} of {} sequences", all.len()))?,
-                (None, Some(id)) => all
-                    .iter()
-                    .find(|s| s.meta.id == id)
-                    .with_context(|| format!("no sequence {id:?} in {}", dir.display()))?,
-                _ => bail!("give one of --index or --id with --dataset"),
-            };
-            let mesh = match object {
-                Some(p) => load_object_mesh_in(p, unit)?,
-                None => load_object_mesh(ds.object_mesh_path(&s.meta.object)?)?,
-            };
-            let real = s.sequence.slice_frames(0..s.meta.length)?;
-            let world = uncanonicalize(&real, &s.meta.anchor.into());
-            let tg = ds.manifest.grasp_frames.saturating_sub(1);
-            Ok((world, mesh, s.meta.id.replace('/', "_"), tg))
-        }
-        (None, Some(m)) => {
-            let seq = if m.extension().is_some_and(|e| e == "npz") {
-                let a: flowhoi::hoi_repr::npy::NpyArray<f32> =
-                    flowhoi::hoi_repr::npy::read_npz_array(&m, "motion")?;
-                HoiSequence::new(&FrameLayout::GRAB_117, a.into_data())
-                    .with_context(|| format!("{}: motion", m.display()))?
-            } else {
-                HoiSequence::read_npy(&m, &FrameLayout::GRAB_117)?
-            };
-            let obj = object.context("--motion needs --object")?;
-            let stem = m
-                .file_stem()
-                .map_or("sequence".into(), |s| s.to_string_lossy().into_owned());
-            Ok((seq, load_object_mesh_in(obj, unit)?, stem, grasp_frame))
-        }
-        _ => bail!("give --dataset or --motion"),
-    }
-}
+use sequence::SequenceArgs;
+use sim::SimArgs;
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
@@ -823,90 +667,15 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             Ok(ExitCode::SUCCESS)
         }
         Command::Sim {
-            dataset,
-            index,
-            id,
-            motion,
-            object,
-            mesh_unit,
+            sequence,
             grasp_frame,
             out,
             force,
             sim_args,
             hands,
-        } => {
-            let unit = MeshUnit::parse(&mesh_unit)?;
-            let (config, options) = sim_args.config()?;
-            let models = match &dataset {
-                Some(dir) => hands.for_dataset(dir)?,
-                None => hands.load()?,
-            };
-            let mut inputs: Vec<PathBuf> = Vec::new();
-            inputs.extend(dataset.clone());
-            inputs.extend(motion.clone());
-            inputs.extend(object.clone());
-            let (seq, mesh, stem, tg) = load_sequence(
-                dataset,
-                index,
-                id,
-                motion,
-                object.as_deref(),
-                unit,
-                grasp_frame,
-            )?;
-            let paths = flowhoi::sim::output::SimOutputs::paths(&out, &stem);
-            let inputs: Vec<&std::path::Path> = inputs.iter().map(|p| p.as_path()).collect();
-            check_outputs(
-                &[paths.json.clone(), paths.glb.clone(), paths.png.clone()],
-                &inputs,
-                force,
-            )?;
-            let retargeters = flowhoi::sim::prepare::allegro_retargeters(
-                &flowhoi::sim::prepare::sim_retarget_config(),
-            )?;
-            let t0 = std::time::Instant::now();
-            let sim = flowhoi::sim::prepare::from_hoi(
-                &stem,
-                &seq,
-                models.pair(),
-                &mesh,
-                tg,
-                &options,
-                &retargeters,
-            )?;
-            let scenario = flowhoi::sim::Scenario::new(&sim, &config)?;
-            let (first, frames) = scenario.run_trial_recorded(0);
-            let mut trials = vec![first.clone()];
-            trials.extend((1..config.protocol.trials).map(|k| scenario.run_trial(k)));
-            let result = flowhoi::sim::SequenceResult::new(stem.clone(), trials);
-            std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
-            let written = flowhoi::sim::output::write_outputs(
-                &out, &stem, &scenario, &result, &first, &frames,
-            )?;
-            eprintln!(
-                "{} trials in {:.1} s: SR {:.2}, HT {}",
-                result.trials.len(),
-                t0.elapsed().as_secs_f64(),
-                result.success_rate,
-                result
-                    .holding_time
-                    .map_or("- (no success)".into(), |h| format!("{h:.2} s"))
-            );
-            println!(
-                "{}\n{}\n{}",
-                written.json.display(),
-                written.glb.display(),
-                written.png.display()
-            );
-            Ok(ExitCode::SUCCESS)
-        }
+        } => sim::run(&sequence, grasp_frame, &out, force, &sim_args, &hands),
         Command::Render {
-            dataset,
-            index,
-            id,
-            motion,
-            object,
-            mesh_unit,
+            sequence,
             out,
             fps,
             force,
@@ -915,18 +684,10 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             if !(fps.is_finite() && fps > 0.0) {
                 bail!("--fps {fps}: use a finite frame rate above 0");
             }
-            let unit = MeshUnit::parse(&mesh_unit)?;
-            if unit != MeshUnit::M && object.is_none() {
-                bail!("--mesh-unit {mesh_unit}: it applies to --object, and none was given");
-            }
-            let models = match &dataset {
-                Some(dir) => hands.for_dataset(dir)?,
-                None => hands.load()?,
-            };
-            let (dataset_dir, motion_file, object_file) =
-                (dataset.clone(), motion.clone(), object.clone());
-            let (seq, mesh, stem, _) =
-                load_sequence(dataset, index, id, motion, object.as_deref(), unit, 0)?;
+            let models = sequence.models(&hands)?;
+            let sequence::Loaded {
+                seq, mesh, stem, ..
+            } = sequence.load(0)?;
             if let Some(w) = flowhoi::checks::mesh_scale_warning("the object", &mesh) {
                 eprintln!("warning: {w}");
             }
@@ -935,11 +696,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 .into_iter()
                 .chain([out.join(format!("{stem}_sheet.png"))])
                 .collect::<Vec<_>>();
-            let mut inputs = Vec::new();
-            inputs.extend(dataset_dir.as_deref());
-            inputs.extend(motion_file.as_deref());
-            inputs.extend(object_file.as_deref());
-            check_outputs(&outputs, &inputs, force)?;
+            check_outputs(&outputs, &sequence.inputs(), force)?;
             let o = write_all(
                 &out,
                 &stem,

@@ -1,0 +1,133 @@
+//! `flowhoi sim`: one sequence on the Allegro hand, and the simulation options `eval --sim`
+//! shares.
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+use anyhow::{Context, bail};
+use clap::Args;
+use flowhoi::outputs::check_outputs;
+
+use crate::HandArgs;
+use crate::sequence::SequenceArgs;
+
+/// Options of the physics simulation.
+#[derive(Args, Debug, Clone)]
+pub(crate) struct SimArgs {
+    /// Trials per sequence (domain randomisation drawn per trial).
+    #[arg(long, default_value_t = 10)]
+    sim_trials: usize,
+    /// The randomisation seed.
+    #[arg(long, default_value_t = 0)]
+    sim_seed: u64,
+    /// A TOML file of flowhoi_sim::SimConfig values (any subset; the rest default).
+    #[arg(long)]
+    sim_config: Option<PathBuf>,
+    /// The success rule: lift (the paper's SR) or track (within 5 cm of the reference).
+    #[arg(long, default_value = "lift", value_name = "lift|track")]
+    sim_rule: String,
+    /// Scale of the scene for the Allegro hand (1.6: its size over a human hand's; 1: none).
+    #[arg(long, default_value_t = 1.6)]
+    sim_scene_scale: f64,
+}
+
+impl SimArgs {
+    pub(crate) fn config(
+        &self,
+    ) -> anyhow::Result<(
+        flowhoi::sim::SimConfig,
+        flowhoi::sim::prepare::PrepareOptions,
+    )> {
+        let mut c = match &self.sim_config {
+            Some(p) => {
+                let text = std::fs::read_to_string(p)
+                    .with_context(|| format!("--sim-config {}", p.display()))?;
+                toml::from_str::<flowhoi::sim::SimConfig>(&text)
+                    .with_context(|| format!("--sim-config {}", p.display()))?
+            }
+            None => flowhoi::sim::SimConfig::default(),
+        };
+        c.protocol.trials = self.sim_trials;
+        c.protocol.seed = self.sim_seed;
+        c.protocol.rule = match self.sim_rule.as_str() {
+            "lift" => flowhoi::sim::SuccessRule::Lift,
+            "track" => flowhoi::sim::SuccessRule::Track,
+            other => bail!("--sim-rule {other:?}: use lift or track"),
+        };
+        c.validate().map_err(|e| match e {
+            flowhoi::sim::Error::Config {
+                field,
+                value,
+                reason,
+            } if field == "protocol.trials" => {
+                anyhow::anyhow!("--sim-trials {value}: {reason}")
+            }
+            other => anyhow::anyhow!("{other}"),
+        })?;
+        let options = flowhoi::sim::prepare::PrepareOptions {
+            scene_scale: self.sim_scene_scale,
+            ..Default::default()
+        };
+        if !(options.scene_scale.is_finite() && (0.1..=10.0).contains(&options.scene_scale)) {
+            bail!(
+                "--sim-scene-scale {}: use a value in [0.1, 10]",
+                options.scene_scale
+            );
+        }
+        Ok((c, options))
+    }
+}
+
+/// Runs `flowhoi sim`.
+pub(crate) fn run(
+    sequence: &SequenceArgs,
+    grasp_frame: usize,
+    out: &Path,
+    force: bool,
+    sim_args: &SimArgs,
+    hands: &HandArgs,
+) -> anyhow::Result<ExitCode> {
+    let (config, options) = sim_args.config()?;
+    let models = sequence.models(hands)?;
+    let loaded = sequence.load(grasp_frame)?;
+    let stem = loaded.stem.clone();
+    let paths = flowhoi::sim::output::SimOutputs::paths(out, &stem);
+    let outputs: Vec<PathBuf> = vec![paths.json.clone(), paths.glb.clone(), paths.png.clone()];
+    check_outputs(&outputs, &sequence.inputs(), force)?;
+    let retargeters =
+        flowhoi::sim::prepare::allegro_retargeters(&flowhoi::sim::prepare::sim_retarget_config())?;
+    let t0 = std::time::Instant::now();
+    let sim = flowhoi::sim::prepare::from_hoi(
+        &stem,
+        &loaded.seq,
+        models.pair(),
+        &loaded.mesh,
+        loaded.grasp_frame,
+        &options,
+        &retargeters,
+    )?;
+    let scenario = flowhoi::sim::Scenario::new(&sim, &config)?;
+    let (first, frames) = scenario.run_trial_recorded(0);
+    let mut trials = vec![first.clone()];
+    trials.extend((1..config.protocol.trials).map(|k| scenario.run_trial(k)));
+    let result = flowhoi::sim::SequenceResult::new(stem.clone(), trials);
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let written =
+        flowhoi::sim::output::write_outputs(out, &stem, &scenario, &result, &first, &frames)?;
+    eprintln!(
+        "{} trials in {:.1} s: SR {:.2}, HT {}",
+        result.trials.len(),
+        t0.elapsed().as_secs_f64(),
+        result.success_rate,
+        result
+            .holding_time
+            .map_or("- (no success)".into(), |h| format!("{h:.2} s"))
+    );
+    println!(
+        "{}\n{}\n{}",
+        written.json.display(),
+        written.glb.display(),
+        written.png.display()
+    );
+    Ok(ExitCode::SUCCESS)
+}
