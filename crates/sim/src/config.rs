@@ -13,7 +13,8 @@ use crate::error::{Error, Result};
 pub struct WorldConfig {
     /// Gravity, m/s², along −z (the 117-D frames and GRAB are z-up). Default 9.81; `[0, 100]`.
     pub gravity: f64,
-    /// Physics rate, Hz. Default 240 (12 steps per 20 Hz frame); `[60, 10000]`.
+    /// Physics rate, Hz, rounded to a whole number of steps per frame of the sequence.
+    /// Default 240 (12 steps per 20 Hz frame); `[60, 10000]`.
     pub physics_hz: f64,
     /// Solver iterations (rapier's soft-TGS substeps) per physics step. Default 8: at 4, a
     /// cube pinched with 1.5x the friction it needs crept down 8 mm/s (friction not

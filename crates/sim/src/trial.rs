@@ -376,8 +376,13 @@ impl Scenario {
         } else {
             (0.0, 0.0)
         };
+        // A whole number of physics steps per frame: the rate is rounded to a multiple of the
+        // frame rate (240 Hz at 20 fps is 12 steps).
+        let steps_per_frame = (cfg.world.physics_hz / self.fps).round().max(1.0) as usize;
+        let mut world_config = cfg.world;
+        world_config.physics_hz = self.fps * steps_per_frame as f64;
         // The world cannot fail here: its config was validated in `new`.
-        let mut world = match World::new(&cfg.world) {
+        let mut world = match World::new(&world_config) {
             Ok(w) => w,
             Err(_) => return (self.failed(trial, drawn), Vec::new()),
         };
@@ -429,8 +434,6 @@ impl Scenario {
         }
         let fps = self.fps;
         let frames = self.frames();
-        let steps_per_frame = (cfg.world.physics_hz / fps).round().max(1.0) as usize;
-        let dt = 1.0 / (fps * steps_per_frame as f64);
         let mut m = Meter::new(self, object, &world, &robots);
         let mut recorded = Vec::new();
         if record {
@@ -463,7 +466,6 @@ impl Scenario {
                     world.drive_robot(robots[k], &next, &target, &velocity);
                 }
                 world.step();
-                let _ = dt;
             }
             m.frame(self, f + 1, &world, object, &robots);
             if record {
