@@ -52,20 +52,11 @@ use nalgebra::Vector3;
 use serde_json::json;
 
 fn keyframes(s: &Sample) -> InitialState {
-    let row = |t: usize| s.sequence.as_slice()[t * 117..(t + 1) * 117].to_vec();
-    InitialState {
-        frame0: row(0),
-        grasp: row(49),
-    }
+    InitialState::from_sequence(&s.sequence, 49).expect("a 200-frame window")
 }
 
 fn dist(a: &InitialState, b: &InitialState) -> f64 {
-    a.frame0
-        .iter()
-        .zip(&b.frame0)
-        .chain(a.grasp.iter().zip(&b.grasp))
-        .map(|(x, y)| f64::from(x - y).powi(2))
-        .sum()
+    a.keyframe_distance(b)
 }
 
 #[derive(Default)]

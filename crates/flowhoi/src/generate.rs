@@ -592,6 +592,32 @@ pub struct InitialState {
 }
 
 impl InitialState {
+    /// Frame 0 and frame `grasp_frame` of `seq` (a dataset window, canonical coordinates).
+    ///
+    /// # Errors
+    /// The sequence's error for a frame past its end.
+    pub fn from_sequence(
+        seq: &HoiSequence,
+        grasp_frame: usize,
+    ) -> Result<Self, flowhoi_hoi_repr::Error> {
+        let row = |t: usize| seq.frame(t).map(|f| f.as_slice().to_vec());
+        Ok(InitialState {
+            frame0: row(0)?,
+            grasp: row(grasp_frame)?,
+        })
+    }
+
+    /// The squared distance between two states over both keyframes (the nearest-keyframe
+    /// retrieval baseline's measure).
+    pub fn keyframe_distance(&self, other: &InitialState) -> f64 {
+        self.frame0
+            .iter()
+            .zip(&other.frame0)
+            .chain(self.grasp.iter().zip(&other.grasp))
+            .map(|(x, y)| f64::from(x - y).powi(2))
+            .sum()
+    }
+
     /// The canonicalisation anchor of sequences generated from this state: the object
     /// position at the transition frame (paper Eq. 5 moves only the wrists, so the grasp
     /// keyframe still holds it).

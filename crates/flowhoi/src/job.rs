@@ -501,17 +501,8 @@ fn dataset_items(opts: &JobOptions, d: &DatasetJob) -> Result<Vec<Item>, Generat
                 m
             }
         };
-        let frame = |t: usize| -> Result<Vec<f32>, GenerateError> {
-            Ok(s.sequence
-                .frame(t)
-                .map_err(|e| input(&s.meta.id, e))?
-                .as_slice()
-                .to_vec())
-        };
-        let state = InitialState {
-            frame0: frame(0)?,
-            grasp: frame(TRANSITION_FRAME)?,
-        };
+        let state = InitialState::from_sequence(&s.sequence, TRANSITION_FRAME)
+            .map_err(|e| input(&s.meta.id, e))?;
         let (state, _) = state.checked(&s.meta.id)?;
         items.push(Item {
             stems: vec![s.meta.id.replace('/', "_")],
