@@ -271,18 +271,7 @@ pub fn evaluate_dataset_with_progress(
     allow_hand_mismatch: bool,
     progress: &dyn Progress,
 ) -> Result<EvalReport, EvalError> {
-    let (ds, samples) = open_samples(dataset, split, limit)?;
-    ds.check_hands(hands.record(), allow_hand_mismatch)
-        .map_err(|e| EvalError {
-            path: dataset.into(),
-            reason: e.to_string(),
-        })?;
-    if samples.is_empty() {
-        return Err(EvalError {
-            path: dataset.into(),
-            reason: "no sequences in the selection (split, part and limit)".into(),
-        });
-    }
+    let (ds, samples) = open_checked(dataset, split, limit, hands, allow_hand_mismatch)?;
     let models = hands.pair();
     let ticker = Ticker::new(progress, "sequences", samples.len());
     let evaluate_one = |s: &Sample| -> Result<flowhoi_metrics::report::SequenceRow, EvalError> {
@@ -344,6 +333,30 @@ pub fn evaluate_dataset_with_progress(
         rows.extend(p?);
     }
     Ok(EvalReport::new(rows))
+}
+
+/// [`open_samples`], the dataset's hand models checked against `hands`, and refused when the
+/// selection is empty.
+pub(crate) fn open_checked(
+    dataset: &Path,
+    split: Option<(&str, Part)>,
+    limit: Option<usize>,
+    hands: &HandModels,
+    allow_hand_mismatch: bool,
+) -> Result<(Dataset, Vec<Sample>), EvalError> {
+    let (ds, samples) = open_samples(dataset, split, limit)?;
+    ds.check_hands(hands.record(), allow_hand_mismatch)
+        .map_err(|e| EvalError {
+            path: dataset.into(),
+            reason: e.to_string(),
+        })?;
+    if samples.is_empty() {
+        return Err(EvalError {
+            path: dataset.into(),
+            reason: "no sequences in the selection (split, part and limit)".into(),
+        });
+    }
+    Ok((ds, samples))
 }
 
 /// A dataset and its samples (`split`'s part, or all; at most `limit`).

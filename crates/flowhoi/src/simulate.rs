@@ -8,7 +8,7 @@
 
 use std::path::Path;
 
-use flowhoi_data::dataset::{Dataset, Part, Sample};
+use flowhoi_data::dataset::{Part, Sample};
 use flowhoi_hoi_repr::canonical::uncanonicalize;
 use flowhoi_hoi_repr::progress::{Progress, Ticker};
 use flowhoi_mano::HandModels;
@@ -17,7 +17,7 @@ use flowhoi_sim::prepare::{PrepareOptions, allegro_retargeters, from_hoi, sim_re
 use flowhoi_sim::protocol::parallel_map;
 use flowhoi_sim::{SequenceResult, SimConfig, simulate};
 
-use crate::eval::{EvalError, read_generated};
+use crate::eval::{EvalError, open_checked, read_generated};
 use crate::mesh::load_object_mesh;
 
 /// The report row of a sequence's trials.
@@ -56,19 +56,7 @@ pub fn simulate_dataset(
         }
     };
     config.validate().map_err(|e| at(dataset)(&e))?;
-    let ds = Dataset::open(dataset).map_err(|e| at(dataset)(&e))?;
-    ds.check_hands(hands.record(), allow_hand_mismatch)
-        .map_err(|e| at(dataset)(&e))?;
-    let mut samples = ds.load(split).map_err(|e| at(dataset)(&e))?;
-    if let Some(n) = limit {
-        samples.truncate(n);
-    }
-    if samples.is_empty() {
-        return Err(EvalError {
-            path: dataset.into(),
-            reason: "no sequences in the selection (split, part and limit)".into(),
-        });
-    }
+    let (ds, samples) = open_checked(dataset, split, limit, hands, allow_hand_mismatch)?;
     let retargeters = allegro_retargeters(&sim_retarget_config()).map_err(|e| at(dataset)(&e))?;
     let tg = ds.manifest.grasp_frames.saturating_sub(1);
     let ticker = Ticker::new(progress, "simulated", samples.len());
