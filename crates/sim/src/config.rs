@@ -121,7 +121,7 @@ pub struct RobotConfig {
     /// with `stiffness × grip_offset` more (0.3 N·m by default). Kinematic retargeting puts
     /// the fingers *on* the surface, where a PD drive pushes with no force at all;
     /// DexTrack's learned residuals close the grasp the same way. 0 turns it off. Default
-    /// 0.1 (0.1, 0.25 and 0.5 gave the same SR on the synthetic data; 0.1 the longest HT);
+    /// 0.1 (0, 0.1 and 0.25 gave the same SR on a sample of the synthetic data; 0.1 the longest HT);
     /// `[0, 1]`.
     pub grip_offset: f64,
 }
