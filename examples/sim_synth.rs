@@ -6,7 +6,16 @@
 //! ```
 //! Synthesises 1000 sequences (seed 2026, 10 % held out) into `target/sim_synth/dataset`
 //! unless DATASET_DIR is given, takes the first SEQUENCES (default 100) of the test part, and
-//! prints one JSON line per sequence and a summary.
+//! prints one JSON line per sequence, a summary, and the three controls that must fail.
+//!
+//! The knobs of the investigation in `docs/simulation.md` ("What limits SR"), as environment
+//! variables: retargeting `SIM_SCALE` (keypoint scale), `SIM_SCENE` (scene scale),
+//! `SIM_WRIST` / `SIM_WROT` / `SIM_LOCAL` (cost weights), `SIM_TIPS` (fingertips and knuckles
+//! only); the simulation `SIM_GRIP`, `SIM_K`, `SIM_TAU`, `SIM_MU`, `SIM_DENSITY`, `SIM_HZ`,
+//! `SIM_ITERS`, `SIM_HULL`, `SIM_NOTABLE` (robot ignores the table), `SIM_APPROACH` (the object
+//! free from frame 0); diagnostics `SIM_DIAG` (fingertip distances at the grasp frame),
+//! `SIM_RETDIAG` (retargeting errors), `SIM_TRACE=<k>` (frame by frame, sequence k),
+//! `SIM_FREE` (the object moved 5 m away: free-space tracking).
 use std::path::PathBuf;
 
 use flowhoi::data::dataset::{Dataset, Part};
@@ -47,6 +56,9 @@ fn main() -> anyhow::Result<()> {
     }
     if let Some(v) = env("SIM_WRIST") {
         rc.weights.wrist_position = v.parse()?;
+    }
+    if let Some(v) = env("SIM_WROT") {
+        rc.weights.wrist_rotation = v.parse()?;
     }
     if let Some(v) = env("SIM_LOCAL") {
         rc.weights.local_vector = v.parse()?;
