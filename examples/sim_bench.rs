@@ -11,7 +11,6 @@ use std::time::Instant;
 
 use flowhoi::data::dataset::{Dataset, Part};
 use flowhoi::data::synth::{SynthConfig, synthesize};
-use flowhoi::hoi_repr::canonical::uncanonicalize;
 use flowhoi::mano::HandModels;
 use flowhoi::mesh::load_object_mesh;
 use flowhoi::sim::prepare::{PrepareOptions, allegro_retargeters, from_hoi, sim_retarget_config};
@@ -41,8 +40,7 @@ fn main() -> anyhow::Result<()> {
     let mut seqs = Vec::new();
     for s in samples.iter().take(n) {
         let mesh = load_object_mesh(ds.object_mesh_path(&s.meta.object)?)?;
-        let real = s.sequence.slice_frames(0..s.meta.length)?;
-        let world = uncanonicalize(&real, &s.meta.anchor.into());
+        let world = s.world_sequence()?;
         seqs.push(from_hoi(
             &s.meta.id,
             &world,

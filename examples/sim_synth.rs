@@ -20,7 +20,6 @@ use std::path::PathBuf;
 
 use flowhoi::data::dataset::{Dataset, Part};
 use flowhoi::data::synth::{SynthConfig, synthesize};
-use flowhoi::hoi_repr::canonical::uncanonicalize;
 use flowhoi::hoi_repr::mesh::ObjectMesh;
 use flowhoi::mano::HandModels;
 use flowhoi::scene_tokens::ply::read_ply_mesh;
@@ -92,8 +91,7 @@ fn main() -> anyhow::Result<()> {
     for s in samples.iter().take(n) {
         let m = read_ply_mesh(ds.object_mesh_path(&s.meta.object)?)?;
         let mesh = ObjectMesh::new(m.vertices.iter().map(|&v| v.into()).collect(), m.faces)?;
-        let real = s.sequence.slice_frames(0..s.meta.length)?;
-        let world = uncanonicalize(&real, &s.meta.anchor.into());
+        let world = s.world_sequence()?;
         let name = format!("{} {} {}", s.meta.id, s.meta.intent, s.meta.object);
         seqs.push(from_hoi(
             &name,
@@ -140,8 +138,7 @@ fn main() -> anyhow::Result<()> {
     }
     if env("SIM_RETDIAG").is_some() {
         for s in samples.iter().take(n) {
-            let real = s.sequence.slice_frames(0..s.meta.length)?;
-            let world = uncanonicalize(&real, &s.meta.anchor.into());
+            let world = s.world_sequence()?;
             let d = flowhoi::export::decode::decode(&world, hands.pair()[0], hands.pair()[1])?;
             for (h, tr) in d.hands.iter().enumerate() {
                 let t = flowhoi::sim::prepare::hand_targets(tr)?;

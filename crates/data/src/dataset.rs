@@ -797,6 +797,21 @@ pub struct Sample {
     pub sequence: HoiSequence,
 }
 
+impl Sample {
+    /// The sequence's real frames (`meta.length`; the window repeats the last one after
+    /// them) in world coordinates: the canonicalisation's anchor added back to the wrists.
+    ///
+    /// # Errors
+    /// The sequence's error when `meta.length` is past the window.
+    pub fn world_sequence(&self) -> std::result::Result<HoiSequence, flowhoi_hoi_repr::Error> {
+        let real = self.sequence.slice_frames(0..self.meta.length)?;
+        Ok(flowhoi_hoi_repr::canonical::uncanonicalize(
+            &real,
+            &self.meta.anchor.into(),
+        ))
+    }
+}
+
 impl Dataset {
     /// Opens `dir/manifest.json` and checks it.
     ///

@@ -12,7 +12,6 @@ use std::ops::Range;
 use std::path::{Path, PathBuf};
 
 use flowhoi_data::dataset::{Dataset, Part, Sample};
-use flowhoi_hoi_repr::canonical::uncanonicalize;
 use flowhoi_hoi_repr::mesh::ObjectMesh;
 use flowhoi_hoi_repr::object_pose::ObjectPose;
 use flowhoi_hoi_repr::progress::{NoProgress, Progress, Ticker};
@@ -285,14 +284,10 @@ pub fn evaluate_dataset_with_progress(
         })?;
         // Windows put the transition at N_g - 1.
         let tg = ds.manifest.grasp_frames - 1;
-        let real = s
-            .sequence
-            .slice_frames(0..s.meta.length)
-            .map_err(|e| EvalError {
-                path: s.meta.id.clone().into(),
-                reason: e.to_string(),
-            })?;
-        let world = uncanonicalize(&real, &s.meta.anchor.into());
+        let world = s.world_sequence().map_err(|e| EvalError {
+            path: s.meta.id.clone().into(),
+            reason: e.to_string(),
+        })?;
         let reference = prepare(&s.meta.id, &world, models, &mesh, tg)?;
         match generated {
             None => evaluate_prepared(&reference, &mesh, None),

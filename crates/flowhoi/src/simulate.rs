@@ -9,7 +9,6 @@
 use std::path::Path;
 
 use flowhoi_data::dataset::{Part, Sample};
-use flowhoi_hoi_repr::canonical::uncanonicalize;
 use flowhoi_hoi_repr::progress::{Progress, Ticker};
 use flowhoi_mano::HandModels;
 use flowhoi_metrics::report::SimRow;
@@ -66,13 +65,9 @@ pub fn simulate_dataset(
             .map_err(|e| at(dataset)(&e))?;
         let mesh = load_object_mesh(&mesh_path).map_err(|e| at(&mesh_path)(&e))?;
         let seq = match generated {
-            None => {
-                let real = s
-                    .sequence
-                    .slice_frames(0..s.meta.length)
-                    .map_err(|e| at(Path::new(&s.meta.id))(&e))?;
-                uncanonicalize(&real, &s.meta.anchor.into())
-            }
+            None => s
+                .world_sequence()
+                .map_err(|e| at(Path::new(&s.meta.id))(&e))?,
             Some(dir) => read_generated(dir, s, ds.manifest.frames)?,
         };
         let id = Path::new(&s.meta.id);

@@ -5,7 +5,6 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, bail};
 use clap::Args;
 use flowhoi::data::dataset::Dataset;
-use flowhoi::hoi_repr::canonical::uncanonicalize;
 use flowhoi::hoi_repr::mesh::ObjectMesh;
 use flowhoi::hoi_repr::{FrameLayout, HoiSequence};
 use flowhoi::mano::HandModels;
@@ -92,9 +91,8 @@ impl SequenceArgs {
                     Some(p) => load_object_mesh_in(p, unit)?,
                     None => load_object_mesh(ds.object_mesh_path(&s.meta.object)?)?,
                 };
-                let real = s.sequence.slice_frames(0..s.meta.length)?;
                 Ok(Loaded {
-                    seq: uncanonicalize(&real, &s.meta.anchor.into()),
+                    seq: s.world_sequence()?,
                     mesh,
                     stem: s.meta.id.replace('/', "_"),
                     grasp_frame: ds.manifest.grasp_frames.saturating_sub(1),
