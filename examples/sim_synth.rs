@@ -23,7 +23,9 @@ use flowhoi::data::synth::{SynthConfig, synthesize};
 use flowhoi::hoi_repr::mesh::ObjectMesh;
 use flowhoi::mano::HandModels;
 use flowhoi::scene_tokens::ply::read_ply_mesh;
-use flowhoi::sim::prepare::{PrepareOptions, allegro_retargeters, from_hoi, sim_retarget_config};
+use flowhoi::sim::prepare::{
+    PrepareOptions, allegro_retargeters, from_hoi_reported, sim_retarget_config,
+};
 use flowhoi::sim::{SimConfig, SimSequence, Summary, simulate_all};
 
 fn main() -> anyhow::Result<()> {
@@ -86,6 +88,27 @@ fn main() -> anyhow::Result<()> {
     if let Some(v) = env("SIM_SCENE") {
         options.scene_scale = v.parse()?;
     }
+    if env("SIM_NOREFINE").is_some() {
+        options.grasp = None;
+    }
+    if let Some(g) = options.grasp.as_mut() {
+        if let Some(v) = env("SIM_SQUEEZE") {
+            g.squeeze = v.parse()?;
+        }
+        if let Some(v) = env("SIM_JW") {
+            g.joint_weight = v.parse()?;
+        }
+        if let Some(v) = env("SIM_BW") {
+            g.base_weight = v.parse()?;
+        }
+        if let Some(v) = env("SIM_BAL") {
+            g.balance_weight = v.parse()?;
+            g.torque_weight = 10.0 * g.balance_weight;
+        }
+        if env("SIM_NOTHUMB").is_some() {
+            g.require_thumb = false;
+        }
+    }
     let t0 = std::time::Instant::now();
     let mut seqs: Vec<SimSequence> = Vec::new();
     for s in samples.iter().take(n) {
@@ -93,7 +116,7 @@ fn main() -> anyhow::Result<()> {
         let mesh = ObjectMesh::new(m.vertices.iter().map(|&v| v.into()).collect(), m.faces)?;
         let world = s.world_sequence()?;
         let name = format!("{} {} {}", s.meta.id, s.meta.intent, s.meta.object);
-        seqs.push(from_hoi(
+        let (seq, reports) = from_hoi_reported(
             &name,
             &world,
             hands.pair(),
@@ -101,7 +124,16 @@ fn main() -> anyhow::Result<()> {
             tg,
             &options,
             &retargeters,
-        )?);
+        )?;
+        if env("SIM_DIAG").is_some() {
+            for (side, r) in reports {
+                println!(
+                    "{name} {side:?} grasp refinement {}",
+                    serde_json::to_string(&r)?
+                );
+            }
+        }
+        seqs.push(seq);
     }
     if env("SIM_DIAG").is_some() {
         for s in &seqs {
@@ -193,6 +225,17 @@ fn main() -> anyhow::Result<()> {
     if let Some(v) = env("SIM_HZ") {
         config.world.physics_hz = v.parse()?;
     }
+    if env("SIM_HOLD").is_some() {
+        let mut held = 0;
+        for s in &seqs {
+            let sc = flowhoi::sim::Scenario::new(s, &config)?;
+            let o = sc.hold_test(s.grasp_frame, 2.0)?;
+            held += usize::from(o.held);
+            println!("{} hold {}", s.name, serde_json::to_string(&o)?);
+        }
+        println!("{{\"held\":{held},\"of\":{}}}", seqs.len());
+        return Ok(());
+    }
     if let Some(k) = env("SIM_TRACE") {
         let k: usize = k.parse()?;
         let s = &seqs[k];
@@ -258,6 +301,9 @@ fn main() -> anyhow::Result<()> {
         "{{\"summary\":{},\"prepare_s\":{prep:.1},\"simulate_s\":{sim:.1}}}",
         serde_json::to_string(&s)?
     );
+    if env("SIM_NOCONTROLS").is_some() {
+        return Ok(());
+    }
     // The controls that must fail.
     for (name, f) in [
         (

@@ -762,6 +762,32 @@ impl KinematicTree {
         }
     }
 
+    /// The position Jacobian of a point fixed to `link`, from the link poses of
+    /// [`Self::link_poses`]: `(dof, ∂p/∂q_dof)` for each dof of the link's chain, root first
+    /// (every other column is zero). `p` is in the root frame.
+    ///
+    /// # Errors
+    /// [`Error::ShapeMismatch`] when `poses` is not one pose per link or `link` is out of range.
+    pub fn point_jacobian(
+        &self,
+        poses: &[Isometry3<f64>],
+        link: usize,
+        p: &Vector3<f64>,
+    ) -> Result<Vec<(usize, Vector3<f64>)>> {
+        if poses.len() != self.links.len() {
+            return Err(Error::ShapeMismatch {
+                what: "link poses".into(),
+                expected: self.links.len().to_string(),
+                got: poses.len().to_string(),
+            });
+        }
+        let l = self.link(link)?;
+        Ok(l.dof_chain
+            .iter()
+            .map(|&d| (d, self.point_jacobian_column(poses, d, p)))
+            .collect())
+    }
+
     /// The `3 × num_dofs` position Jacobian (row-major `[row][dof]`) of the origin of `link`.
     ///
     /// # Example

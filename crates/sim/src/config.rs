@@ -258,7 +258,7 @@ pub struct SimConfig {
     pub randomization: Randomization,
 }
 
-fn check(field: &str, value: f64, lo: f64, hi: f64, open_lo: bool) -> Result<()> {
+pub(crate) fn check(field: &str, value: f64, lo: f64, hi: f64, open_lo: bool) -> Result<()> {
     let ok = value.is_finite() && value <= hi && if open_lo { value > lo } else { value >= lo };
     if ok {
         Ok(())

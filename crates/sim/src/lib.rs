@@ -7,6 +7,7 @@
 
 pub mod config;
 pub mod error;
+pub mod grasp;
 pub mod output;
 pub mod prepare;
 pub mod protocol;
@@ -20,8 +21,9 @@ pub use config::{
     WorldConfig,
 };
 pub use error::{Error, Result};
+pub use grasp::{GraspRefinement, GraspReport, refine_grasp};
 pub use protocol::{SequenceResult, Summary, simulate, simulate_all};
 pub use robot::RobotModel;
 pub use sequence::{HandMotion, SimSequence};
-pub use trial::{Drawn, Failure, FailureCause, RecordedFrame, Scenario, TrialOutcome};
+pub use trial::{Drawn, Failure, FailureCause, HoldOutcome, RecordedFrame, Scenario, TrialOutcome};
 pub use world::{BodyId, ContactSummary, Gains, RobotId, RobotSetup, World};

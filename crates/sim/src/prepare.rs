@@ -9,6 +9,7 @@ use flowhoi_retarget::{HandRetargeter, HandTargets, RetargetConfig};
 use nalgebra::Isometry3;
 
 use crate::error::{Error, Result};
+use crate::grasp::{GraspRefinement, GraspReport, refine_grasp};
 use crate::sequence::{HandMotion, SimSequence};
 
 /// A decoded hand's 21 joints per frame (OpenPose order) as retargeting targets.
@@ -74,6 +75,10 @@ pub struct PrepareOptions {
     /// simulation scales its thresholds and the object's mass back, so SR, HT and the
     /// reported lifts are those of the original sequence. Default 1.6; 1 turns it off.
     pub scene_scale: f64,
+    /// The object-aware refinement of the retargeted grasp ([`crate::grasp`]): fingertips of
+    /// the fingers that touch the object in the reference placed on its surface, every link
+    /// kept out of it. `None` simulates the keypoint retargeting as it is. Default on.
+    pub grasp: Option<GraspRefinement>,
 }
 
 impl Default for PrepareOptions {
@@ -81,9 +86,13 @@ impl Default for PrepareOptions {
         PrepareOptions {
             hands: HandSelection::Active,
             scene_scale: 1.6,
+            grasp: Some(GraspRefinement::default()),
         }
     }
 }
+
+/// OpenPose indices of the MANO fingertips: thumb, index, middle, ring, little.
+const MANO_TIPS: [usize; 5] = [4, 8, 12, 16, 20];
 
 /// The retargeting configuration for a scene scaled by [`PrepareOptions::scene_scale`]: the
 /// defaults with a keypoint scale of 1.
@@ -109,6 +118,32 @@ pub fn from_hoi(
     options: &PrepareOptions,
     retargeters: &[HandRetargeter; 2],
 ) -> Result<SimSequence> {
+    from_hoi_reported(
+        name,
+        seq,
+        [left, right],
+        object,
+        grasp_frame,
+        options,
+        retargeters,
+    )
+    .map(|(s, _)| s)
+}
+
+/// [`from_hoi`], with what the grasp refinement did to each simulated hand (none when
+/// [`PrepareOptions::grasp`] is `None`).
+///
+/// # Errors
+/// As [`from_hoi`].
+pub fn from_hoi_reported(
+    name: &str,
+    seq: &HoiSequence,
+    [left, right]: [&HandModel; 2],
+    object: &ObjectMesh,
+    grasp_frame: usize,
+    options: &PrepareOptions,
+    retargeters: &[HandRetargeter; 2],
+) -> Result<(SimSequence, Vec<(Hand, GraspReport)>)> {
     let hands = options.hands;
     let k = options.scene_scale;
     let bad = |reason: String| Error::Sequence {
@@ -143,7 +178,25 @@ pub fn from_hoi(
         .fold(f64::INFINITY, f64::min);
     let centre = nalgebra::Vector3::new(p0.translation.vector.x, p0.translation.vector.y, bottom);
     let scale_point = |p: nalgebra::Vector3<f64>| centre + (p - centre) * k;
+    let scaled_object = if k == 1.0 {
+        object.clone()
+    } else {
+        let v = object.vertices().iter().map(|p| p * (k as f32)).collect();
+        ObjectMesh::new(v, object.faces().to_vec()).map_err(|e| bad(e.to_string()))?
+    };
+    let scaled_poses: Vec<Isometry3<f64>> = object_poses
+        .iter()
+        .map(|p| {
+            let mut q = *p;
+            q.translation.vector = scale_point(p.translation.vector);
+            q
+        })
+        .collect();
+    if let Some(g) = &options.grasp {
+        g.validate()?;
+    }
     let mut motions = Vec::with_capacity(2);
+    let mut reports = Vec::new();
     let mut candidates = Vec::with_capacity(2);
     for (track, solver) in decoded.hands.iter().zip(retargeters) {
         // The reference hand touches the object: a vertex (every fourth) within 1 cm of the
@@ -182,29 +235,48 @@ pub fn from_hoi(
         let r = solver.solve_trajectory(&targets)?;
         let mut m = HandMotion::from_retargeted(track.hand, &r);
         m.contact = contact;
+        let links = solver.hand().keypoint_links();
+        let tips = [links[4], links[8], links[12], links[16]];
+        if let (Some(g), [Some(a), Some(b), Some(c), Some(d)]) = (&options.grasp, tips) {
+            // Which reference fingertips touch the object (the robot's outer finger follows
+            // MANO's ring or little finger).
+            let fingers: Vec<[bool; 4]> = (0..t)
+                .map(|f| {
+                    let pose = object_poses[f].cast::<f32>();
+                    let touch: Vec<bool> = MANO_TIPS
+                        .iter()
+                        .map(|&i| {
+                            let local = pose.inverse_transform_point(&track.joints[f][i]);
+                            let sp = object.closest_point(&local);
+                            sp.inside || f64::from((sp.point - local).norm()) < g.finger_contact
+                        })
+                        .collect();
+                    [touch[0], touch[1], touch[2], touch[3] || touch[4]]
+                })
+                .collect();
+            let report = refine_grasp(
+                name,
+                &mut m,
+                solver.hand().tree(),
+                &[a, b, c, d],
+                &scaled_object,
+                &scaled_poses,
+                &fingers,
+                Some(bottom),
+                g,
+            )?;
+            reports.push((track.hand, report));
+        }
         motions.push(m);
     }
-    let object = if k == 1.0 {
-        object.clone()
-    } else {
-        let v = object.vertices().iter().map(|p| p * (k as f32)).collect();
-        ObjectMesh::new(v, object.faces().to_vec()).map_err(|e| bad(e.to_string()))?
-    };
-    let object_poses = object_poses
-        .iter()
-        .map(|p| {
-            let mut q = *p;
-            q.translation.vector = scale_point(p.translation.vector);
-            q
-        })
-        .collect();
-    Ok(SimSequence {
+    let sim = SimSequence {
         name: name.into(),
         fps: 20.0,
-        object,
-        object_poses,
+        object: scaled_object,
+        object_poses: scaled_poses,
         hands: motions,
         grasp_frame,
         scale: k,
-    })
+    };
+    Ok((sim, reports))
 }

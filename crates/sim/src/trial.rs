@@ -98,6 +98,25 @@ pub struct RecordedFrame {
     pub force: f64,
 }
 
+/// The result of [`Scenario::hold_test`] (lengths of the original sequence).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct HoldOutcome {
+    /// Robot bodies touching the object before the release.
+    pub grip_bodies: usize,
+    /// The robot's total normal force on it before the release, N.
+    pub grip_force: f64,
+    /// How far the object moved from where it was released, m.
+    pub displacement: f64,
+    /// Robot bodies touching it at the end.
+    pub contact_bodies: usize,
+    /// When it had moved 1 cm, s after the release.
+    pub moved_1cm_at: Option<f64>,
+    /// When it first touched no robot body, s after the release.
+    pub lost_contact_at: Option<f64>,
+    /// Never lost contact, and moved less than 2 cm.
+    pub held: bool,
+}
+
 /// One simulated hand: its side, robot, and base and joint targets per frame.
 struct SimHand(Hand, RobotModel, Vec<Isometry3<f64>>, Vec<Vec<f64>>);
 
@@ -348,6 +367,109 @@ impl Scenario {
     /// [`Self::run_trial`] and every frame's poses.
     pub fn run_trial_recorded(&self, trial: usize) -> (TrialOutcome, Vec<RecordedFrame>) {
         self.simulate(trial, true)
+    }
+
+    /// The static hold test of the grasp at `frame`: in a world with gravity and no table
+    /// or ground, the object is held still in the hands' pose of that frame (targets with
+    /// the grip bias where the reference touches) for 0.25 s so the fingers settle on it,
+    /// then released while the hands stay still, for `seconds`. A force closure keeps it;
+    /// this separates the grasp from the motion that follows it. Nominal parameters, no
+    /// randomisation.
+    ///
+    /// # Errors
+    /// [`Error::Sequence`] for a frame past the end or a duration that is not in (0, 60] s.
+    pub fn hold_test(&self, frame: usize, seconds: f64) -> Result<HoldOutcome> {
+        let bad = |reason: String| Error::Sequence {
+            sequence: self.name.clone(),
+            reason,
+        };
+        if frame >= self.frames() {
+            return Err(bad(format!(
+                "hold test at frame {frame}: the sequence has {} frames",
+                self.frames()
+            )));
+        }
+        if !(seconds.is_finite() && seconds > 0.0 && seconds <= 60.0) {
+            return Err(bad(format!("hold test for {seconds} s: not in (0, 60]")));
+        }
+        let cfg = &self.config;
+        let mut world = World::new(&cfg.world)?;
+        let pose = self.object_poses[frame];
+        let object = world.add_object(
+            self.shape.clone(),
+            pose,
+            cfg.object.density,
+            cfg.object.friction,
+            cfg.object.restitution,
+        );
+        world.set_dynamic(object, false);
+        let setup = RobotSetup {
+            gains: Gains {
+                stiffness: cfg.robot.stiffness,
+                damping: cfg.robot.damping,
+                max_torque: cfg.robot.max_torque,
+            },
+            friction: cfg.robot.friction,
+            mass_scale: 1.0,
+            touches_support: false,
+            min_inertia: cfg.robot.min_inertia,
+        };
+        let mut robots = Vec::with_capacity(self.hands.len());
+        let mut targets = Vec::with_capacity(self.hands.len());
+        for (k, SimHand(_, model, base, q)) in self.hands.iter().enumerate() {
+            robots.push(world.add_robot(model, base[frame], &q[frame], &setup)?);
+            let bias = cfg.robot.grip_offset * self.grip[k][frame];
+            let t: Vec<f64> = q[frame]
+                .iter()
+                .zip(model.flexion())
+                .map(|(v, &flex)| if flex { v + bias } else { *v })
+                .collect();
+            targets.push(t);
+        }
+        let zero = vec![0.0; targets.first().map_or(0, Vec::len)];
+        let drive = |world: &mut World| {
+            for (k, SimHand(_, _, base, _)) in self.hands.iter().enumerate() {
+                world.drive_robot(robots[k], &base[frame], &targets[k], &zero);
+            }
+        };
+        let settle = (0.25 / world.dt()).round() as usize;
+        for _ in 0..settle {
+            drive(&mut world);
+            world.step();
+        }
+        let settled = world.contacts(object);
+        world.set_dynamic(object, true);
+        let start = world.pose(object).translation.vector;
+        let steps = (seconds / world.dt()).round() as usize;
+        let mut moved_at = None;
+        let mut lost_at = None;
+        let k = self.scale;
+        for s in 0..steps {
+            drive(&mut world);
+            world.step();
+            let d = (world.pose(object).translation.vector - start).norm() / k;
+            let t = (s + 1) as f64 * world.dt();
+            if moved_at.is_none() && d > 0.01 {
+                moved_at = Some(t);
+            }
+            if lost_at.is_none() && world.contacts(object).robot_bodies == 0 {
+                lost_at = Some(t);
+            }
+            if !d.is_finite() || d > 2.0 {
+                break;
+            }
+        }
+        let c = world.contacts(object);
+        let displacement = (world.pose(object).translation.vector - start).norm() / k;
+        Ok(HoldOutcome {
+            grip_bodies: settled.robot_bodies,
+            grip_force: settled.robot_force,
+            displacement,
+            contact_bodies: c.robot_bodies,
+            moved_1cm_at: moved_at,
+            lost_contact_at: lost_at,
+            held: lost_at.is_none() && displacement < 0.02,
+        })
     }
 
     fn simulate(&self, trial: usize, record: bool) -> (TrialOutcome, Vec<RecordedFrame>) {
