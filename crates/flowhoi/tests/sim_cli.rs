@@ -60,6 +60,8 @@ fn sim_writes_its_three_files_refuses_to_overwrite_them_and_eval_gets_sr_and_ht(
     assert!(stderr(&o).contains("--sim-trials"), "{}", stderr(&o));
     let o = run(&["--force", "--sim-rule", "float"]);
     assert!(stderr(&o).contains("--sim-rule"), "{}", stderr(&o));
+    let o = run(&["--force", "--sim-grasp", "squeeze"]);
+    assert!(stderr(&o).contains("--sim-grasp"), "{}", stderr(&o));
 
     let report = dir.path().join("gt.csv");
     let o = flowhoi(&[

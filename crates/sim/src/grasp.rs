@@ -929,4 +929,41 @@ mod tests {
         // Nothing was changed by the refused calls.
         assert_eq!(m.joints, vec![q.clone(); 3]);
     }
+
+    #[test]
+    fn a_refined_pinch_holds_where_the_retargeted_one_does_not() {
+        use crate::{Scenario, SimConfig, SimSequence};
+        // 2 cm gaps: more than the grip bias closes (0.1 rad, about 8 mm at the pad).
+        let (tree, tips, q, object, pose) = scene(0.02);
+        let frames = 30;
+        let base = Isometry3::translation(0.0, 0.0, 0.5);
+        let hold = |refine: bool| {
+            let mut m = still(&q, base, frames);
+            if refine {
+                let fingers = vec![[true, true, false, false]; frames];
+                let poses = vec![base * pose; frames];
+                let cfg = GraspRefinement::default();
+                refine_grasp(
+                    "pinch", &mut m, &tree, &tips, &object, &poses, &fingers, None, &cfg,
+                )
+                .unwrap();
+            }
+            let seq = SimSequence {
+                name: "pinch".into(),
+                fps: 20.0,
+                object: object.clone(),
+                object_poses: vec![base * pose; frames],
+                hands: vec![m],
+                grasp_frame: 10,
+                scale: 1.0,
+            };
+            let mut c = SimConfig::default();
+            c.randomization.enabled = false;
+            Scenario::new(&seq, &c).unwrap().hold_test(10, 1.0).unwrap()
+        };
+        let (before, after) = (hold(false), hold(true));
+        eprintln!("retargeted: {before:?}\nrefined: {after:?}");
+        assert!(!before.held, "{before:?}");
+        assert!(after.held && after.grip_bodies >= 2, "{after:?}");
+    }
 }

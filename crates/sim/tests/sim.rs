@@ -206,3 +206,26 @@ fn a_simulation_that_explodes_is_a_failed_trial_not_a_panic() {
         "{o:?}"
     );
 }
+
+#[test]
+fn the_hold_test_drops_an_object_the_hand_does_not_touch_and_refuses_bad_input() {
+    let seq = free_space(free_space_motion(40));
+    let s = Scenario::new(&seq, &nominal()).unwrap();
+    let o = s.hold_test(20, 0.5).unwrap();
+    // Nothing holds the cube: it falls freely, ½ g t² in 0.5 s (and 1 cm in 45 ms).
+    assert!(!o.held, "{o:?}");
+    assert_eq!(o.grip_bodies, 0);
+    assert!((o.displacement - 0.5 * 9.81 * 0.25).abs() < 0.02, "{o:?}");
+    assert!(
+        o.moved_1cm_at.is_some_and(|t| (t - 0.045).abs() < 0.005),
+        "{o:?}"
+    );
+    assert!(o.lost_contact_at.is_some_and(|t| t < 0.01), "{o:?}");
+    for (frame, seconds) in [(40, 1.0), (0, 0.0), (0, f64::NAN), (0, 100.0)] {
+        let e = s.hold_test(frame, seconds).unwrap_err();
+        assert!(
+            matches!(&e, Error::Sequence { sequence, .. } if sequence == "free space"),
+            "{e}"
+        );
+    }
+}

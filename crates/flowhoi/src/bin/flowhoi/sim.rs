@@ -29,6 +29,11 @@ pub(crate) struct SimArgs {
     /// Scale of the scene for the Allegro hand (1.6: its size over a human hand's; 1: none).
     #[arg(long, default_value_t = 1.6)]
     sim_scene_scale: f64,
+    /// The retargeted grasp as simulated: refine (the object-aware refinement: pads onto
+    /// the surface, links out of the object and off the table, the pads' pushes balanced)
+    /// or none (the keypoint retargeting as it is).
+    #[arg(long, default_value = "refine", value_name = "refine|none")]
+    sim_grasp: String,
 }
 
 impl SimArgs {
@@ -64,8 +69,14 @@ impl SimArgs {
             }
             other => anyhow::anyhow!("{other}"),
         })?;
+        let grasp = match self.sim_grasp.as_str() {
+            "refine" => Some(flowhoi::sim::GraspRefinement::default()),
+            "none" => None,
+            other => bail!("--sim-grasp {other:?}: use refine or none"),
+        };
         let options = flowhoi::sim::prepare::PrepareOptions {
             scene_scale: self.sim_scene_scale,
+            grasp,
             ..Default::default()
         };
         if !(options.scene_scale.is_finite() && (0.1..=10.0).contains(&options.scene_scale)) {
@@ -97,7 +108,7 @@ pub(crate) fn run(
     let retargeters =
         flowhoi::sim::prepare::allegro_retargeters(&flowhoi::sim::prepare::sim_retarget_config())?;
     let t0 = std::time::Instant::now();
-    let sim = flowhoi::sim::prepare::from_hoi(
+    let (sim, reports) = flowhoi::sim::prepare::from_hoi_reported(
         &stem,
         &loaded.seq,
         models.pair(),
@@ -106,7 +117,33 @@ pub(crate) fn run(
         &options,
         &retargeters,
     )?;
+    for (side, r) in &reports {
+        eprintln!(
+            "grasp refinement ({side:?} hand, {} frames): pads {:.2} -> {:.2} cm from their \
+             targets, deepest link {:.2} -> {:.2} cm inside, wrist moved <= {:.2} cm",
+            r.frames,
+            100.0 * r.contact_gap[0],
+            100.0 * r.contact_gap[1],
+            100.0 * r.penetration[0],
+            100.0 * r.penetration[1],
+            100.0 * r.max_shift
+        );
+    }
     let scenario = flowhoi::sim::Scenario::new(&sim, &config)?;
+    let hold = scenario.hold_test(sim.grasp_frame, 2.0)?;
+    eprintln!(
+        "static hold of the grasp at frame {} (no table, hands still, 2 s): {}",
+        sim.grasp_frame,
+        if hold.held {
+            format!("held (moved {:.1} cm)", 100.0 * hold.displacement)
+        } else {
+            format!(
+                "not held (lost contact after {})",
+                hold.lost_contact_at
+                    .map_or("-".into(), |t| format!("{t:.2} s"))
+            )
+        }
+    );
     let (first, frames) = scenario.run_trial_recorded(0);
     let mut trials = vec![first.clone()];
     trials.extend((1..config.protocol.trials).map(|k| scenario.run_trial(k)));
