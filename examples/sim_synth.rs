@@ -105,6 +105,12 @@ fn main() -> anyhow::Result<()> {
             g.balance_weight = v.parse()?;
             g.torque_weight = 10.0 * g.balance_weight;
         }
+        if let Some(v) = env("SIM_PEN") {
+            g.penetration_weight = v.parse()?;
+        }
+        if let Some(v) = env("SIM_TCLEAR") {
+            g.support_clearance = v.parse()?;
+        }
         if env("SIM_NOTHUMB").is_some() {
             g.require_thumb = false;
         }

@@ -62,6 +62,22 @@ fn sim_writes_its_three_files_refuses_to_overwrite_them_and_eval_gets_sr_and_ht(
     assert!(stderr(&o).contains("--sim-rule"), "{}", stderr(&o));
     let o = run(&["--force", "--sim-grasp", "squeeze"]);
     assert!(stderr(&o).contains("--sim-grasp"), "{}", stderr(&o));
+    // The grasp refinement's settings from the --sim-config TOML, checked before any work.
+    let toml = dir.path().join("sim.toml");
+    for (text, expect) in [
+        ("[grasp]\nsqueeze = 0.5\n", "grasp.squeeze"),
+        ("[grasp]\nsqeeze = 0.001\n", "[grasp]"),
+        ("[robot]\nstiffness = -1.0\n", "robot.stiffness"),
+    ] {
+        std::fs::write(&toml, text).unwrap();
+        let o = run(&["--force", "--sim-config", s(&toml)]);
+        assert!(!o.status.success());
+        assert!(stderr(&o).contains(expect), "{text}: {}", stderr(&o));
+    }
+    std::fs::write(&toml, "[grasp]\nsqueeze = 0.003\n").unwrap();
+    let o = run(&["--force", "--sim-config", s(&toml)]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(stderr(&o).contains("grasp refinement"), "{}", stderr(&o));
 
     let report = dir.path().join("gt.csv");
     let o = flowhoi(&[

@@ -27,7 +27,7 @@
 use flowhoi_hoi_repr::mesh::ObjectMesh;
 use flowhoi_retarget::tree::{CollisionShape, KinematicTree};
 use nalgebra::{DMatrix, DVector, Isometry3, Point3, Vector3};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::config::check;
 use crate::error::{Error, Result};
@@ -36,7 +36,8 @@ use crate::sequence::HandMotion;
 /// Settings of the refinement ([`refine_grasp`]). Lengths are in the simulated scene's metres
 /// (after [`crate::prepare::PrepareOptions::scene_scale`]), except
 /// [`Self::finger_contact`], which is measured on the reference hand.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct GraspRefinement {
     /// A reference fingertip (MANO's tip keypoint) this close to the object surface, or inside
     /// it, puts the robot's finger in contact (the robot's outer finger follows MANO's ring

@@ -20,7 +20,8 @@ pub(crate) struct SimArgs {
     /// The randomisation seed.
     #[arg(long, default_value_t = 0)]
     sim_seed: u64,
-    /// A TOML file of flowhoi_sim::SimConfig values (any subset; the rest default).
+    /// A TOML file of flowhoi_sim::SimConfig values (any subset; the rest default), and
+    /// optionally a [grasp] table of flowhoi_sim::GraspRefinement values.
     #[arg(long)]
     sim_config: Option<PathBuf>,
     /// The success rule: lift (the paper's SR) or track (within 5 cm of the reference).
@@ -43,14 +44,25 @@ impl SimArgs {
         flowhoi::sim::SimConfig,
         flowhoi::sim::prepare::PrepareOptions,
     )> {
-        let mut c = match &self.sim_config {
+        // The TOML holds SimConfig's tables and, optionally, a [grasp] table of
+        // GraspRefinement values.
+        let (mut c, grasp_config) = match &self.sim_config {
             Some(p) => {
                 let text = std::fs::read_to_string(p)
                     .with_context(|| format!("--sim-config {}", p.display()))?;
-                toml::from_str::<flowhoi::sim::SimConfig>(&text)
-                    .with_context(|| format!("--sim-config {}", p.display()))?
+                let mut table = toml::from_str::<toml::Table>(&text)
+                    .with_context(|| format!("--sim-config {}", p.display()))?;
+                let grasp = table
+                    .remove("grasp")
+                    .map(|g| g.try_into::<flowhoi::sim::GraspRefinement>())
+                    .transpose()
+                    .with_context(|| format!("--sim-config {}: [grasp]", p.display()))?;
+                let sim = toml::Value::Table(table)
+                    .try_into::<flowhoi::sim::SimConfig>()
+                    .with_context(|| format!("--sim-config {}", p.display()))?;
+                (sim, grasp)
             }
-            None => flowhoi::sim::SimConfig::default(),
+            None => (flowhoi::sim::SimConfig::default(), None),
         };
         c.protocol.trials = self.sim_trials;
         c.protocol.seed = self.sim_seed;
@@ -70,10 +82,14 @@ impl SimArgs {
             other => anyhow::anyhow!("{other}"),
         })?;
         let grasp = match self.sim_grasp.as_str() {
-            "refine" => Some(flowhoi::sim::GraspRefinement::default()),
+            "refine" => Some(grasp_config.unwrap_or_default()),
             "none" => None,
             other => bail!("--sim-grasp {other:?}: use refine or none"),
         };
+        if let (Some(g), Some(p)) = (&grasp, &self.sim_config) {
+            g.validate()
+                .with_context(|| format!("--sim-config {}", p.display()))?;
+        }
         let options = flowhoi::sim::prepare::PrepareOptions {
             scene_scale: self.sim_scene_scale,
             grasp,
