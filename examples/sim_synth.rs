@@ -15,7 +15,11 @@
 //! `SIM_ITERS`, `SIM_HULL`, `SIM_NOTABLE` (robot ignores the table), `SIM_APPROACH` (the object
 //! free from frame 0); diagnostics `SIM_DIAG` (fingertip distances at the grasp frame),
 //! `SIM_RETDIAG` (retargeting errors), `SIM_TRACE=<k>` (frame by frame, sequence k),
-//! `SIM_FREE` (the object moved 5 m away: free-space tracking).
+//! `SIM_FREE` (the object moved 5 m away: free-space tracking); the grasp refinement
+//! `SIM_NOREFINE` (off), `SIM_SQUEEZE`, `SIM_JW` / `SIM_BW` (joint and wrist weights),
+//! `SIM_BAL` (balance weight; torque 10x), `SIM_NOTHUMB`, `SIM_PEN` (penetration weight),
+//! `SIM_TCLEAR` (table clearance); `SIM_HOLD` (the static hold test of each grasp instead of
+//! the protocol), `SIM_NOCONTROLS` (skip the controls).
 use std::path::PathBuf;
 
 use flowhoi::data::dataset::{Dataset, Part};
