@@ -107,10 +107,11 @@ pub fn instruction_set() -> Option<&'static str> {
 macro_rules! on_isa {
     ($isa:expr, $f:ident($($arg:expr),* $(,)?)) => {{
         #[cfg(target_arch = "x86_64")]
-        // SAFETY: an `Isa` value comes from `isa()` (or a test that checked `detected()`),
-        // so the CPU has its instruction set.
         let r = match $isa {
+            // SAFETY: an `Isa` value comes from `isa()` (or a test that checked
+            // `detected()`), so the CPU has its instruction set.
             Some(Isa::Avx512) => unsafe { wide_avx512::$f($($arg),*) },
+            // SAFETY: as above.
             Some(Isa::Avx2) => unsafe { wide_avx2::$f($($arg),*) },
             None => $f($($arg),*),
         };
@@ -1863,6 +1864,7 @@ mod avx2 {
             let a = match layout {
                 // SAFETY: row r0 < rows of the tile.
                 Rows::Packed => unsafe { a.add(r0) },
+                // SAFETY: row r0 < rows of the tile, each `lda` apart.
                 Rows::Strided(lda) => unsafe { a.add(r0 * lda) },
             };
             for c0 in [0, 16] {

@@ -7,6 +7,7 @@
 //! them every committed corpus and regression input on stable, so CI replays what fuzzing
 //! found without fuzzing. [`TARGETS`] lists them by name (the `fuzz/fuzz_targets/<name>.rs`
 //! file and the `fuzz/corpus/<name>/` directory).
+#![forbid(unsafe_code)]
 #![cfg_attr(not(test), deny(clippy::unwrap_used, clippy::expect_used))]
 
 use std::cell::RefCell;

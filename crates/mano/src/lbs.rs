@@ -484,7 +484,8 @@ impl HandModel {
             match part {
                 Ok(Ok(v)) => out.extend(v),
                 Ok(Err(e)) => return Err(e),
-                Err(_) => unreachable!("forward passes do not panic"),
+                // A worker's panic is a bug: re-raise it here with its own message.
+                Err(panic) => std::panic::resume_unwind(panic),
             }
         }
         Ok(out)

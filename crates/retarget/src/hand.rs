@@ -549,7 +549,11 @@ where
             .collect();
         handles
             .into_iter()
-            .map(|h| h.join().unwrap_or(f64::NAN))
+            // A worker's panic is a bug: re-raise it rather than sum a NaN into the cost.
+            .map(|h| {
+                h.join()
+                    .unwrap_or_else(|panic| std::panic::resume_unwind(panic))
+            })
             .sum()
     })
 }

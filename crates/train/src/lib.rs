@@ -11,6 +11,7 @@
 //! Checkpoints keep the released state-dict keys, so a trained model loads with
 //! [`HoiDit::from_weights`](flowhoi_flow::dit::HoiDit::from_weights) like the authors' ones;
 //! [`TrainedModel::load`] reads a checkpoint directory with its `model.json` and statistics.
+#![forbid(unsafe_code)]
 #![cfg_attr(
     not(test),
     deny(clippy::unwrap_used, clippy::expect_used, clippy::panic)

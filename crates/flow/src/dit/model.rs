@@ -867,7 +867,8 @@ pub(crate) fn guided(
     });
     let uncond = match uncond {
         Ok(u) => u?,
-        Err(_) => unreachable!("forward passes return errors instead of panicking"),
+        // A panic in the other thread is a bug: re-raise it here, as if it had happened here.
+        Err(panic) => std::panic::resume_unwind(panic),
     };
     let cond = cond?;
     let s: Tensor<3> = Tensor::from_data(TensorData::new(scales.to_vec(), [b, 1, 1]), device);

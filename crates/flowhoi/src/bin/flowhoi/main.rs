@@ -15,6 +15,7 @@
 //! flowhoi train --resume --out target/runs/interaction
 //! flowhoi train --resume-from target/runs/interaction/checkpoints/step-00000400 --out target/runs/interaction
 //! ```
+#![forbid(unsafe_code)]
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::process::ExitCode;
