@@ -283,51 +283,55 @@ impl Frame<'_> {
             let p_root = poses[probe.link] * Point3::from(probe.local);
             let p = (self.base * p_root).coords + shift;
             let (sd, grad) = signed_distance(self.object, &self.pose, &p);
+            // This probe's residuals: (value, weight, the world direction whose
+            // displacement of p changes the value at unit rate).
+            let mut items: Vec<(f64, f64, Vector3<f64>)> = Vec::with_capacity(2);
             if let Some(h) = self.support {
                 // The support is a plane: keep the probe above it.
                 let above = p.z - h - cfg.support_clearance;
                 if above < probe.clearance {
                     e.penetration = e.penetration.max(probe.clearance - above);
-                    let w = cfg.penetration_weight;
-                    e.r.push(w * (above - probe.clearance));
-                    if with_jac {
-                        let mut row = vec![0.0; n];
-                        for (d, col) in
-                            self.tree
-                                .point_jacobian(&poses, probe.link, &p_root.coords)?
-                        {
-                            row[d] = w * (rot * col).z;
-                        }
-                        row[nq + 2] = w;
-                        e.jac.push(row);
-                    }
+                    items.push((
+                        above - probe.clearance,
+                        cfg.penetration_weight,
+                        Vector3::z(),
+                    ));
                 }
             }
-            let contact = probe.pad.is_some_and(|f| self.fingers[f]);
-            let (res, w) = if contact {
+            if probe.pad.is_some_and(|f| self.fingers[f]) {
                 let target = cfg.pad_radius - cfg.squeeze;
                 e.gap.0 += (sd - target).abs();
                 e.gap.1 += 1;
-                (sd - target, cfg.contact_weight)
+                items.push((sd - target, cfg.contact_weight, grad));
             } else if sd < probe.clearance {
                 e.penetration = e.penetration.max(probe.clearance - sd);
-                (sd - probe.clearance, cfg.penetration_weight)
-            } else {
+                items.push((sd - probe.clearance, cfg.penetration_weight, grad));
+            }
+            if items.is_empty() {
                 continue;
-            };
-            e.r.push(w * res);
-            if with_jac {
-                let mut row = vec![0.0; n];
-                for (d, col) in self
-                    .tree
+            }
+            // One point Jacobian (world frame) for all of the probe's rows.
+            let cols = if with_jac {
+                self.tree
                     .point_jacobian(&poses, probe.link, &p_root.coords)?
-                {
-                    row[d] = w * grad.dot(&(rot * col));
+                    .into_iter()
+                    .map(|(d, col)| (d, rot * col))
+                    .collect()
+            } else {
+                Vec::new()
+            };
+            for (value, w, dir) in items {
+                e.r.push(w * value);
+                if with_jac {
+                    let mut row = vec![0.0; n];
+                    for (d, col) in &cols {
+                        row[*d] = w * dir.dot(col);
+                    }
+                    for k in 0..3 {
+                        row[nq + k] = w * dir[k];
+                    }
+                    e.jac.push(row);
                 }
-                for k in 0..3 {
-                    row[nq + k] = w * grad[k];
-                }
-                e.jac.push(row);
             }
         }
         if cfg.balance_weight > 0.0 || cfg.torque_weight > 0.0 {

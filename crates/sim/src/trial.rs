@@ -55,6 +55,17 @@ pub struct Drawn {
     pub damping: f64,
 }
 
+impl Drawn {
+    /// No randomisation: every scale 1.
+    pub const NOMINAL: Drawn = Drawn {
+        friction: 1.0,
+        object_mass: 1.0,
+        hand_mass: 1.0,
+        stiffness: 1.0,
+        damping: 1.0,
+    };
+}
+
 /// What one trial measured.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct TrialOutcome {
@@ -395,25 +406,10 @@ impl Scenario {
         let cfg = &self.config;
         let mut world = World::new(&cfg.world)?;
         let pose = self.object_poses[frame];
-        let object = world.add_object(
-            self.shape.clone(),
-            pose,
-            cfg.object.density,
-            cfg.object.friction,
-            cfg.object.restitution,
-        );
+        let object = self.add_object(&mut world, pose, &Drawn::NOMINAL);
         world.set_dynamic(object, false);
-        let setup = RobotSetup {
-            gains: Gains {
-                stiffness: cfg.robot.stiffness,
-                damping: cfg.robot.damping,
-                max_torque: cfg.robot.max_torque,
-            },
-            friction: cfg.robot.friction,
-            mass_scale: 1.0,
-            touches_support: false,
-            min_inertia: cfg.robot.min_inertia,
-        };
+        // The world has no support, so whether the robot touches one does not matter.
+        let setup = self.robot_setup(&Drawn::NOMINAL);
         let mut robots = Vec::with_capacity(self.hands.len());
         let mut targets = Vec::with_capacity(self.hands.len());
         for (k, SimHand(_, model, base, q)) in self.hands.iter().enumerate() {
@@ -485,13 +481,7 @@ impl Scenario {
                 damping: draw(&mut rng, rnd.damping),
             }
         } else {
-            Drawn {
-                friction: 1.0,
-                object_mass: 1.0,
-                hand_mass: 1.0,
-                stiffness: 1.0,
-                damping: 1.0,
-            }
+            Drawn::NOMINAL
         };
         let (obs_sigma, act_sigma) = if rnd.enabled {
             (rnd.observation_noise, rnd.action_noise)
@@ -523,25 +513,8 @@ impl Scenario {
         } else {
             world.add_ground(Point3::new(0.0, 0.0, self.support), Vector3::z(), sf);
         }
-        let object = world.add_object(
-            self.shape.clone(),
-            p0,
-            cfg.object.density * drawn.object_mass,
-            cfg.object.friction * drawn.friction,
-            cfg.object.restitution,
-        );
-        let gains = Gains {
-            stiffness: cfg.robot.stiffness * drawn.stiffness,
-            damping: cfg.robot.damping * drawn.damping,
-            max_torque: cfg.robot.max_torque,
-        };
-        let setup = RobotSetup {
-            gains,
-            friction: cfg.robot.friction * drawn.friction,
-            mass_scale: drawn.hand_mass,
-            touches_support: cfg.world.robot_touches_support,
-            min_inertia: cfg.robot.min_inertia,
-        };
+        let object = self.add_object(&mut world, p0, &drawn);
+        let setup = self.robot_setup(&drawn);
         let release = self.grasp_frame;
         let held_still = cfg.protocol.fix_object_until_grasp && release > 0;
         if held_still {
@@ -598,6 +571,34 @@ impl Scenario {
             }
         }
         (m.finish(self, trial, drawn, world.mass(object)), recorded)
+    }
+
+    /// The object at `pose`, its density and friction scaled by the draw.
+    fn add_object(&self, world: &mut World, pose: Isometry3<f64>, drawn: &Drawn) -> BodyId {
+        let cfg = &self.config;
+        world.add_object(
+            self.shape.clone(),
+            pose,
+            cfg.object.density * drawn.object_mass,
+            cfg.object.friction * drawn.friction,
+            cfg.object.restitution,
+        )
+    }
+
+    /// The robots' gains, friction and masses, scaled by the draw.
+    fn robot_setup(&self, drawn: &Drawn) -> RobotSetup {
+        let cfg = &self.config;
+        RobotSetup {
+            gains: Gains {
+                stiffness: cfg.robot.stiffness * drawn.stiffness,
+                damping: cfg.robot.damping * drawn.damping,
+                max_torque: cfg.robot.max_torque,
+            },
+            friction: cfg.robot.friction * drawn.friction,
+            mass_scale: drawn.hand_mass,
+            touches_support: cfg.world.robot_touches_support,
+            min_inertia: cfg.robot.min_inertia,
+        }
     }
 
     fn record(&self, world: &World, object: BodyId, robots: &[RobotId]) -> RecordedFrame {
