@@ -68,5 +68,42 @@ pub enum Error {
     Text(Box<dyn std::error::Error + Send + Sync>),
 }
 
+impl From<flowhoi_kernels::Error> for Error {
+    /// A state-dict problem, as this crate reports it (`KeyMismatch`, `Checkpoint`, or a
+    /// tensor that could not be read back as `InvalidConfig`).
+    fn from(e: flowhoi_kernels::Error) -> Self {
+        match e {
+            flowhoi_kernels::Error::KeyMismatch {
+                source_name,
+                missing,
+                unexpected,
+                mismatched,
+            } => Error::KeyMismatch {
+                source_name,
+                missing,
+                unexpected,
+                mismatched,
+            },
+            flowhoi_kernels::Error::Checkpoint { path, reason } => {
+                Error::Checkpoint { path, reason }
+            }
+            other => Error::InvalidConfig {
+                reason: other.to_string(),
+            },
+        }
+    }
+}
+
+impl From<flowhoi_text::Error> for Error {
+    /// A text encoder's error: a weights problem as [`From<flowhoi_kernels::Error>`] reports
+    /// it, anything else as [`Error::Text`].
+    fn from(e: flowhoi_text::Error) -> Self {
+        match e {
+            flowhoi_text::Error::Weights(inner) => inner.into(),
+            other => Error::Text(Box::new(other)),
+        }
+    }
+}
+
 /// The result type of this crate.
 pub type Result<T> = std::result::Result<T, Error>;

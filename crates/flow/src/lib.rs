@@ -7,11 +7,13 @@
 
 pub mod dit;
 mod error;
-pub mod kernels;
 pub mod path;
 pub mod pipeline;
 pub mod sampler;
 pub mod text;
 pub mod weights;
+
+/// The host-CPU kernels (`flowhoi-kernels`), where the burn models' CPU paths run.
+pub use flowhoi_kernels as kernels;
 
 pub use error::{Error, Result};

@@ -341,3 +341,26 @@ fn bps_encoder_width_is_an_option_that_defaults_to_the_released_512() {
     narrow.bps_encoder_hidden = 0;
     assert!(narrow.validate().is_err());
 }
+
+/// Any [`TextEncoder`](flowhoi_flow::text::TextEncoder) conditions the DiT (here the hashed
+/// encoder of `flowhoi-text`; flan-t5 and the feature cache implement the same trait), and a
+/// width that is not the model's `text_dim` is a shape error naming the text features.
+#[test]
+fn the_dit_takes_any_text_encoder() {
+    let enc = flowhoi_text::HashedTextEncoder::new(64, 77, 5);
+    let dev = device();
+    let mut c = DitConfig::flowhoi_grasp();
+    (c.latent_dim, c.ff_size, c.layers, c.text_dim) = (32, 64, 1, 64);
+    let dit = HoiDit::from_weights(&c, WeightMap::random(3), &dev).unwrap();
+    let (cond, uncond) = dit
+        .encode_prompts(&enc, &["pick up the mug"], &dev)
+        .unwrap();
+    assert_eq!(cond.tokens().dims(), [1, 77, 32]);
+    assert!(cond.key_padding().is_some() && uncond.key_padding().is_some());
+    c.text_dim = 128;
+    let wide = HoiDit::from_weights(&c, WeightMap::random(3), &dev).unwrap();
+    let e = wide
+        .encode_prompts(&enc, &["pick up the mug"], &dev)
+        .unwrap_err();
+    assert!(e.to_string().contains("text features"), "{e}");
+}

@@ -55,6 +55,20 @@ pub enum GenerateError {
     Hands(#[from] flowhoi_mano::Error),
 }
 
+impl From<flowhoi_flow::kernels::Error> for GenerateError {
+    /// A checkpoint's tensors that cannot be read or do not match the model.
+    fn from(e: flowhoi_flow::kernels::Error) -> Self {
+        GenerateError::Flow(e.into())
+    }
+}
+
+impl From<flowhoi_text::Error> for GenerateError {
+    /// A text encoder's error.
+    fn from(e: flowhoi_text::Error) -> Self {
+        GenerateError::Flow(e.into())
+    }
+}
+
 pub(crate) fn input(what: impl Into<String>, reason: impl std::fmt::Display) -> GenerateError {
     GenerateError::Input {
         what: what.into(),

@@ -5,7 +5,7 @@
 
 use burn::tensor::Device;
 use criterion::{Criterion, criterion_group, criterion_main};
-use flowhoi_flow::weights::WeightMap;
+use flowhoi_kernels::weights::WeightMap;
 use flowhoi_text::{T5Config, T5Encoder, Tokens};
 
 fn prompt(batch: usize) -> Tokens {

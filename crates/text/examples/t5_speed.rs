@@ -13,7 +13,7 @@ use std::io::BufRead;
 use std::time::Instant;
 
 use burn::tensor::Device;
-use flowhoi_flow::weights::WeightMap;
+use flowhoi_kernels::weights::WeightMap;
 use flowhoi_text::{T5Config, T5Encoder, Tokens};
 
 fn time_runs(model: &T5Encoder, tokens: &Tokens, runs: usize) -> anyhow::Result<Vec<f64>> {

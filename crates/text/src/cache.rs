@@ -14,8 +14,8 @@ use std::path::Path;
 
 use burn::tensor::Device;
 
-use flowhoi_flow::text::{TextEncoder, TextFeatures, stack_features};
-use flowhoi_flow::weights::write_f32_safetensors;
+use crate::features::{TextEncoder, TextFeatures, stack_features};
+use flowhoi_kernels::weights::write_f32_safetensors;
 
 use crate::error::{Error, Result};
 use crate::tokenizer::T5Tokenizer;
@@ -97,7 +97,7 @@ impl FeatureCache {
         todo.sort_unstable();
         todo.dedup();
         for chunk in todo.chunks(batch.max(1)) {
-            let t = encoder.encode(chunk, device).map_err(flow_err)?;
+            let t = encoder.encode(chunk, device)?;
             let f = values(&t.features)?;
             let m = values(&t.mask)?;
             let per = cache.tokens * cache.dim;
@@ -226,7 +226,7 @@ impl FeatureCache {
         .map(|(k, v)| (k.to_string(), v))
         .collect();
         write_f32_safetensors(path, &tensors, Some(meta)).map_err(|e| match e {
-            flowhoi_flow::Error::Checkpoint { reason, .. } => bad(reason),
+            flowhoi_kernels::Error::Checkpoint { reason, .. } => bad(reason),
             other => Error::Weights(other),
         })
     }
@@ -407,7 +407,7 @@ impl FeatureCache {
                     })
             })
             .collect::<Result<Vec<_>>>()?;
-        Ok(stack_features(&items, self.tokens, self.dim, device)?)
+        stack_features(&items, self.tokens, self.dim, device)
     }
 }
 
@@ -420,8 +420,8 @@ impl TextEncoder for FeatureCache {
         self.tokens
     }
 
-    fn encode(&self, prompts: &[&str], device: &Device) -> flowhoi_flow::Result<TextFeatures> {
-        Ok(self.lookup(prompts, device)?)
+    fn encode(&self, prompts: &[&str], device: &Device) -> Result<TextFeatures> {
+        self.lookup(prompts, device)
     }
 }
 
@@ -444,7 +444,7 @@ impl<E: TextEncoder + ?Sized> TextEncoder for CachedOrOnline<'_, E> {
         self.online.max_tokens()
     }
 
-    fn encode(&self, prompts: &[&str], device: &Device) -> flowhoi_flow::Result<TextFeatures> {
+    fn encode(&self, prompts: &[&str], device: &Device) -> Result<TextFeatures> {
         if self.cache.contains_all(prompts)
             && self.cache.dim == self.online.dim()
             && self.cache.tokens == self.online.max_tokens()
@@ -456,12 +456,8 @@ impl<E: TextEncoder + ?Sized> TextEncoder for CachedOrOnline<'_, E> {
     }
 }
 
-fn flow_err(e: flowhoi_flow::Error) -> Error {
-    Error::Weights(e)
-}
-
 fn values<const D: usize>(t: &burn::tensor::Tensor<D>) -> Result<Vec<f32>> {
-    Ok(flowhoi_flow::weights::raw(t)?.data)
+    Ok(flowhoi_kernels::weights::raw(t)?.data)
 }
 
 /// The values of a torch tensor as f32 (floats, integers and bools).

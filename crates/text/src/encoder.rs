@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 
 use burn::tensor::{Device, Tensor, TensorData};
 
-use flowhoi_flow::text::{TextEncoder, TextFeatures};
+use crate::features::{TextEncoder, TextFeatures};
 
 use crate::config::T5Config;
 use crate::error::{Error, Result};
@@ -17,7 +17,7 @@ use crate::tokenizer::{MAX_LENGTH, T5Tokenizer, Tokens};
 ///
 /// # Example
 /// ```no_run
-/// use flowhoi_flow::text::TextEncoder;
+/// use flowhoi_text::TextEncoder;
 /// let device = burn::tensor::Device::default();
 /// let t5 = flowhoi_text::T5TextEncoder::from_dir("flan-t5-large", &device)?;
 /// let text = t5.encode(&["pick up the mug"], &device)?;
@@ -115,7 +115,7 @@ impl T5TextEncoder {
             TensorData::new(mask, [tokens.batch(), tokens.len()]),
             device,
         );
-        Ok(TextFeatures::new(features, mask)?)
+        TextFeatures::new(features, mask)
     }
 }
 
@@ -128,8 +128,8 @@ impl TextEncoder for T5TextEncoder {
         self.tokenizer.max_length()
     }
 
-    fn encode(&self, prompts: &[&str], device: &Device) -> flowhoi_flow::Result<TextFeatures> {
+    fn encode(&self, prompts: &[&str], device: &Device) -> Result<TextFeatures> {
         let tokens = self.tokenizer.encode_batch(prompts)?;
-        Ok(self.encode_tokens(&tokens, device)?)
+        self.encode_tokens(&tokens, device)
     }
 }

@@ -33,7 +33,7 @@ pub enum Error {
     /// Weights that do not match the model (missing, unexpected or mis-shaped keys), or a
     /// checkpoint that cannot be parsed.
     #[error(transparent)]
-    Weights(#[from] flowhoi_flow::Error),
+    Weights(#[from] flowhoi_kernels::Error),
     /// A feature-cache file that cannot be read or written.
     #[error("{path}: feature cache: {reason}")]
     Cache {
@@ -63,12 +63,3 @@ pub enum Error {
 
 /// The result type of this crate.
 pub type Result<T> = std::result::Result<T, Error>;
-
-impl From<Error> for flowhoi_flow::Error {
-    fn from(e: Error) -> Self {
-        match e {
-            Error::Weights(inner) => inner,
-            other => flowhoi_flow::Error::Text(Box::new(other)),
-        }
-    }
-}

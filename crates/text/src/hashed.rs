@@ -8,8 +8,10 @@
 //! prompt always gives the same features, on every machine.
 
 use burn::tensor::Device;
-use flowhoi_flow::text::{TextEncoder, TextFeatures, stack_features};
 use flowhoi_hoi_repr::numpy_rng::LegacyRandomState;
+
+use crate::error::Result;
+use crate::features::{TextEncoder, TextFeatures, stack_features};
 
 /// The word-hash encoder.
 ///
@@ -96,7 +98,7 @@ impl TextEncoder for HashedTextEncoder {
         self.tokens
     }
 
-    fn encode(&self, prompts: &[&str], device: &Device) -> flowhoi_flow::Result<TextFeatures> {
+    fn encode(&self, prompts: &[&str], device: &Device) -> Result<TextFeatures> {
         let items: Vec<_> = prompts.iter().map(|p| self.encode_one(p)).collect();
         stack_features(&items, self.tokens, self.dim, device)
     }

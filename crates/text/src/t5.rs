@@ -29,10 +29,10 @@ use burn::tensor::module::{attention, linear};
 use burn::tensor::ops::AttentionModuleOptions;
 use burn::tensor::{Device, Int, Tensor, TensorData};
 
-use flowhoi_flow::kernels::{
+use flowhoi_kernels::weights::{RawTensor, WeightMap, param, raw, tensor};
+use flowhoi_kernels::{
     AttentionShape, PackedMatrix, attention_rows, gated_rows, gelu_tanh, is_host_cpu, rms_norm_rows,
 };
-use flowhoi_flow::weights::{RawTensor, WeightMap, param, raw, tensor};
 
 use crate::config::{Activation, FeedForward, T5Config};
 use crate::error::{Error, Result};
@@ -301,7 +301,7 @@ impl T5Encoder {
     }
 
     /// Turns the host-CPU path on or off. On, the layers run on host buffers with the packed
-    /// matmul of [`flowhoi_flow::kernels`] (weights packed once, `q|k|v` and `wi_0|wi_1`
+    /// matmul of [`flowhoi_kernels`] (weights packed once, `q|k|v` and `wi_0|wi_1`
     /// fused) instead of burn ops; the results agree to `f32` rounding (the tiny-T5 parity
     /// tests run both paths). It is on by default where it applies: a host-CPU device
     /// (burn-flex, burn-ndarray), a CPU with AVX-512F or AVX2, and an activation other than the exact
@@ -359,7 +359,7 @@ impl T5Encoder {
     /// [`Error::Weights`] if the backend cannot hand a tensor back.
     pub fn to_weights(&self, name: &str) -> Result<WeightMap> {
         let mut w = WeightMap::new(name);
-        let err = |e: flowhoi_flow::Error| Error::Weights(e);
+        let err = |e: flowhoi_kernels::Error| Error::Weights(e);
         w.insert("shared.weight", raw(&self.embed_tokens.val()).map_err(err)?);
         w.insert(
             "encoder.block.0.layer.0.SelfAttention.relative_attention_bias.weight",
@@ -628,7 +628,7 @@ fn read_encoder_weights(path: &Path) -> Result<WeightMap> {
         source,
     })?;
     let bad = |reason: String| {
-        Error::Weights(flowhoi_flow::Error::Checkpoint {
+        Error::Weights(flowhoi_kernels::Error::Checkpoint {
             path: path.to_path_buf(),
             reason,
         })

@@ -4,8 +4,8 @@
 use std::path::PathBuf;
 
 use burn::tensor::Device;
-use flowhoi_flow::text::TextEncoder;
-use flowhoi_flow::weights::WeightMap;
+use flowhoi_kernels::weights::WeightMap;
+use flowhoi_text::TextEncoder;
 use flowhoi_text::t5::relative_position_bucket;
 use flowhoi_text::{
     CachedOrOnline, Error, FeatureCache, T5Config, T5Encoder, T5TextEncoder, T5Tokenizer, Tokens,
@@ -55,7 +55,7 @@ impl Expected {
 }
 
 fn values<const D: usize>(t: &burn::tensor::Tensor<D>) -> Vec<f32> {
-    flowhoi_flow::weights::raw(t).unwrap().data
+    flowhoi_kernels::weights::raw(t).unwrap().data
 }
 
 /// Asserts `|got − want| ≤ rel · max|want|` elementwise; returns the largest relative error.
@@ -321,7 +321,7 @@ fn feature_cache_round_trips_and_feeds_the_encoder_trait() {
     assert_eq!(values(&online.features), values(&cached.features));
     assert_eq!(values(&online.mask), values(&cached.mask));
     match TextEncoder::encode(&back, &["unseen prompt"], &dev) {
-        Err(flowhoi_flow::Error::Text(e)) => {
+        Err(e @ Error::UnknownPrompt { .. }) => {
             assert!(e.to_string().contains("unseen prompt"), "{e}")
         }
         other => panic!("expected an unknown-prompt error, got {other:?}"),
@@ -381,26 +381,6 @@ fn released_feature_file_loads() {
         flowhoi_text::cache::released_feature_file(std::path::Path::new("data/hot3d_text")),
         "t5_features_simple.pt"
     );
-}
-
-#[test]
-fn the_dit_takes_any_text_encoder() {
-    use flowhoi_flow::dit::{DitConfig, HoiDit};
-    let t5 = encoder();
-    let dev = device();
-    let mut c = DitConfig::flowhoi_grasp();
-    (c.latent_dim, c.ff_size, c.layers, c.text_dim) = (32, 64, 1, 64);
-    let dit = HoiDit::from_weights(&c, WeightMap::random(3), &dev).unwrap();
-    let (cond, uncond) = dit.encode_prompts(&t5, &["pick up the mug"], &dev).unwrap();
-    assert_eq!(cond.tokens().dims(), [1, 77, 32]);
-    assert!(cond.key_padding().is_some() && uncond.key_padding().is_some());
-    // A width mismatch is a shape error naming the text features.
-    c.text_dim = 128;
-    let wide = HoiDit::from_weights(&c, WeightMap::random(3), &dev).unwrap();
-    let e = wide
-        .encode_prompts(&t5, &["pick up the mug"], &dev)
-        .unwrap_err();
-    assert!(e.to_string().contains("text features"), "{e}");
 }
 
 /// Two malformed `tokenizer.json` files on which tokenizers 0.22 itself panics (found by the

@@ -76,3 +76,10 @@ pub(crate) fn classifier_err(path: impl Into<PathBuf>, reason: impl std::fmt::Di
         reason: reason.to_string(),
     }
 }
+
+impl From<flowhoi_flow::kernels::Error> for Error {
+    /// A state-dict problem, as `flowhoi-flow` reports it.
+    fn from(e: flowhoi_flow::kernels::Error) -> Self {
+        Error::Flow(e.into())
+    }
+}

@@ -26,11 +26,11 @@ use burn::tensor::Tensor;
 use crate::dit::layers::{KeyValue, LayerNorm};
 use crate::dit::model::{DitInput, EncodedText, FINAL_LN_EPS, HoiDit, Prediction};
 use crate::error::{Error, Result};
-use crate::kernels::{
+use crate::weights::raw;
+use flowhoi_kernels::{
     Activation, AttentionShape, Finish, GatedResidual, NormModulate, PackedMatrix, add_gated,
     attention_rows_into, cross_attention_rows_into, gelu_erf_fused,
 };
-use crate::weights::raw;
 
 /// Scores of padded keys get this added (their weight underflows to 0).
 const MASKED: f32 = -1e30;

@@ -13,8 +13,8 @@ use burn::tensor::ops::AttentionModuleOptions;
 use burn::tensor::{Bool, Device, Tensor, TensorData};
 
 use crate::error::Result;
-use crate::kernels::{PackedMatrix, is_host_cpu};
 use crate::weights::{WeightMap, param, raw};
+use flowhoi_kernels::{PackedMatrix, is_host_cpu};
 
 /// True if layers loaded on `device` should keep a [`PackedMatrix`] copy: a host-CPU device
 /// without autodiff (the packed copy is for inference; it does not follow optimizer steps)

@@ -11,8 +11,8 @@ use crate::dit::config::{DitConfig, PoseCondType};
 use crate::dit::host::HostText;
 use crate::dit::layers::{KeyValue, LayerNorm, Linear, MultiheadAttention};
 use crate::error::{Error, Result};
-use crate::kernels::{gelu_erf, map_in_place};
 use crate::weights::{RawTensor, WeightMap, raw, tensor};
+use flowhoi_kernels::{gelu_erf, map_in_place};
 
 /// Rows of the positional table (`max_len` upstream).
 const PE_ROWS: usize = 5000;
