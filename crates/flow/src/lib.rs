@@ -5,6 +5,7 @@
     deny(clippy::unwrap_used, clippy::expect_used, clippy::panic)
 )]
 
+pub mod card;
 pub mod dit;
 mod error;
 pub mod path;

@@ -20,11 +20,11 @@ use flowhoi_hoi_repr::sdf::{SignMode, joint_distances};
 use flowhoi_hoi_repr::{FrameLayout, Hand, HoiSequence};
 use flowhoi_mano::joints::WRIST_RING;
 use flowhoi_mano::{HandModel, HandModels};
+use flowhoi_metrics::classifier::LogisticActionClassifier;
 use flowhoi_metrics::evaluate::{
     EvalConfig, HandTrack, Reference, SequenceInput, evaluate_sequence,
 };
 use flowhoi_metrics::report::EvalReport;
-use flowhoi_train::classifier::LogisticActionClassifier;
 use nalgebra::{Matrix3, Point3, Vector3};
 
 use flowhoi_export::decode::decode;

@@ -11,6 +11,7 @@
 use std::path::{Path, PathBuf};
 
 use burn::tensor::{Device, Tensor, TensorData};
+use flowhoi_flow::card::TrainedModel;
 use flowhoi_flow::dit::{DitConfig, HoiDit, ReleasedConfig, SceneConfig, SceneHoiDit};
 use flowhoi_flow::pipeline::{
     GenerationConfig, GenerationNoise, GenerationRecorder, GenerationRequest, InteractionModel,
@@ -23,7 +24,6 @@ use flowhoi_hoi_repr::mesh::ObjectMesh;
 use flowhoi_hoi_repr::normalize::Normalizer;
 use flowhoi_hoi_repr::{FrameLayout, HoiSequence};
 use flowhoi_mano::hands::{HandModels, HandModelsRecord};
-use flowhoi_train::TrainedModel;
 
 use crate::preset::SamplerMode;
 use crate::scene::SceneInput;
@@ -41,9 +41,6 @@ pub enum GenerateError {
         /// What is wrong.
         reason: String,
     },
-    /// A checkpoint cannot be used.
-    #[error(transparent)]
-    Train(#[from] flowhoi_train::Error),
     /// The sampler failed.
     #[error(transparent)]
     Flow(#[from] flowhoi_flow::Error),
@@ -189,7 +186,7 @@ fn base_interaction(m: StageModel) -> StageModel<InteractionNetwork> {
 /// its card records (released checkpoints: the official MANO release, no digest).
 type LoadedStage = (
     StageModel<InteractionNetwork>,
-    Option<(Box<dyn TextEncoder>, flowhoi_train::config::TextConfig)>,
+    Option<(Box<dyn TextEncoder>, flowhoi_flow::card::TextConfig)>,
     Option<HandModelsRecord>,
 );
 
@@ -202,7 +199,7 @@ fn stage_dir(dir: &Path) -> Result<PathBuf, GenerateError> {
     if dir.join("model.json").exists() || !dir.join("state.json").exists() {
         return Ok(dir.to_path_buf());
     }
-    let state = flowhoi_train::trainer::read_state(dir)?;
+    let state = flowhoi_flow::card::read_state(dir)?;
     Ok(dir.join(state.checkpoint))
 }
 
@@ -382,7 +379,7 @@ impl Generator {
         let text: Box<dyn TextEncoder> = match (text_encoder, own) {
             // A model trained here with the word-hash encoder would read flan-t5 features of
             // the same width as garbage: --text-encoder only relocates a T5 encoder.
-            (Some(_), Some((_, flowhoi_train::config::TextConfig::Hashed { .. }))) => {
+            (Some(_), Some((_, flowhoi_flow::card::TextConfig::Hashed { .. }))) => {
                 return Err(input(
                     "--text-encoder",
                     format!(

@@ -3,7 +3,7 @@
 //!
 //! The 117-D frames store PCA coefficients in the basis of the hand models the data was made
 //! with. Datasets ([`flowhoi_data::dataset::Manifest::hands`]) and model cards
-//! ([`flowhoi_train::card::ModelCard::hands`]) record those models, and every command checks
+//! ([`flowhoi_flow::card::ModelCard::hands`]) record those models, and every command checks
 //! the models it was given against the record, so that data made with MANO is never decoded
 //! with the embedded hand (or the reverse) without a word. `--allow-hand-mismatch` turns the
 //! check off for users who know two sets agree.

@@ -33,5 +33,6 @@ pub use flowhoi_scene_tokens as scene_tokens;
 pub use flowhoi_sim as sim;
 #[doc(inline)]
 pub use flowhoi_text as text;
+#[cfg(feature = "train")]
 #[doc(inline)]
 pub use flowhoi_train as train;

@@ -19,6 +19,7 @@ pub mod progress;
 pub mod rotation;
 pub mod sdf;
 mod sequence;
+pub mod signal;
 pub mod staging;
 
 pub use error::{Error, Result};

@@ -64,6 +64,14 @@ pub enum Error {
         /// Why.
         reason: String,
     },
+    /// An action classifier file (`flowhoi classifier`'s JSON) cannot be read or written.
+    #[error("classifier {path}: {reason}")]
+    ClassifierFile {
+        /// The file.
+        path: std::path::PathBuf,
+        /// What is wrong.
+        reason: String,
+    },
 }
 
 impl Error {

@@ -5,6 +5,7 @@
     deny(clippy::unwrap_used, clippy::expect_used, clippy::panic)
 )]
 
+pub mod classifier;
 pub mod diffh2o;
 pub mod diversity;
 mod error;

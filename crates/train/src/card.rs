@@ -1,260 +1,57 @@
-//! `model.json`: what a trained checkpoint needs beside its weights to be used for generation
-//! (the HOIDiT's sizes, the prediction target, the text encoder, the stage), with the dataset's
-//! normalisation statistics copied next to it (`mean.npy`, `std.npy`).
+//! Writing the model card of a checkpoint (`model.json`, and the dataset's statistics beside
+//! it). The format itself, and its reader, are `flowhoi_flow::card` (re-exported here), so that
+//! generation does not need this crate.
 
 use std::io::Write;
 use std::path::Path;
 
-use burn::tensor::Device;
-use flowhoi_data::dataset::Dataset;
-use flowhoi_flow::dit::{DitConfig, HoiDit, Prediction};
-use flowhoi_flow::text::TextEncoder;
-use flowhoi_flow::weights::{IGNORED_PREFIXES, WeightMap};
-use flowhoi_hoi_repr::normalize::Normalizer;
-use flowhoi_hoi_repr::npy::atomic_write;
-use flowhoi_mano::hands::HandModelsRecord;
-use serde::{Deserialize, Serialize};
+pub use flowhoi_flow::card::{CARD_FORMAT, ModelCard, TrainedModel};
 
-use crate::config::{PredictionKind, Stage, TextConfig, TrainConfig};
+use flowhoi_data::dataset::Dataset;
+use flowhoi_flow::dit::DitConfig;
+use flowhoi_hoi_repr::npy::atomic_write;
+
+use crate::config::TrainConfig;
 use crate::data::TrainSet;
 use crate::error::{Result, ckpt_err};
 
-/// The format tag of `model.json`.
-pub const CARD_FORMAT: &str = "flowhoi-model";
-
-/// `model.json`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct ModelCard {
-    /// [`CARD_FORMAT`].
-    pub format: String,
-    /// 1.
-    pub version: u32,
-    /// The stage.
-    pub stage: Stage,
-    /// Training steps behind the weights.
-    pub step: usize,
-    /// Sizes.
-    pub model: DitConfig,
-    /// Prediction target.
-    pub prediction: PredictionKind,
-    /// `σ_min` of the path.
-    pub sigma_min: f64,
-    /// The text encoder the model was trained with.
-    pub text: TextConfig,
-    /// Probability of text dropout in training (1: a text-free model).
-    pub cond_drop_prob: f64,
-    /// The normalisation mean, inline (compact exports; otherwise `mean.npy` beside it).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub mean: Option<Vec<f64>>,
-    /// The normalisation standard deviation, inline.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub std: Option<Vec<f64>>,
-    /// The hand models the training data was made with (the dataset's record, copied by
-    /// [`ModelCard::write`]): the PCA basis the model generates in. `None` in cards written
-    /// before flowhoi recorded it.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub hands: Option<HandModelsRecord>,
-}
-
-impl ModelCard {
-    /// The card of a run's current state.
-    pub fn new(config: &TrainConfig, dit: &DitConfig, step: usize) -> Self {
-        ModelCard {
-            format: CARD_FORMAT.into(),
-            version: 1,
-            stage: config.stage,
-            step,
-            model: dit.clone(),
-            prediction: config.model.prediction,
-            sigma_min: config.sigma_min,
-            text: config.text.clone(),
-            cond_drop_prob: config.cond_drop_prob,
-            mean: None,
-            std: None,
-            hands: None,
-        }
-    }
-
-    /// Writes `dir/model.json` and copies the set's statistics to `dir/mean.npy`,
-    /// `dir/std.npy` (atomically). The written card records the dataset's hand models
-    /// ([`Dataset::hands`]) in [`ModelCard::hands`].
-    ///
-    /// # Errors
-    /// [`Error::Checkpoint`](crate::Error::Checkpoint) naming the file.
-    pub fn write(&self, dir: &Path, set: &TrainSet) -> Result<()> {
-        let ds = Dataset::open(set.dir())?;
-        let (mean, std) = ds.stats_paths(self.stage.stats_kind());
-        for (from, to) in [(mean, "mean.npy"), (std, "std.npy")] {
-            let bytes = flowhoi_hoi_repr::npy::read_file(&from).map_err(|e| ckpt_err(&from, e))?;
-            let to = dir.join(to);
-            atomic_write(&to, |f| f.write_all(&bytes)).map_err(|e| ckpt_err(&to, e))?;
-        }
-        let card = ModelCard {
-            hands: ds.hands(),
-            ..self.clone()
-        };
-        let path = dir.join("model.json");
-        let text = serde_json::to_string_pretty(&card).map_err(|e| ckpt_err(&path, e))?;
-        atomic_write(&path, |f| f.write_all(text.as_bytes())).map_err(|e| ckpt_err(&path, e))
-    }
-
-    /// Reads `dir/model.json`.
-    ///
-    /// # Errors
-    /// [`Error::Checkpoint`](crate::Error::Checkpoint) if it is missing, malformed, or of
-    /// another format.
-    pub fn read(dir: &Path) -> Result<Self> {
-        let path = dir.join("model.json");
-        let text = flowhoi_hoi_repr::npy::read_text(&path).map_err(|e| ckpt_err(&path, e))?;
-        Self::from_json(&text).map_err(|e| ckpt_err(&path, e))
-    }
-
-    /// Parses `model.json` text.
-    ///
-    /// # Errors
-    /// A message for malformed JSON or another format.
-    pub fn from_json(text: &str) -> std::result::Result<Self, String> {
-        let card: ModelCard = serde_json::from_str(text).map_err(|e| e.to_string())?;
-        if card.format != CARD_FORMAT || card.version != 1 {
-            return Err(format!(
-                "format {:?} version {}, expected {CARD_FORMAT:?} version 1",
-                card.format, card.version
-            ));
-        }
-        Ok(card)
-    }
-
-    /// What the network predicts.
-    pub fn prediction(&self) -> Prediction {
-        match self.prediction {
-            PredictionKind::X1 => Prediction::X1,
-            PredictionKind::Velocity => Prediction::Velocity {
-                sigma_min: self.sigma_min,
-            },
-        }
-    }
-
-    /// The text encoder the model expects (a flan-t5 directory is loaded from disk).
-    ///
-    /// # Errors
-    /// Text encoder loading errors.
-    pub fn text_encoder(&self, device: &Device) -> Result<Box<dyn TextEncoder>> {
-        self.text.encoder(device)
+/// The card of a run's current state.
+pub fn new_card(config: &TrainConfig, dit: &DitConfig, step: usize) -> ModelCard {
+    ModelCard {
+        format: CARD_FORMAT.into(),
+        version: 1,
+        stage: config.stage,
+        step,
+        model: dit.clone(),
+        prediction: config.model.prediction,
+        sigma_min: config.sigma_min,
+        text: config.text.clone(),
+        cond_drop_prob: config.cond_drop_prob,
+        mean: None,
+        std: None,
+        hands: None,
     }
 }
 
-/// A checkpoint loaded for generation.
-#[derive(Debug)]
-pub struct TrainedModel {
-    /// Its card.
-    pub card: ModelCard,
-    /// The network.
-    pub model: HoiDit,
-    /// The normalisation of its stage.
-    pub normalizer: Normalizer,
-}
-
-impl TrainedModel {
-    /// Loads `dir/model.json`, `dir/model.safetensors` and the statistics (inline in the card,
-    /// or `dir/mean.npy` and `dir/std.npy`).
-    ///
-    /// # Errors
-    /// [`Error::Checkpoint`](crate::Error::Checkpoint) for missing or malformed files; key and
-    /// shape mismatches listed by the flow crate.
-    pub fn load(dir: &Path, device: &Device) -> Result<Self> {
-        let card = ModelCard::read(dir)?;
-        let wpath = dir.join("model.safetensors");
-        let w = WeightMap::from_safetensors(&wpath).map_err(|e| ckpt_err(&wpath, e))?;
-        let normalizer = match (&card.mean, &card.std) {
-            (Some(m), Some(s)) => Normalizer::new(m, s, (1.0, 0.0))?,
-            _ => Normalizer::from_npy(dir.join("mean.npy"), dir.join("std.npy"), (1.0, 0.0))?,
-        };
-        Self::build(card, w, normalizer, device).map_err(|e| ckpt_err(&wpath, e))
+/// Writes `dir/model.json` and copies the set's statistics to `dir/mean.npy`,
+/// `dir/std.npy` (atomically). The written card records the dataset's hand models
+/// ([`Dataset::hands`]) in `ModelCard::hands`.
+///
+/// # Errors
+/// [`Error::Checkpoint`](crate::Error::Checkpoint) naming the file.
+pub fn write_card(card: &ModelCard, dir: &Path, set: &TrainSet) -> Result<()> {
+    let ds = Dataset::open(set.dir())?;
+    let (mean, std) = ds.stats_paths(card.stage.stats_kind());
+    for (from, to) in [(mean, "mean.npy"), (std, "std.npy")] {
+        let bytes = flowhoi_hoi_repr::npy::read_file(&from).map_err(|e| ckpt_err(&from, e))?;
+        let to = dir.join(to);
+        atomic_write(&to, |f| f.write_all(&bytes)).map_err(|e| ckpt_err(&to, e))?;
     }
-
-    /// From a `model.json` with inline statistics and the bytes of its `.safetensors` (an
-    /// embedded model); `name` names it in errors.
-    ///
-    /// # Errors
-    /// [`Error::Checkpoint`](crate::Error::Checkpoint) for a malformed card, a card without
-    /// statistics, or weights that do not match it.
-    pub fn from_bytes(name: &str, card: &str, weights: &[u8], device: &Device) -> Result<Self> {
-        let card = ModelCard::from_json(card).map_err(|e| ckpt_err(name, e))?;
-        let (Some(m), Some(s)) = (&card.mean, &card.std) else {
-            return Err(ckpt_err(name, "the card carries no statistics"));
-        };
-        let normalizer = Normalizer::new(m, s, (1.0, 0.0))?;
-        let w = WeightMap::from_safetensors_bytes(name, weights).map_err(|e| ckpt_err(name, e))?;
-        Self::build(card, w, normalizer, device).map_err(|e| ckpt_err(name, e))
-    }
-
-    fn build(
-        card: ModelCard,
-        w: WeightMap,
-        normalizer: Normalizer,
-        device: &Device,
-    ) -> std::result::Result<Self, flowhoi_flow::Error> {
-        let model =
-            HoiDit::from_weights(&card.model, w, device)?.with_prediction(card.prediction());
-        Ok(TrainedModel {
-            card,
-            model,
-            normalizer,
-        })
-    }
-
-    /// Writes a compact copy for inference to `dir`: the alignment heads and the positional
-    /// buffers (regenerated on load) dropped, weights stored as IEEE half floats, the
-    /// statistics inline in `model.json`. The loaded copy computes with these rounded weights.
-    ///
-    /// # Errors
-    /// [`Error::Checkpoint`](crate::Error::Checkpoint) naming the file that failed.
-    pub fn write_compact(&self, dir: &Path) -> Result<()> {
-        std::fs::create_dir_all(dir).map_err(|e| ckpt_err(dir, e))?;
-        let w = self.model.to_weights("compact")?;
-        let mut names = Vec::new();
-        let mut bytes = Vec::new();
-        for (k, t) in w.iter() {
-            if k.ends_with(".pe") || IGNORED_PREFIXES.iter().any(|p| k.starts_with(p)) {
-                continue;
-            }
-            let b: Vec<u8> = t
-                .data
-                .iter()
-                .flat_map(|&v| half::f16::from_f32(v).to_le_bytes())
-                .collect();
-            names.push((k.to_string(), t.shape.clone()));
-            bytes.push(b);
-        }
-        let path = dir.join("model.safetensors");
-        let views = names
-            .iter()
-            .zip(&bytes)
-            .map(|((k, s), b)| {
-                safetensors::tensor::TensorView::new(safetensors::Dtype::F16, s.clone(), b)
-                    .map(|v| (k.clone(), v))
-            })
-            .collect::<std::result::Result<Vec<_>, _>>()
-            .map_err(|e| ckpt_err(&path, e))?;
-        let out = safetensors::tensor::serialize(views, None).map_err(|e| ckpt_err(&path, e))?;
-        atomic_write(&path, |f| f.write_all(&out)).map_err(|e| ckpt_err(&path, e))?;
-        let mut card = self.card.clone();
-        card.mean = Some(
-            self.normalizer
-                .mean()
-                .iter()
-                .map(|&v| f64::from(v))
-                .collect(),
-        );
-        card.std = Some(
-            self.normalizer
-                .std()
-                .iter()
-                .map(|&v| f64::from(v))
-                .collect(),
-        );
-        let path = dir.join("model.json");
-        let text = serde_json::to_string_pretty(&card).map_err(|e| ckpt_err(&path, e))?;
-        atomic_write(&path, |f| f.write_all(text.as_bytes())).map_err(|e| ckpt_err(&path, e))
-    }
+    let card = ModelCard {
+        hands: ds.hands(),
+        ..card.clone()
+    };
+    let path = dir.join("model.json");
+    let text = serde_json::to_string_pretty(&card).map_err(|e| ckpt_err(&path, e))?;
+    atomic_write(&path, |f| f.write_all(text.as_bytes())).map_err(|e| ckpt_err(&path, e))
 }

@@ -7,36 +7,9 @@ use flowhoi_flow::dit::{DitConfig, PoseCondType, Prediction};
 use flowhoi_flow::path::TimeSampling;
 use serde::{Deserialize, Serialize};
 
+pub use flowhoi_flow::card::{PredictionKind, Stage, TextConfig};
+
 use crate::error::{Error, Result};
-
-/// Which model is trained.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum Stage {
-    /// The grasp model: 108-D hand frames, the first 50 frames, loss on every frame.
-    Grasp,
-    /// The interaction model: 117-D, all frames, the grasp prefix inpainted with the clean
-    /// data and the loss on the manipulation frames only (paper Eq. 13).
-    Interaction,
-}
-
-impl Stage {
-    /// The frame width (108 or 117).
-    pub fn width(self) -> usize {
-        match self {
-            Stage::Grasp => 108,
-            Stage::Interaction => 117,
-        }
-    }
-
-    /// The statistics kind of the dataset (`grasp` or `full`).
-    pub fn stats_kind(self) -> &'static str {
-        match self {
-            Stage::Grasp => "grasp",
-            Stage::Interaction => "full",
-        }
-    }
-}
 
 /// Where the data comes from.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -85,17 +58,6 @@ pub struct ModelConfig {
     pub prediction: PredictionKind,
 }
 
-/// What the network predicts.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum PredictionKind {
-    /// The clean sample.
-    #[default]
-    X1,
-    /// The velocity.
-    Velocity,
-}
-
 fn default_layers() -> usize {
     8
 }
@@ -110,54 +72,6 @@ fn default_bps_encoder_hidden() -> usize {
 }
 fn yes() -> bool {
     true
-}
-
-/// The text encoder the features come from.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(tag = "encoder", rename_all = "lowercase", deny_unknown_fields)]
-pub enum TextConfig {
-    /// [`flowhoi_text::HashedTextEncoder`] (no download; the demo).
-    Hashed {
-        /// Feature width.
-        dim: usize,
-        /// Tokens per prompt.
-        tokens: usize,
-        /// Seed of the word vectors.
-        #[serde(default)]
-        seed: u32,
-    },
-    /// A flan-t5 directory (`config.json`, `tokenizer.json`, weights).
-    T5 {
-        /// The directory.
-        dir: PathBuf,
-        /// Tokens per prompt (77).
-        #[serde(default = "default_t5_tokens")]
-        tokens: usize,
-    },
-}
-
-fn default_t5_tokens() -> usize {
-    77
-}
-
-impl TextConfig {
-    /// The encoder (a flan-t5 directory is loaded from disk onto `device`).
-    ///
-    /// # Errors
-    /// Text encoder loading errors.
-    pub fn encoder(
-        &self,
-        device: &burn::tensor::Device,
-    ) -> Result<Box<dyn flowhoi_flow::text::TextEncoder>> {
-        Ok(match self {
-            TextConfig::Hashed { dim, tokens, seed } => {
-                Box::new(flowhoi_text::HashedTextEncoder::new(*dim, *tokens, *seed))
-            }
-            TextConfig::T5 { dir, tokens } => Box::new(
-                flowhoi_text::T5TextEncoder::from_dir_with_length(dir, *tokens, device)?,
-            ),
-        })
-    }
 }
 
 /// AdamW and the learning-rate schedule.

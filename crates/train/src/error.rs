@@ -32,14 +32,9 @@ pub enum Error {
     /// A text encoder error.
     #[error(transparent)]
     Text(#[from] flowhoi_text::Error),
-    /// An action classifier file (`flowhoi classifier`'s JSON) cannot be read or written.
-    #[error("classifier {path}: {reason}")]
-    Classifier {
-        /// The file.
-        path: PathBuf,
-        /// What is wrong.
-        reason: String,
-    },
+    /// The action classifier (a file that cannot be read or written).
+    #[error(transparent)]
+    Metrics(#[from] flowhoi_metrics::Error),
     /// A checkpoint or run directory cannot be read or written.
     #[error("checkpoint {path}: {reason}")]
     Checkpoint {
@@ -65,13 +60,6 @@ pub type Result<T> = std::result::Result<T, Error>;
 
 pub(crate) fn ckpt_err(path: impl Into<PathBuf>, reason: impl std::fmt::Display) -> Error {
     Error::Checkpoint {
-        path: path.into(),
-        reason: reason.to_string(),
-    }
-}
-
-pub(crate) fn classifier_err(path: impl Into<PathBuf>, reason: impl std::fmt::Display) -> Error {
-    Error::Classifier {
         path: path.into(),
         reason: reason.to_string(),
     }

@@ -26,7 +26,7 @@ pub mod optim;
 pub mod tmr;
 pub mod trainer;
 
-pub use card::{ModelCard, TrainedModel};
+pub use card::{ModelCard, TrainedModel, new_card, write_card};
 pub use config::{Stage, TrainConfig};
 pub use error::{Error, Result};
 pub use trainer::{StepStats, Trainer, train, train_resume_from};

@@ -19,7 +19,9 @@ use flowhoi_flow::weights::WeightMap;
 use flowhoi_hoi_repr::npy::atomic_write;
 use serde::{Deserialize, Serialize};
 
-use crate::card::ModelCard;
+pub use flowhoi_flow::card::{RunState, read_state};
+
+use crate::card::{new_card, write_card};
 use crate::config::{LogFormat, Stage, TrainConfig};
 use crate::data::{GRASP_FRAMES, TrainSet, draw};
 use crate::error::{Error, Result, ckpt_err};
@@ -50,15 +52,6 @@ pub struct StepStats {
     pub temperature: f64,
     /// Wall seconds of the step.
     pub seconds: f64,
-}
-
-/// `state.json`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct RunState {
-    /// Updates applied in the checkpoint.
-    pub step: usize,
-    /// The checkpoint directory, relative to the run directory.
-    pub checkpoint: String,
 }
 
 /// Replaces every parameter by its gradient (zeros where it has none).
@@ -349,8 +342,8 @@ impl Trainer {
             .map_err(|e| ckpt_err(dir.join("model.safetensors"), e))?;
         self.optim
             .save(&dir.join("optim.safetensors"), &self.weights)?;
-        let card = ModelCard::new(&self.config, &self.dit_config, self.step);
-        card.write(&dir, &self.set)?;
+        let card = new_card(&self.config, &self.dit_config, self.step);
+        write_card(&card, &dir, &self.set)?;
         let state = RunState {
             step: self.step,
             checkpoint: rel,
@@ -436,16 +429,6 @@ fn scalar(t: &Tensor<1>) -> Result<f64> {
 fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<()> {
     let text = serde_json::to_string_pretty(value).map_err(|e| ckpt_err(path, e))?;
     atomic_write(path, |f| f.write_all(text.as_bytes())).map_err(|e| ckpt_err(path, e))
-}
-
-/// Reads `run_dir/state.json`.
-///
-/// # Errors
-/// [`Error::Checkpoint`] if it is missing or malformed.
-pub fn read_state(run_dir: &Path) -> Result<RunState> {
-    let path = run_dir.join("state.json");
-    let text = flowhoi_hoi_repr::npy::read_text(&path).map_err(|e| ckpt_err(&path, e))?;
-    serde_json::from_str(&text).map_err(|e| ckpt_err(&path, e))
 }
 
 /// Reads `run_dir/config.toml`. Runs write their input paths absolute; a relative one (a
