@@ -1,13 +1,15 @@
 //! `.npz` entries of any kind numpy writes: numeric arrays, unicode strings and object arrays
 //! (pickled, as `np.savez` stores a dict), read without Python.
 //!
-//! The `.npy` header is parsed here (`descr`, `fortran_order`, `shape`); object arrays go
+//! The `.npy` header is read by `flowhoi_hoi_repr::npy::read_npy_header` (the workspace's one
+//! header reader: `descr`, `fortran_order`, `shape`, bounded before allocating); object arrays go
 //! through [`flowhoi_mano::pickle`], which runs the pickle machine on a value arena and never
 //! executes anything.
 
 use std::io::Read;
 use std::path::{Path, PathBuf};
 
+use flowhoi_hoi_repr::npy::read_npy_header;
 use flowhoi_mano::pickle::{Dense, Id, Pickle, decode_numeric};
 
 use crate::error::{Error, Result};
@@ -87,69 +89,16 @@ pub fn read_npz(path: impl AsRef<Path>) -> Result<Vec<(String, NpzValue)>> {
     Ok(out)
 }
 
-struct Header {
-    descr: String,
-    fortran: bool,
-    shape: Vec<usize>,
-}
-
-fn parse_header(text: &str) -> Option<Header> {
-    let field = |key: &str| -> Option<&str> {
-        let at = text.find(&format!("'{key}'"))? + key.len() + 2;
-        let rest = text[at..].trim_start().strip_prefix(':')?.trim_start();
-        Some(rest)
-    };
-    let d = field("descr")?;
-    let d = d.strip_prefix('\'')?;
-    let descr = d[..d.find('\'')?].to_string();
-    let fortran = field("fortran_order")?.starts_with("True");
-    let s = field("shape")?.strip_prefix('(')?;
-    let s = &s[..s.find(')')?];
-    let shape = s
-        .split(',')
-        .map(str::trim)
-        .filter(|x| !x.is_empty())
-        .map(|x| x.parse().ok())
-        .collect::<Option<Vec<usize>>>()?;
-    Some(Header {
-        descr,
-        fortran,
-        shape,
-    })
-}
-
 fn parse_npy(path: &Path, name: &str, b: &[u8]) -> Result<NpzValue> {
     let bad = |reason: String| Error::Npz {
         path: path.to_path_buf(),
         entry: name.to_string(),
         reason,
     };
-    if b.len() < 10 || &b[..6] != b"\x93NUMPY" {
-        return Err(bad("not an .npy entry (no magic)".into()));
-    }
-    let (len, start) = match b[6] {
-        1 => (usize::from(u16::from_le_bytes([b[8], b[9]])), 10),
-        2 | 3 if b.len() >= 12 => (u32::from_le_bytes([b[8], b[9], b[10], b[11]]) as usize, 12),
-        v => return Err(bad(format!("unsupported .npy version {v}"))),
-    };
-    let text = b
-        .get(start..start + len)
-        .and_then(|h| std::str::from_utf8(h).ok())
-        .ok_or_else(|| bad("truncated or non-text header".into()))?;
-    // The format ends the header with a newline after the dict and its space padding; a
-    // header length that points anywhere else (a corrupted length) would read padding or
-    // dict bytes as data.
-    let dict = text
-        .strip_suffix('\n')
-        .map(str::trim_end)
-        .filter(|d| d.starts_with('{') && d.ends_with('}'))
-        .ok_or_else(|| {
-            bad(format!(
-                "header of {len} bytes does not end in its dict and a newline: {text:?}"
-            ))
-        })?;
-    let h = parse_header(dict).ok_or_else(|| bad(format!("malformed header {text:?}")))?;
-    let data = &b[start + len..];
+    let mut reader = b;
+    let (h, used) = read_npy_header(&mut reader, b.len() as u64).map_err(bad)?;
+    let data = reader;
+    debug_assert_eq!(data.len() as u64, b.len() as u64 - used);
     let n = h
         .shape
         .iter()
@@ -218,7 +167,7 @@ fn parse_npy(path: &Path, name: &str, b: &[u8]) -> Result<NpzValue> {
     let kind_char = kind.chars().next().unwrap_or('?');
     let values = decode_numeric(kind_char, size, little, &data[..n * size])
         .ok_or_else(|| bad(format!("unsupported dtype {descr}")))?;
-    let values = if h.fortran {
+    let values = if h.fortran_order {
         flowhoi_hoi_repr::npy::c_order_from_fortran(&h.shape, &values)
     } else {
         values
@@ -263,19 +212,27 @@ mod tests {
         );
     }
 
+    /// The headers GRAB's archives hold (numbers, object arrays, strings), through the shared
+    /// reader of `flowhoi_hoi_repr::npy`.
     #[test]
     fn headers_of_all_shapes() {
-        let h =
-            parse_header("{'descr': '<f8', 'fortran_order': False, 'shape': (3, 4), }").unwrap();
+        let parse = |dict: &str| {
+            let b = npy(dict, &[]);
+            read_npy_header(&mut &b[..], b.len() as u64).map(|(h, used)| {
+                assert_eq!(used, b.len() as u64);
+                h
+            })
+        };
+        let h = parse("{'descr': '<f8', 'fortran_order': False, 'shape': (3, 4), }").unwrap();
         assert_eq!(
-            (h.descr.as_str(), h.fortran, h.shape),
+            (h.descr.as_str(), h.fortran_order, h.shape),
             ("<f8", false, vec![3, 4])
         );
-        let h = parse_header("{'descr': '|O', 'fortran_order': False, 'shape': (), }").unwrap();
+        let h = parse("{'descr': '|O', 'fortran_order': False, 'shape': (), }").unwrap();
         assert!(h.shape.is_empty());
-        let h = parse_header("{'descr': '<U5', 'fortran_order': True, 'shape': (7,), }").unwrap();
-        assert_eq!((h.fortran, h.shape), (true, vec![7]));
-        assert!(parse_header("{'descr': '<f8'}").is_none());
+        let h = parse("{'descr': '<U5', 'fortran_order': True, 'shape': (7,), }").unwrap();
+        assert_eq!((h.fortran_order, h.shape), (true, vec![7]));
+        assert!(parse("{'descr': '<f8'}").is_err());
     }
 
     /// An `.npy` entry as numpy writes it: magic, version 1, the header padded with spaces

@@ -231,58 +231,13 @@ type Checked<R> = std::io::Chain<std::io::Cursor<Vec<u8>>, R>;
 /// bytes after it.
 fn open_npy<R: Read>(mut reader: R, available: u64, path: &Path) -> Result<NpyFile<Checked<R>>> {
     let bad = |reason: String| Error::npy(path, format!("not a valid .npy header: {reason}"));
-    let mut lead = [0u8; 8];
-    reader
-        .read_exact(&mut lead)
-        .map_err(|_| bad("shorter than the 8-byte magic and version".into()))?;
-    if &lead[..6] != b"\x93NUMPY" {
-        return Err(bad("no \\x93NUMPY magic".into()));
+    let (h, used) = read_npy_header(&mut reader, available).map_err(bad)?;
+    if h.descr == "|O" {
+        return Err(bad(
+            "an object array (pickled Python objects), not a numeric one".into(),
+        ));
     }
-    let (len, prelude) = match lead[6] {
-        1 => {
-            let mut b = [0u8; 2];
-            reader
-                .read_exact(&mut b)
-                .map_err(|_| bad("truncated header length".into()))?;
-            (usize::from(u16::from_le_bytes(b)), 10u64)
-        }
-        2 | 3 => {
-            let mut b = [0u8; 4];
-            reader
-                .read_exact(&mut b)
-                .map_err(|_| bad("truncated header length".into()))?;
-            (
-                usize::try_from(u32::from_le_bytes(b)).unwrap_or(usize::MAX),
-                12,
-            )
-        }
-        v => return Err(bad(format!("unsupported version {v}.{}", lead[7]))),
-    };
-    let left = available.saturating_sub(prelude);
-    if len > MAX_HEADER_BYTES || len as u64 > left {
-        return Err(bad(format!(
-            "a header of {len} bytes, in a file with {left} bytes after the prelude (numpy \
-             writes at most {MAX_HEADER_BYTES})"
-        )));
-    }
-    let mut header = vec![0u8; len];
-    reader
-        .read_exact(&mut header)
-        .map_err(|_| bad(format!("truncated: the header declares {len} bytes")))?;
-    let text = std::str::from_utf8(&header)
-        .ok()
-        .filter(|t| t.is_ascii())
-        .ok_or_else(|| bad("the header is not ASCII".into()))?;
-    let dict = text
-        .strip_suffix('\n')
-        .map(|t| t.trim_end_matches(' '))
-        .filter(|d| d.starts_with('{') && d.ends_with('}'))
-        .ok_or_else(|| {
-            bad(format!(
-                "{len} bytes that do not end in a dict and a newline"
-            ))
-        })?;
-    let h = parse_header(dict).ok_or_else(|| bad(format!("malformed dict {dict:?}")))?;
+    let left = available.saturating_sub(used);
     let shape = match h.shape.as_slice() {
         [] => "()".to_string(),
         [d] => format!("({d},)"),
@@ -299,12 +254,11 @@ fn open_npy<R: Read>(mut reader: R, available: u64, path: &Path) -> Result<NpyFi
         .shape
         .iter()
         .try_fold(size, |n, &d| n.checked_mul(d as u64));
-    let after = left - len as u64;
-    if bytes.is_none_or(|b| b > after) {
+    if bytes.is_none_or(|b| b > left) {
         return Err(Error::npy(
             path,
             format!(
-                "shape {:?} of {} needs {} bytes; {after} follow the header",
+                "shape {:?} of {} needs {} bytes; {left} follow the header",
                 h.shape,
                 h.descr,
                 bytes.map_or("over 2^64".into(), |b| b.to_string())
@@ -314,7 +268,7 @@ fn open_npy<R: Read>(mut reader: R, available: u64, path: &Path) -> Result<NpyFi
     let canonical = format!(
         "{{'descr': '{}', 'fortran_order': {}, 'shape': {shape}, }}\n",
         h.descr,
-        if h.fortran { "True" } else { "False" }
+        if h.fortran_order { "True" } else { "False" }
     );
     let mut out = b"\x93NUMPY\x01\x00".to_vec();
     out.extend_from_slice(&(canonical.len() as u16).to_le_bytes());
@@ -323,16 +277,88 @@ fn open_npy<R: Read>(mut reader: R, available: u64, path: &Path) -> Result<NpyFi
         .map_err(|e| Error::npy(path, format!("not a valid .npy header: {e}")))
 }
 
-/// An `.npy` header's fields.
-struct Header {
-    descr: String,
-    fortran: bool,
-    shape: Vec<usize>,
+/// The fields of an `.npy` header.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct NpyHeader {
+    /// The dtype: a plain byte-order + kind + size code (`<f4`, `|u1`, `<U5`), or `|O` for an
+    /// object array (pickled Python objects).
+    pub descr: String,
+    /// True for column-major data.
+    pub fortran_order: bool,
+    /// The shape (empty for a scalar).
+    pub shape: Vec<usize>,
+}
+
+/// Reads the prelude (magic, version, header length) and the header of an `.npy` stream of
+/// `available` bytes: the one `.npy` header reader of the workspace (this module's arrays and
+/// `flowhoi-data`'s object arrays in GRAB's `.npz` files both use it). Returns the header and
+/// the bytes read; the data follows.
+///
+/// The header length is bounded by the bytes there are and by numpy's own cap
+/// ([`MAX_HEADER_BYTES`]) before anything is allocated, and the header must be numpy's plain
+/// dict ending in a newline (a corrupted length would otherwise read padding as data).
+///
+/// # Errors
+/// A message saying what is wrong with the prelude or the header.
+pub fn read_npy_header<R: Read>(
+    reader: &mut R,
+    available: u64,
+) -> std::result::Result<(NpyHeader, u64), String> {
+    let mut lead = [0u8; 8];
+    reader
+        .read_exact(&mut lead)
+        .map_err(|_| "shorter than the 8-byte magic and version".to_string())?;
+    if &lead[..6] != b"\x93NUMPY" {
+        return Err("no \\x93NUMPY magic".into());
+    }
+    let (len, prelude) = match lead[6] {
+        1 => {
+            let mut b = [0u8; 2];
+            reader
+                .read_exact(&mut b)
+                .map_err(|_| "truncated header length".to_string())?;
+            (usize::from(u16::from_le_bytes(b)), 10u64)
+        }
+        2 | 3 => {
+            let mut b = [0u8; 4];
+            reader
+                .read_exact(&mut b)
+                .map_err(|_| "truncated header length".to_string())?;
+            (
+                usize::try_from(u32::from_le_bytes(b)).unwrap_or(usize::MAX),
+                12,
+            )
+        }
+        v => return Err(format!("unsupported version {v}.{}", lead[7])),
+    };
+    let left = available.saturating_sub(prelude);
+    if len > MAX_HEADER_BYTES || len as u64 > left {
+        return Err(format!(
+            "a header of {len} bytes, in a file with {left} bytes after the prelude (numpy \
+             writes at most {MAX_HEADER_BYTES})"
+        ));
+    }
+    let mut header = vec![0u8; len];
+    reader
+        .read_exact(&mut header)
+        .map_err(|_| format!("truncated: the header declares {len} bytes"))?;
+    let text = std::str::from_utf8(&header)
+        .ok()
+        .filter(|t| t.is_ascii())
+        .ok_or_else(|| "the header is not ASCII".to_string())?;
+    let dict = text
+        .strip_suffix('\n')
+        .map(|t| t.trim_end_matches(' '))
+        .filter(|d| d.starts_with('{') && d.ends_with('}'))
+        .ok_or_else(|| format!("{len} bytes that do not end in a dict and a newline: {text:?}"))?;
+    let h = parse_header(dict).ok_or_else(|| format!("malformed dict {dict:?}"))?;
+    Ok((h, prelude + len as u64))
 }
 
 /// Parses numpy's header dict: `{'descr': '<f4', 'fortran_order': False, 'shape': (3, 4), }`
-/// in any key order. The dtype must be a plain byte-order + kind + size code (`<f4`, `|u1`).
-fn parse_header(dict: &str) -> Option<Header> {
+/// in any key order. The dtype must be a plain byte-order + kind + size code (`<f4`, `|u1`),
+/// or `|O`.
+fn parse_header(dict: &str) -> Option<NpyHeader> {
     let inner = dict.strip_prefix('{')?.strip_suffix('}')?;
     let (mut descr, mut fortran, mut shape) = (None, None, None);
     let mut rest = inner.trim();
@@ -345,11 +371,12 @@ fn parse_header(dict: &str) -> Option<Header> {
                 let r = r.strip_prefix('\'')?;
                 let (d, r) = r.split_once('\'')?;
                 let b = d.as_bytes();
-                let ok = b.len() >= 3
-                    && b.len() <= 4
-                    && matches!(b[0], b'<' | b'>' | b'|' | b'=')
-                    && b[1].is_ascii_alphabetic()
-                    && b[2..].iter().all(u8::is_ascii_digit);
+                let ok = d == "|O"
+                    || b.len() >= 3
+                        && b.len() <= 4
+                        && matches!(b[0], b'<' | b'>' | b'|' | b'=')
+                        && b[1].is_ascii_alphabetic()
+                        && b[2..].iter().all(u8::is_ascii_digit);
                 if !ok {
                     return None;
                 }
@@ -391,9 +418,9 @@ fn parse_header(dict: &str) -> Option<Header> {
             None => return None,
         };
     }
-    Some(Header {
+    Some(NpyHeader {
         descr: descr?,
-        fortran: fortran?,
+        fortran_order: fortran?,
         shape: shape?,
     })
 }
