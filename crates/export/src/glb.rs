@@ -194,7 +194,7 @@ fn check_finite(decoded: &Decoded, object: &ObjectMesh) -> Result<()> {
 ///
 /// # Errors
 /// [`Error::Input`] for mismatched frame counts or a value that is not finite;
-/// [`Error::Io`] on write.
+/// [`Error::Write`] on write.
 pub fn write_glb(
     path: &Path,
     decoded: &Decoded,
@@ -203,7 +203,7 @@ pub fn write_glb(
     fps: f32,
 ) -> Result<()> {
     let bytes = glb_bytes(decoded, models, object, fps)?;
-    atomic_write(path, |f| f.write_all(&bytes)).map_err(|e| Error::Io(e.to_string()))
+    Ok(atomic_write(path, |f| f.write_all(&bytes))?)
 }
 
 /// The `.glb` file as bytes.
@@ -376,7 +376,7 @@ pub(crate) fn container(mut doc: Value, mut b: Builder) -> Result<Vec<u8>> {
     doc["accessors"] = json!(b.accessors);
     doc["bufferViews"] = json!(b.views);
     doc["buffers"] = json!([{"byteLength": b.bin.len()}]);
-    let mut js = serde_json::to_vec(&doc).map_err(|e| Error::Io(e.to_string()))?;
+    let mut js = serde_json::to_vec(&doc).map_err(Error::Json)?;
     while !js.len().is_multiple_of(4) {
         js.push(b' ');
     }

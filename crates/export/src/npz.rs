@@ -23,10 +23,10 @@ use crate::error::{Error, Result};
 /// Writes the `.npz` (atomically).
 ///
 /// # Errors
-/// [`Error::Io`].
+/// [`Error::Write`].
 pub fn write_sequence_npz(path: &Path, seq: &HoiSequence, decoded: &Decoded) -> Result<()> {
     let n = decoded.frames;
-    let bad = |e: flowhoi_hoi_repr::Error| Error::Io(e.to_string());
+    let bad = Error::Write;
     let mut arrays: Vec<(String, NpyArray<f32>)> = Vec::new();
     arrays.push((
         "motion".into(),

@@ -127,10 +127,10 @@ pub fn rigid_glb_bytes(tracks: &[RigidTrack], fps: f32) -> Result<Vec<u8>> {
 /// Writes [`rigid_glb_bytes`] to `path` atomically.
 ///
 /// # Errors
-/// As [`rigid_glb_bytes`]; [`Error::Io`] on write.
+/// As [`rigid_glb_bytes`]; [`Error::Write`] on write.
 pub fn write_rigid_glb(path: &Path, tracks: &[RigidTrack], fps: f32) -> Result<()> {
     let bytes = rigid_glb_bytes(tracks, fps)?;
-    atomic_write(path, |f| f.write_all(&bytes)).map_err(|e| Error::Io(e.to_string()))
+    Ok(atomic_write(path, |f| f.write_all(&bytes))?)
 }
 
 /// A contact sheet of `tracks` at frames `keys`: tiles of `tile` pixels, `columns` per row,

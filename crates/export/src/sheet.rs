@@ -292,16 +292,15 @@ pub fn render_sheet(
 /// Encodes an image as PNG bytes.
 ///
 /// # Errors
-/// [`Error::Io`] if encoding fails.
+/// [`Error::Png`] if encoding fails.
 pub fn png_bytes(img: &Image) -> Result<Vec<u8>> {
     let mut out = Vec::new();
     {
         let mut enc = png::Encoder::new(&mut out, img.width as u32, img.height as u32);
         enc.set_color(png::ColorType::Rgb);
         enc.set_depth(png::BitDepth::Eight);
-        let mut w = enc.write_header().map_err(|e| Error::Io(e.to_string()))?;
-        w.write_image_data(&img.rgb)
-            .map_err(|e| Error::Io(e.to_string()))?;
+        let mut w = enc.write_header().map_err(Error::Png)?;
+        w.write_image_data(&img.rgb).map_err(Error::Png)?;
     }
     Ok(out)
 }
@@ -309,8 +308,8 @@ pub fn png_bytes(img: &Image) -> Result<Vec<u8>> {
 /// Writes an image as PNG (atomically).
 ///
 /// # Errors
-/// [`Error::Io`].
+/// [`Error::Write`].
 pub fn write_png(path: &Path, img: &Image) -> Result<()> {
     let bytes = png_bytes(img)?;
-    atomic_write(path, |f| f.write_all(&bytes)).map_err(|e| Error::Io(e.to_string()))
+    Ok(atomic_write(path, |f| f.write_all(&bytes))?)
 }

@@ -30,7 +30,7 @@ pub struct Outputs {
 /// # Errors
 /// [`Error::Input`] for a frame rate that is not finite and positive, a non-finite frame, or
 /// a sequence whose decoded hands are not finite (e.g. PCA coefficients of 3e38), all before
-/// any file is written; [`Error::Io`] on write.
+/// any file is written; [`Error::Io`] or [`Error::Write`] on write.
 pub fn write_all(
     dir: &Path,
     stem: &str,
@@ -74,7 +74,10 @@ pub fn write_all(
     }
     // Render first: everything that can fail on the input fails before any file is written.
     let img = render_sheet(&decoded, [left.faces(), right.faces()], object, sheet)?;
-    std::fs::create_dir_all(dir).map_err(|e| Error::Io(format!("{}: {e}", dir.display())))?;
+    std::fs::create_dir_all(dir).map_err(|source| Error::Io {
+        path: dir.to_path_buf(),
+        source,
+    })?;
     let out = Outputs {
         npz: dir.join(format!("{stem}.npz")),
         glb: dir.join(format!("{stem}.glb")),

@@ -307,3 +307,41 @@ fn histograms_draw_titles_bars_and_labels() {
     assert!(dark(12) > 50 && dark(372) > 50);
     assert!(histograms(&[]).is_err());
 }
+
+/// A write that fails keeps its cause as the error's source and names the path.
+#[test]
+fn write_errors_keep_their_cause_and_name_the_path() {
+    use std::error::Error as _;
+    let (l, r) = (embedded_hand(Hand::Left), embedded_hand(Hand::Right));
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = SheetConfig {
+        tile: 32,
+        ..SheetConfig::default()
+    };
+    // The output directory's place is taken by a file: it cannot be created.
+    let blocked = dir.path().join("taken");
+    std::fs::write(&blocked, b"a file").unwrap();
+    let out = blocked.join("sub");
+    let e = write_all(&out, "seq", &sequence(4), [l, r], &cube(), 20.0, &cfg).unwrap_err();
+    assert!(
+        matches!(&e, flowhoi_export::Error::Io { path, .. } if *path == out),
+        "{e:?}"
+    );
+    assert!(e.source().is_some_and(|s| s.is::<std::io::Error>()), "{e:?}");
+    assert!(e.to_string().contains("taken"), "{e}");
+    // A PNG into a directory that is not there: the hoi-repr error (with the path) is the
+    // source.
+    let img = render_sheet(
+        &decode(&sequence(4), l, r).unwrap(),
+        [l.faces(), r.faces()],
+        &cube(),
+        &cfg,
+    )
+    .unwrap();
+    let png = dir.path().join("missing").join("a.png");
+    let e = flowhoi_export::sheet::write_png(&png, &img).unwrap_err();
+    assert!(matches!(e, flowhoi_export::Error::Write(_)), "{e:?}");
+    assert!(e.source().is_some(), "{e:?}");
+    assert!(e.to_string().contains("a.png"), "{e}");
+    assert!(!png.exists());
+}
