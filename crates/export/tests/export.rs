@@ -327,7 +327,10 @@ fn write_errors_keep_their_cause_and_name_the_path() {
         matches!(&e, flowhoi_export::Error::Io { path, .. } if *path == out),
         "{e:?}"
     );
-    assert!(e.source().is_some_and(|s| s.is::<std::io::Error>()), "{e:?}");
+    assert!(
+        e.source().is_some_and(|s| s.is::<std::io::Error>()),
+        "{e:?}"
+    );
     assert!(e.to_string().contains("taken"), "{e}");
     // A PNG into a directory that is not there: the hoi-repr error (with the path) is the
     // source.

@@ -339,153 +339,120 @@ mod x86 {
 
     use super::{Simd, Tile, tile_on};
 
-    /// [`super::tile`] compiled for AVX-512F.
-    ///
-    /// # Safety
-    /// As [`super::tile`], on a CPU with AVX-512F.
-    #[target_feature(enable = "avx512f")]
-    pub(super) unsafe fn tile_avx512(t: Tile) {
-        // SAFETY: forwarded from the caller.
-        unsafe { tile_on::<Avx512>(t) }
-    }
+    /// One instruction set: its [`Simd`] implementation from its intrinsics, and the entry
+    /// point of the tile kernel compiled with its target features.
+    macro_rules! isa {
+        (
+            $(#[$doc:meta])* $isa:ident, $entry:ident, $features:literal,
+            vector = $v:ty, mask = $m:ty, lanes = $lanes:literal, rows = $rows:literal,
+            unroll = $unroll:literal,
+            zero = $zero:ident, splat = $splat:ident, load = $load:ident, loadu = $loadu:ident,
+            storeu = $storeu:ident, fmadd = $fmadd:ident, add = $add:ident,
+            mask_of = |$n:ident| $mask:expr,
+            load_masked = |$lp:ident, $lm:ident| $load_masked:expr,
+            store_masked = |$sp:ident, $sm:ident, $sv:ident| $store_masked:expr $(,)?
+        ) => {
+            $(#[$doc])*
+            struct $isa;
 
-    /// [`super::tile`] compiled for AVX2 and FMA.
-    ///
-    /// # Safety
-    /// As [`super::tile`], on a CPU with AVX2 and FMA.
-    #[target_feature(enable = "avx2,fma")]
-    pub(super) unsafe fn tile_avx2(t: Tile) {
-        // SAFETY: forwarded from the caller.
-        unsafe { tile_on::<Avx2>(t) }
-    }
-
-    /// AVX-512F: 16 lanes, a 12-row block.
-    struct Avx512;
-
-    // SAFETY: every method uses AVX-512F only; they are inlined into `tile_avx512`.
-    unsafe impl Simd for Avx512 {
-        type V = __m512;
-        type M = __mmask16;
-        const LANES: usize = 16;
-        const MAX_ROWS: usize = 12;
-        const UNROLL: usize = 1;
-
-        #[inline(always)]
-        unsafe fn zero() -> __m512 {
-            // SAFETY: the instruction set is enabled where this is inlined (the trait's contract).
-            unsafe { _mm512_setzero_ps() }
-        }
-        #[inline(always)]
-        unsafe fn splat(x: f32) -> __m512 {
-            // SAFETY: the instruction set is enabled where this is inlined (the trait's contract).
-            unsafe { _mm512_set1_ps(x) }
-        }
-        #[inline(always)]
-        unsafe fn load(p: *const f32) -> __m512 {
-            // SAFETY: the caller's pointer, 64-byte aligned.
-            unsafe { _mm512_load_ps(p) }
-        }
-        #[inline(always)]
-        unsafe fn loadu(p: *const f32) -> __m512 {
-            // SAFETY: the caller's pointer.
-            unsafe { _mm512_loadu_ps(p) }
-        }
-        #[inline(always)]
-        unsafe fn storeu(p: *mut f32, v: __m512) {
-            // SAFETY: the caller's pointer.
-            unsafe { _mm512_storeu_ps(p, v) }
-        }
-        #[inline(always)]
-        unsafe fn fmadd(a: __m512, b: __m512, c: __m512) -> __m512 {
-            // SAFETY: the instruction set is enabled where this is inlined (the trait's contract).
-            unsafe { _mm512_fmadd_ps(a, b, c) }
-        }
-        #[inline(always)]
-        unsafe fn add(a: __m512, b: __m512) -> __m512 {
-            // SAFETY: the instruction set is enabled where this is inlined (the trait's contract).
-            unsafe { _mm512_add_ps(a, b) }
-        }
-        #[inline(always)]
-        unsafe fn mask(n: usize) -> __mmask16 {
-            ((1u32 << n.min(16)) - 1) as __mmask16
-        }
-        #[inline(always)]
-        unsafe fn load_masked(p: *const f32, m: __mmask16) -> __m512 {
-            // SAFETY: the caller's pointer; masked-off lanes are not read.
-            unsafe { _mm512_maskz_loadu_ps(m, p) }
-        }
-        #[inline(always)]
-        unsafe fn store_masked(p: *mut f32, m: __mmask16, v: __m512) {
-            // SAFETY: the caller's pointer; masked-off lanes are not written.
-            unsafe { _mm512_mask_storeu_ps(p, m, v) }
-        }
-    }
-
-    /// AVX2 + FMA: 8 lanes, a 6-row block, the sum over `k` four terms per iteration.
-    struct Avx2;
-
-    // SAFETY: every method uses AVX and AVX2/FMA only; they are inlined into `tile_avx2`.
-    unsafe impl Simd for Avx2 {
-        type V = __m256;
-        type M = __m256i;
-        const LANES: usize = 8;
-        const MAX_ROWS: usize = 6;
-        const UNROLL: usize = 4;
-
-        #[inline(always)]
-        unsafe fn zero() -> __m256 {
-            // SAFETY: the instruction set is enabled where this is inlined (the trait's contract).
-            unsafe { _mm256_setzero_ps() }
-        }
-        #[inline(always)]
-        unsafe fn splat(x: f32) -> __m256 {
-            // SAFETY: the instruction set is enabled where this is inlined (the trait's contract).
-            unsafe { _mm256_set1_ps(x) }
-        }
-        #[inline(always)]
-        unsafe fn load(p: *const f32) -> __m256 {
-            // SAFETY: the caller's pointer, 32-byte aligned.
-            unsafe { _mm256_load_ps(p) }
-        }
-        #[inline(always)]
-        unsafe fn loadu(p: *const f32) -> __m256 {
-            // SAFETY: the caller's pointer.
-            unsafe { _mm256_loadu_ps(p) }
-        }
-        #[inline(always)]
-        unsafe fn storeu(p: *mut f32, v: __m256) {
-            // SAFETY: the caller's pointer.
-            unsafe { _mm256_storeu_ps(p, v) }
-        }
-        #[inline(always)]
-        unsafe fn fmadd(a: __m256, b: __m256, c: __m256) -> __m256 {
-            // SAFETY: the instruction set is enabled where this is inlined (the trait's contract).
-            unsafe { _mm256_fmadd_ps(a, b, c) }
-        }
-        #[inline(always)]
-        unsafe fn add(a: __m256, b: __m256) -> __m256 {
-            // SAFETY: the instruction set is enabled where this is inlined (the trait's contract).
-            unsafe { _mm256_add_ps(a, b) }
-        }
-        #[inline(always)]
-        unsafe fn mask(n: usize) -> __m256i {
-            // SAFETY: the instruction set is enabled where this is inlined (the trait's contract).
-            unsafe {
-                _mm256_cmpgt_epi32(
-                    _mm256_set1_epi32(n.min(8) as i32),
-                    _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7),
-                )
+            #[doc = concat!("[`super::tile`] compiled for ", $features, ".")]
+            ///
+            /// # Safety
+            /// As [`super::tile`], on a CPU with these features.
+            #[target_feature(enable = $features)]
+            pub(super) unsafe fn $entry(t: Tile) {
+                // SAFETY: forwarded from the caller.
+                unsafe { tile_on::<$isa>(t) }
             }
-        }
-        #[inline(always)]
-        unsafe fn load_masked(p: *const f32, m: __m256i) -> __m256 {
-            // SAFETY: the caller's pointer; masked-off lanes are not read.
-            unsafe { _mm256_maskload_ps(p, m) }
-        }
-        #[inline(always)]
-        unsafe fn store_masked(p: *mut f32, m: __m256i, v: __m256) {
-            // SAFETY: the caller's pointer; masked-off lanes are not written.
-            unsafe { _mm256_maskstore_ps(p, m, v) }
-        }
+
+            // SAFETY: every method is one intrinsic of the instruction set (the pointers are
+            // the caller's); they are inlined into the entry point compiled for it.
+            unsafe impl Simd for $isa {
+                type V = $v;
+                type M = $m;
+                const LANES: usize = $lanes;
+                const MAX_ROWS: usize = $rows;
+                const UNROLL: usize = $unroll;
+
+                #[inline(always)]
+                unsafe fn zero() -> $v {
+                    // SAFETY: the trait's contract.
+                    unsafe { $zero() }
+                }
+                #[inline(always)]
+                unsafe fn splat(x: f32) -> $v {
+                    // SAFETY: the trait's contract.
+                    unsafe { $splat(x) }
+                }
+                #[inline(always)]
+                unsafe fn load(p: *const f32) -> $v {
+                    // SAFETY: the caller's pointer, aligned to the vector width.
+                    unsafe { $load(p) }
+                }
+                #[inline(always)]
+                unsafe fn loadu(p: *const f32) -> $v {
+                    // SAFETY: the caller's pointer.
+                    unsafe { $loadu(p) }
+                }
+                #[inline(always)]
+                unsafe fn storeu(p: *mut f32, v: $v) {
+                    // SAFETY: the caller's pointer.
+                    unsafe { $storeu(p, v) }
+                }
+                #[inline(always)]
+                unsafe fn fmadd(a: $v, b: $v, c: $v) -> $v {
+                    // SAFETY: the trait's contract.
+                    unsafe { $fmadd(a, b, c) }
+                }
+                #[inline(always)]
+                unsafe fn add(a: $v, b: $v) -> $v {
+                    // SAFETY: the trait's contract.
+                    unsafe { $add(a, b) }
+                }
+                #[inline(always)]
+                #[allow(unused_unsafe)] // AVX-512's mask is plain integer arithmetic.
+                unsafe fn mask($n: usize) -> $m {
+                    // SAFETY: the trait's contract.
+                    unsafe { $mask }
+                }
+                #[inline(always)]
+                unsafe fn load_masked($lp: *const f32, $lm: $m) -> $v {
+                    // SAFETY: the caller's pointer; masked-off lanes are not read.
+                    unsafe { $load_masked }
+                }
+                #[inline(always)]
+                unsafe fn store_masked($sp: *mut f32, $sm: $m, $sv: $v) {
+                    // SAFETY: the caller's pointer; masked-off lanes are not written.
+                    unsafe { $store_masked }
+                }
+            }
+        };
     }
+
+    isa!(
+        /// AVX-512F: 16 lanes, a 12-row block.
+        Avx512, tile_avx512, "avx512f",
+        vector = __m512, mask = __mmask16, lanes = 16, rows = 12, unroll = 1,
+        zero = _mm512_setzero_ps, splat = _mm512_set1_ps, load = _mm512_load_ps,
+        loadu = _mm512_loadu_ps, storeu = _mm512_storeu_ps, fmadd = _mm512_fmadd_ps,
+        add = _mm512_add_ps,
+        mask_of = |n| ((1u32 << n.min(16)) - 1) as __mmask16,
+        load_masked = |p, m| _mm512_maskz_loadu_ps(m, p),
+        store_masked = |p, m, v| _mm512_mask_storeu_ps(p, m, v),
+    );
+
+    isa!(
+        /// AVX2 + FMA: 8 lanes, a 6-row block, the sum over `k` four terms per iteration.
+        Avx2, tile_avx2, "avx2,fma",
+        vector = __m256, mask = __m256i, lanes = 8, rows = 6, unroll = 4,
+        zero = _mm256_setzero_ps, splat = _mm256_set1_ps, load = _mm256_load_ps,
+        loadu = _mm256_loadu_ps, storeu = _mm256_storeu_ps, fmadd = _mm256_fmadd_ps,
+        add = _mm256_add_ps,
+        mask_of = |n| _mm256_cmpgt_epi32(
+            _mm256_set1_epi32(n.min(8) as i32),
+            _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7),
+        ),
+        load_masked = |p, m| _mm256_maskload_ps(p, m),
+        store_masked = |p, m, v| _mm256_maskstore_ps(p, m, v),
+    );
 }
