@@ -36,8 +36,10 @@ use flowhoi_hoi_repr::{FrameLayout, Hand, HoiSequence};
 use flowhoi_mano::{HandModel, HandModels, HandParams, HandPose};
 use nalgebra::{Point3, Vector3};
 
+use crate::dataset::{DatasetWriter, Manifest, SequenceMeta, SplitRule, StdMode, UNSEEN_SUBJECTS};
 use crate::error::{Error, Result};
 use crate::grab::{GrabHand, GrabSequence};
+use crate::mirror::{MirrorError, mirror_mesh, mirror_sequence};
 
 /// The DiffH2O-lineage grasp-to-manipulation rule: the first frame where the object lifts,
 /// slides, or is touched enough.
@@ -616,4 +618,94 @@ pub fn preprocess_dir_with_progress(
         }
     }
     Ok(report)
+}
+
+/// Writes what [`preprocess_dir`] converted as a dataset under `out` (the `flowhoi
+/// preprocess-grab` layout): every object mesh the sequences use (read from the GRAB root
+/// `root`), every training window, with `mirror` also the mirror image of each (`<id>_mirrored`
+/// on `<object>_mirrored`, left and right hands swapped), the report's failures, the three GRAB
+/// splits (`objects_unseen`, the statistics' split; `grab_official`; `subjects_unseen`, the
+/// subjects of [`UNSEEN_SUBJECTS`]) and grouped Mean/Std. Returns the manifest.
+///
+/// # Errors
+/// [`Error::Mesh`] for an object mesh that cannot be read, the dataset writer's errors, and
+/// [`Error::Process`] for a sequence or mesh that cannot be mirrored.
+pub fn write_grab_dataset(
+    out: &Path,
+    root: &Path,
+    report: &DirReport,
+    hands: &HandModels,
+    config: &PreprocessConfig,
+    mirror: bool,
+) -> Result<Manifest> {
+    let mirror_err = |path: &Path, e: MirrorError| Error::Process {
+        path: path.to_path_buf(),
+        stage: "mirror",
+        reason: e.to_string(),
+    };
+    let mut w = DatasetWriter::create(
+        out,
+        "grab",
+        256,
+        config.frames,
+        config.grasp_frames,
+        config.target_fps,
+        hands.record(),
+    )?;
+    for p in &report.processed {
+        if !w.has_object(&p.object) {
+            let seq = GrabSequence::read(&p.path)?;
+            let ply = seq.object_mesh(root)?;
+            let mesh_path = root.join(seq.object.mesh.as_deref().unwrap_or_default());
+            let mesh = ObjectMesh::new(
+                ply.vertices.iter().map(|&v| Point3::from(v)).collect(),
+                ply.faces.clone(),
+            )
+            .map_err(|e| Error::Mesh {
+                path: mesh_path.clone(),
+                reason: e.to_string(),
+            })?;
+            w.add_object(&p.object, &mesh)?;
+            if mirror {
+                let mirrored = mirror_mesh(&mesh, 0).map_err(|e| mirror_err(&mesh_path, e))?;
+                w.add_object(&format!("{}_mirrored", p.object), &mirrored)?;
+            }
+        }
+        let mut meta = SequenceMeta::new(&p.id, &p.object, &p.intent, &p.subject);
+        meta.source = p.path.display().to_string();
+        meta.length = p.window.length;
+        meta.start = p.window.start as i64;
+        meta.transition = p.transition;
+        meta.anchor = p.anchor;
+        meta.signed = p.signed;
+        let mirrored = if mirror {
+            let mut m = meta.clone();
+            m.id = format!("{}_mirrored", p.id);
+            m.object = format!("{}_mirrored", p.object);
+            m.mirrored = true;
+            m.anchor[0] = -m.anchor[0];
+            let seq = mirror_sequence(&p.window.sequence, hands.left(), hands.right(), 0)
+                .map_err(|e| mirror_err(&p.path, e))?;
+            Some((m, seq))
+        } else {
+            None
+        };
+        w.push(meta, p.window.sequence.clone())?;
+        if let Some((m, s)) = mirrored {
+            w.push(m, s)?;
+        }
+    }
+    for (path, e) in &report.failures {
+        w.add_failure(path, e);
+    }
+    let subjects = UNSEEN_SUBJECTS.iter().map(|s| s.to_string()).collect();
+    w.finish(
+        &[
+            ("objects_unseen", SplitRule::ObjectsUnseen),
+            ("grab_official", SplitRule::GrabOfficial),
+            ("subjects_unseen", SplitRule::SubjectsUnseen(subjects)),
+        ],
+        Some("objects_unseen"),
+        StdMode::Grouped,
+    )
 }

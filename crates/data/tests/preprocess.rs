@@ -373,3 +373,55 @@ fn a_mirrored_sequence_poses_the_mirror_image_of_each_hand_and_the_object() {
     }
     let _ = Rot6d::IDENTITY;
 }
+
+/// `write_grab_dataset` (what `flowhoi preprocess-grab` runs): every window, the object, the
+/// failures, the three GRAB splits; mirroring with hand models that are not mirror images of
+/// each other (these fixtures') is a typed error naming the sequence. (The mirrored dataset is
+/// `flowhoi`'s CLI tests', on hands that are.)
+#[test]
+fn the_grab_dataset_holds_each_window_the_failures_and_the_three_splits() {
+    let dir = tempfile::tempdir().unwrap();
+    let (hands, config) = (hands(), PreprocessConfig::default());
+    let report = preprocess_dir(&root(), &hands, &config).unwrap();
+    let out = dir.path().join("grab");
+    let write = flowhoi_data::preprocess::write_grab_dataset;
+    let m = write(&out, &root(), &report, &hands, &config, false).unwrap();
+    let ids: Vec<&str> = m.sequences.iter().map(|s| s.id.as_str()).collect();
+    let want: Vec<&str> = report.processed.iter().map(|p| p.id.as_str()).collect();
+    assert_eq!(ids, want);
+    for (s, p) in m.sequences.iter().zip(&report.processed) {
+        assert_eq!(
+            (s.transition, s.length, s.anchor),
+            (p.transition, p.window.length, p.anchor)
+        );
+        assert!(!s.mirrored);
+    }
+    let objects: Vec<&str> = m.objects.keys().map(String::as_str).collect();
+    assert_eq!(objects, ["ellipsoid"]);
+    let splits: Vec<&str> = m.splits.keys().map(String::as_str).collect();
+    assert_eq!(
+        splits,
+        ["grab_official", "objects_unseen", "subjects_unseen"]
+    );
+    assert_eq!(m.failures.len(), report.failures.len());
+    let ds = Dataset::open(&out).unwrap();
+    assert_eq!(ds.load(None).unwrap().len(), ids.len());
+    match write(
+        &dir.path().join("mirrored"),
+        &root(),
+        &report,
+        &hands,
+        &config,
+        true,
+    ) {
+        Err(Error::Process { path, stage, .. }) => {
+            assert_eq!(stage, "mirror");
+            assert!(
+                path.ends_with("ellipsoid_brief_1.npz"),
+                "{}",
+                path.display()
+            );
+        }
+        other => panic!("expected a mirror error, got {other:?}"),
+    }
+}

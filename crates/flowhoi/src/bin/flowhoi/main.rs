@@ -23,11 +23,10 @@ use std::sync::Mutex;
 
 use anyhow::{Context, bail};
 use clap::{Args, Parser, Subcommand};
-use flowhoi::data::dataset::{
-    Dataset, DatasetWriter, Part, SequenceMeta, SplitRule, StdMode, UNSEEN_SUBJECTS,
+use flowhoi::data::dataset::{Dataset, Part};
+use flowhoi::data::preprocess::{
+    PreprocessConfig, preprocess_dir_with_progress, write_grab_dataset,
 };
-use flowhoi::data::mirror::{mirror_mesh, mirror_sequence};
-use flowhoi::data::preprocess::{PreprocessConfig, preprocess_dir_with_progress};
 use flowhoi::data::synth::{SynthConfig, synthesize_with_progress};
 use flowhoi::eval::{action_recognition, evaluate_dataset_with_progress, plot_distributions};
 use flowhoi::export::sheet::SheetConfig;
@@ -36,7 +35,7 @@ use flowhoi::hoi_repr::progress::Progress;
 use flowhoi::hoi_repr::staging;
 use flowhoi::mano::HandModels;
 use flowhoi::mano::load::LoadOptions;
-use flowhoi::mesh::{MeshUnit, load_object_mesh};
+use flowhoi::mesh::MeshUnit;
 use flowhoi::outputs::check_outputs;
 use flowhoi::train::classifier::{ClassifierConfig, LogisticActionClassifier, train_classifier};
 use indicatif::{MultiProgress, ProgressBar, ProgressDrawTarget, ProgressStyle};
@@ -801,63 +800,7 @@ fn preprocess(
     let report = preprocess_dir_with_progress(&grab, &hands, &config, &bars);
     bars.finish();
     let report = report?;
-    let mut w = DatasetWriter::create(
-        &out,
-        "grab",
-        256,
-        config.frames,
-        config.grasp_frames,
-        config.target_fps,
-        hands.record(),
-    )?;
-    for p in &report.processed {
-        if !w.has_object(&p.object) {
-            let seq = flowhoi::data::grab::GrabSequence::read(&p.path)?;
-            let rel = seq.object.mesh.clone().unwrap_or_default();
-            let mesh = load_object_mesh(grab.join(rel))?;
-            w.add_object(&p.object, &mesh)?;
-            if mirror {
-                w.add_object(&format!("{}_mirrored", p.object), &mirror_mesh(&mesh, 0)?)?;
-            }
-        }
-        let mut meta = SequenceMeta::new(&p.id, &p.object, &p.intent, &p.subject);
-        meta.source = p.path.display().to_string();
-        meta.length = p.window.length;
-        meta.start = p.window.start as i64;
-        meta.transition = p.transition;
-        meta.anchor = p.anchor;
-        meta.signed = p.signed;
-        let mirrored = if mirror {
-            let mut m = meta.clone();
-            m.id = format!("{}_mirrored", p.id);
-            m.object = format!("{}_mirrored", p.object);
-            m.mirrored = true;
-            m.anchor[0] = -m.anchor[0];
-            Some((
-                m,
-                mirror_sequence(&p.window.sequence, hands.left(), hands.right(), 0)?,
-            ))
-        } else {
-            None
-        };
-        w.push(meta, p.window.sequence.clone())?;
-        if let Some((m, s)) = mirrored {
-            w.push(m, s)?;
-        }
-    }
-    for (path, e) in &report.failures {
-        w.add_failure(path, e);
-    }
-    let subjects = UNSEEN_SUBJECTS.iter().map(|s| s.to_string()).collect();
-    let manifest = w.finish(
-        &[
-            ("objects_unseen", SplitRule::ObjectsUnseen),
-            ("grab_official", SplitRule::GrabOfficial),
-            ("subjects_unseen", SplitRule::SubjectsUnseen(subjects)),
-        ],
-        Some("objects_unseen"),
-        StdMode::Grouped,
-    )?;
+    let manifest = write_grab_dataset(&out, &grab, &report, &hands, &config, mirror)?;
     println!(
         "{} sequences written to {}",
         manifest.sequences.len(),
