@@ -114,7 +114,7 @@ pub(crate) fn atomic_write_text(path: &Path, text: &str) -> Result<()> {
     flowhoi_hoi_repr::npy::atomic_write(path, |f| f.write_all(text.as_bytes())).map_err(|e| {
         Error::Io {
             path: path.to_path_buf(),
-            source: std::io::Error::other(e.to_string()),
+            source: std::io::Error::other(e),
         }
     })?;
     Ok(())

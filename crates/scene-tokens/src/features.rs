@@ -32,10 +32,10 @@ pub struct PointFeatures {
     pub mask: Vec<bool>,
 }
 
-fn io(path: &Path, e: impl std::fmt::Display) -> Error {
+fn io(path: &Path, e: impl Into<Box<dyn std::error::Error + Send + Sync>>) -> Error {
     Error::Io {
         path: path.display().to_string(),
-        source: std::io::Error::other(e.to_string()),
+        source: std::io::Error::other(e),
     }
 }
 

@@ -156,7 +156,7 @@ pub fn write_occupancy_npy(path: impl AsRef<Path>, grid: &[f32], shape: [usize; 
     })?;
     write_npy(path, &a).map_err(|e| Error::Io {
         path: path.display().to_string(),
-        source: std::io::Error::other(e.to_string()),
+        source: std::io::Error::other(e),
     })
 }
 
@@ -169,7 +169,7 @@ pub fn read_occupancy_npy(path: impl AsRef<Path>) -> Result<(Vec<f32>, [usize; 3
     let a: flowhoi_hoi_repr::npy::NpyArray<f32> =
         flowhoi_hoi_repr::npy::read_npy(path).map_err(|e| Error::Io {
             path: path.display().to_string(),
-            source: std::io::Error::other(e.to_string()),
+            source: std::io::Error::other(e),
         })?;
     let s = a.shape().to_vec();
     if s.len() != 3 {

@@ -481,7 +481,7 @@ pub fn write_splats_ply(path: impl AsRef<Path>, splats: &GaussianSplats) -> Resu
     }
     flowhoi_hoi_repr::npy::atomic_write(path, |f| f.write_all(&bytes)).map_err(|e| Error::Io {
         path: path.display().to_string(),
-        source: std::io::Error::other(e.to_string()),
+        source: std::io::Error::other(e),
     })
 }
 

@@ -130,7 +130,7 @@ pub fn write_outputs(
     })?;
     atomic_write(&paths.json, |f| f.write_all(text.as_bytes())).map_err(|e| Error::Io {
         path: paths.json.clone(),
-        source: std::io::Error::other(e.to_string()),
+        source: std::io::Error::other(e),
     })?;
     let export = |e: flowhoi_export::Error| Error::Sequence {
         sequence: scenario.name().into(),
@@ -141,7 +141,6 @@ pub fn write_outputs(
     let keys = key_frames(frames.len(), scenario.grasp_frame());
     let bars: Vec<[u8; 3]> = keys.iter().map(|&f| bar(&frames[f], f, outcome)).collect();
     let img = render_rigid_sheet(&t, &keys, &bars, 192, 4).map_err(export)?;
-    write_png(&paths.png, &img)
-        .map_err(|e| io(&paths.png)(std::io::Error::other(e.to_string())))?;
+    write_png(&paths.png, &img).map_err(|e| io(&paths.png)(std::io::Error::other(e)))?;
     Ok(paths)
 }

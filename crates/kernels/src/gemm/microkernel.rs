@@ -27,42 +27,43 @@ pub(crate) fn a_offset(strided: bool, lda: usize, r: usize, kk: usize) -> usize 
     if strided { r * lda + kk } else { kk * MR + r }
 }
 
-/// One tile of up to 12 rows × 32 columns: `c[r, j] = Σ_k A[r][k] · b[k][j] (+ bias[j])` for
-/// `r < rows`, `j < valid`, added to the current `c` if `accumulate`; columns from `valid` to
-/// 32 are neither read nor written. `A[r][kk]` is read as `layout` says.
+/// One tile of up to 12 rows × 32 columns, the arguments of [`tile`]:
+/// `c[r, j] = Σ_k A[r][k] · b[k][j] (+ bias[j])` for `r < rows`, `j < valid`, added to the
+/// current `c` if `accumulate`; columns from `valid` to 32 are neither read nor written.
+/// `A[r][kk]` is read as `layout` says.
+#[derive(Clone, Copy)]
+pub(crate) struct Tile {
+    /// Terms of the sum.
+    pub(crate) k: usize,
+    /// The activations.
+    pub(crate) a: *const f32,
+    /// Where `A[r][kk]` is in `a`.
+    pub(crate) layout: Rows,
+    /// The panel, `[k][32]`.
+    pub(crate) b: *const f32,
+    /// The output's first element.
+    pub(crate) c: *mut f32,
+    /// The output's row stride.
+    pub(crate) ldc: usize,
+    /// Rows of the tile.
+    pub(crate) rows: usize,
+    /// Columns written.
+    pub(crate) valid: usize,
+    /// Null, or 32 floats added to every row.
+    pub(crate) bias: *const f32,
+    /// Add to the output instead of overwriting it.
+    pub(crate) accumulate: bool,
+}
+
+/// Computes the tile `t` on the kernels of `isa`.
 ///
 /// # Safety
 /// The CPU must have `isa`; `1 <= rows <= 12`, `valid <= 32`; `a` must hold `k·12` floats
 /// (`(rows − 1)·lda + k` when strided), `b` `k·32` 64-byte-aligned floats, `bias` null or 32
 /// floats, and rows `0..rows` of stride `ldc` from `c` must be writable for `valid` floats
 /// each.
-#[allow(clippy::too_many_arguments)]
 #[inline]
-pub(crate) unsafe fn tile(
-    isa: Isa,
-    k: usize,
-    a: *const f32,
-    layout: Rows,
-    b: *const f32,
-    c: *mut f32,
-    ldc: usize,
-    rows: usize,
-    valid: usize,
-    bias: *const f32,
-    accumulate: bool,
-) {
-    let t = Tile {
-        k,
-        a,
-        layout,
-        b,
-        c,
-        ldc,
-        rows,
-        valid,
-        bias,
-        accumulate,
-    };
+pub(crate) unsafe fn tile(isa: Isa, t: Tile) {
     #[cfg(target_arch = "x86_64")]
     // SAFETY: the CPU has `isa` and the buffers are as `tile` requires (the caller's promise).
     unsafe {
@@ -77,21 +78,6 @@ pub(crate) unsafe fn tile(
         // SAFETY: forwarded from the caller.
         unsafe { scalar(t) }
     }
-}
-
-/// The arguments of [`tile`].
-#[derive(Clone, Copy)]
-struct Tile {
-    k: usize,
-    a: *const f32,
-    layout: Rows,
-    b: *const f32,
-    c: *mut f32,
-    ldc: usize,
-    rows: usize,
-    valid: usize,
-    bias: *const f32,
-    accumulate: bool,
 }
 
 /// [`tile`] without vector instructions (CPUs other than x86-64), in the order of the vector

@@ -9,7 +9,7 @@ use rayon::prelude::*;
 use crate::buffers::{PREPARE_SCRATCH, SharedOut, TILE_SCRATCH, fit, with_scratch};
 use crate::epilogue::{Finish, Prepare};
 use crate::isa::{Isa, isa};
-use microkernel::{Rows, tile};
+use microkernel::{Rows, Tile, tile};
 use pack::pack_tile;
 
 /// Columns per panel (two 16-lane vectors).
@@ -246,22 +246,22 @@ impl PackedMatrix {
                         // of the `[m, n]` output: inside it, and no other task touches this
                         // row block of panel `p`.
                         unsafe {
-                            tile(
-                                isa,
-                                kc,
-                                at.as_ptr(),
-                                Rows::Packed,
-                                bt.as_ptr().cast(),
-                                dst.0.add(r0 * n + p * NR),
-                                n,
+                            let t = Tile {
+                                k: kc,
+                                a: at.as_ptr(),
+                                layout: Rows::Packed,
+                                b: bt.as_ptr().cast(),
+                                c: dst.0.add(r0 * n + p * NR),
+                                ldc: n,
                                 rows,
                                 valid,
-                                match (k0, bias) {
+                                bias: match (k0, bias) {
                                     (0, Some(bias)) => bias.as_ptr(),
                                     _ => std::ptr::null(),
                                 },
-                                k0 > 0,
-                            );
+                                accumulate: k0 > 0,
+                            };
+                            tile(isa, t);
                         }
                     }
                 }
@@ -326,19 +326,19 @@ pub(crate) fn panel_product(
                 // `r0 .. r0+rows` of stride `ldo` and columns `p·32 .. p·32+valid` (≤ n ≤ ldo),
                 // inside `out` by the same check.
                 unsafe {
-                    tile(
-                        isa,
-                        kc,
-                        x.as_ptr().add(r0 * xs + xc + k0),
-                        Rows::Strided(xs),
-                        bt.as_ptr().cast(),
-                        out.as_mut_ptr().add(r0 * ldo + p * NR),
-                        ldo,
+                    let t = Tile {
+                        k: kc,
+                        a: x.as_ptr().add(r0 * xs + xc + k0),
+                        layout: Rows::Strided(xs),
+                        b: bt.as_ptr().cast(),
+                        c: out.as_mut_ptr().add(r0 * ldo + p * NR),
+                        ldc: ldo,
                         rows,
                         valid,
-                        std::ptr::null(),
-                        k0 > 0,
-                    );
+                        bias: std::ptr::null(),
+                        accumulate: k0 > 0,
+                    };
+                    tile(isa, t);
                 }
             }
         }
