@@ -1157,13 +1157,9 @@ fn parallel_map<T: Sync, R: Send>(
             .collect();
         hs.into_iter()
             .map(|h| {
-                h.join().unwrap_or_else(|_| {
-                    Err(Error::Process {
-                        path: "synthesiser".into(),
-                        stage: "worker",
-                        reason: "a worker thread panicked".into(),
-                    })
-                })
+                // A worker that panicked re-raises its panic here, with its own message.
+                h.join()
+                    .unwrap_or_else(|panic| std::panic::resume_unwind(panic))
             })
             .collect()
     });

@@ -314,12 +314,9 @@ pub fn evaluate_dataset_with_progress(
             .collect();
         hs.into_iter()
             .map(|h| {
-                h.join().unwrap_or_else(|_| {
-                    Err(EvalError {
-                        path: dataset.into(),
-                        reason: "an evaluation thread panicked".into(),
-                    })
-                })
+                // A worker that panicked re-raises its panic here, with its own message.
+                h.join()
+                    .unwrap_or_else(|panic| std::panic::resume_unwind(panic))
             })
             .collect()
     });
