@@ -1,6 +1,6 @@
 //! HOIDiT single forwards against fixtures A (interaction layout) and B (grasp layout).
 
-use burn::tensor::Tensor;
+use burn::tensor::{Tensor, TensorData};
 use flowhoi_flow::dit::{DitConfig, DitInput, HoiDit, PoseCondType, timestep_embedding};
 use flowhoi_flow::weights::WeightMap;
 
@@ -363,4 +363,148 @@ fn the_dit_takes_any_text_encoder() {
         .encode_prompts(&enc, &["pick up the mug"], &dev)
         .unwrap_err();
     assert!(e.to_string().contains("text features"), "{e}");
+}
+
+/// The host-buffer forward against the all-burn path on random configurations: widths, heads,
+/// layers, frames, batch, with and without text (padded), BPS and the pose condition (both
+/// types), grasp and interaction widths, both prediction targets, plain forwards and CFG with
+/// random per-sample scales. Random weights (`WeightMap::random`) and inputs, seeded: the
+/// same cases on every run. Within the fixtures' tolerance.
+#[test]
+fn host_and_burn_paths_agree_on_random_configurations() {
+    use flowhoi_flow::dit::Prediction;
+    let dev = device();
+    /// xorshift64: the cases are the same on every run.
+    struct Rng(u64);
+    impl Rng {
+        fn next(&mut self) -> u64 {
+            self.0 ^= self.0 << 13;
+            self.0 ^= self.0 >> 7;
+            self.0 ^= self.0 << 17;
+            self.0
+        }
+        fn pick(&mut self, n: usize) -> usize {
+            (self.next() % n as u64) as usize
+        }
+        /// Uniform in [-1, 1).
+        fn values(&mut self, n: usize) -> Vec<f32> {
+            (0..n)
+                .map(|_| (self.next() >> 40) as f32 / (1u64 << 24) as f32 * 2.0 - 1.0)
+                .collect()
+        }
+    }
+    let mut rng = Rng(0x2545_f491);
+    let (mut cases, mut differ) = (0, 0);
+    for case in 0..24u32 {
+        let heads = [1, 2, 4][rng.pick(3)];
+        let latent = heads * [8, 12, 16][rng.pick(3)];
+        let pose = [None, Some(PoseCondType::Full), Some(PoseCondType::Grasp)][rng.pick(3)];
+        let frames = 4 + rng.pick(9);
+        let n_feats = if pose.is_some() || rng.pick(2) == 0 {
+            117
+        } else {
+            108
+        };
+        let text_dim = [0, 16, 24][rng.pick(3)];
+        let config = DitConfig {
+            n_feats,
+            latent_dim: latent,
+            ff_size: latent * [1, 2, 3][rng.pick(3)],
+            layers: 1 + rng.pick(3),
+            heads,
+            text_dim: text_dim.max(8),
+            use_pose_cond: pose.is_some(),
+            pose_cond_type: pose.unwrap_or_default(),
+            grasp_frame: 1 + rng.pick(frames - 1),
+            use_bps: rng.pick(2) == 0,
+            bps_dim: 12,
+            bps_hidden: 8,
+            bps_encoder_hidden: 16,
+        };
+        let prediction = if rng.pick(2) == 0 {
+            Prediction::X1
+        } else {
+            Prediction::Velocity { sigma_min: 1e-4 }
+        };
+        let w = |seed| WeightMap::random(seed);
+        let host = HoiDit::from_weights(&config, w(case), &dev)
+            .unwrap()
+            .with_prediction(prediction);
+        let mut burn = HoiDit::from_weights(&config, w(case), &dev)
+            .unwrap()
+            .with_prediction(prediction);
+        burn.use_cpu_kernels(false).unwrap();
+        let batch = 1 + rng.pick(3);
+        let tensor3 =
+            |v: Vec<f32>, d: [usize; 3]| Tensor::<3>::from_data(TensorData::new(v, d), &dev);
+        let x = tensor3(
+            rng.values(batch * frames * n_feats),
+            [batch, frames, n_feats],
+        );
+        let x_start = tensor3(
+            rng.values(batch * frames * n_feats),
+            [batch, frames, n_feats],
+        );
+        let t: Vec<f32> = rng.values(batch).iter().map(|v| (v + 1.0) * 0.45).collect();
+        let bps =
+            Tensor::<2>::from_data(TensorData::new(rng.values(batch * 12), [batch, 12]), &dev);
+        let tokens = 3 + rng.pick(6);
+        let emb = tensor3(
+            rng.values(batch * tokens * config.text_dim),
+            [batch, tokens, config.text_dim],
+        );
+        // Each prompt has 1..=tokens real tokens, the rest padding.
+        let mask: Vec<f32> = (0..batch)
+            .flat_map(|_| {
+                let real = 1 + rng.pick(tokens);
+                (0..tokens).map(move |j| if j < real { 1.0 } else { 0.0 })
+            })
+            .collect();
+        let mask = Tensor::<2>::from_data(TensorData::new(mask, [batch, tokens]), &dev);
+        let with_text = text_dim > 0;
+        let cfg = rng.pick(2) == 0;
+        let scales: Vec<f32> = rng.values(batch).iter().map(|v| 1.5 + v).collect();
+        let run = |m: &HoiDit| -> Vec<f32> {
+            let text = m
+                .encode_text(emb.clone(), Some(mask.clone()), false)
+                .unwrap();
+            let uncond = m
+                .encode_text(emb.clone(), Some(mask.clone()), true)
+                .unwrap();
+            let mut input = DitInput::new(x.clone(), t.clone());
+            if with_text {
+                input = input.text(&text);
+            }
+            if config.use_pose_cond {
+                input = input.x_start(x_start.clone());
+            }
+            if config.use_bps {
+                input = input.bps(bps.clone());
+            }
+            let out = if cfg {
+                m.forward_cfg(&input, with_text.then_some(&uncond), &scales)
+            } else {
+                m.forward(&input)
+            };
+            to_released(&out.unwrap())
+        };
+        let (a, b) = (run(&host), run(&burn));
+        let what = format!(
+            "case {case}: {config:?}, {prediction:?}, batch {batch}, text {with_text}, cfg {cfg}"
+        );
+        let err = assert_close(&what, &a, &b, ATOL, RTOL);
+        assert!(err.is_finite(), "{what}");
+        differ += usize::from(a != b);
+        cases += 1;
+    }
+    assert_eq!(cases, 24);
+    // Where the kernels run, the two paths are different code: their outputs differ in the
+    // last bits (a test of one path against itself would pass trivially).
+    if flowhoi_flow::kernels::instruction_set().is_some() {
+        assert!(differ > 0, "the host path never ran");
+    }
+    eprintln!(
+        "host kernels: {:?}; {differ} of {cases} cases differ in rounding",
+        flowhoi_flow::kernels::instruction_set()
+    );
 }
