@@ -1,7 +1,7 @@
 //! Times the full two-stage, 50-step generation at the paper sizes and prints JSON.
 //!
 //! ```text
-//! cargo run --release -p flowhoi-flow --example bench_sampler -- [--batch N] [--cfg S] [--steps N] [--reps N] [--warmup N] [--burn-only]
+//! cargo run --release -p flowhoi-flow --example bench_sampler -- [--batch N] [--cfg S] [--steps N] [--reps N] [--warmup N] [--execution burn|host] [--burn-only]
 //! ```
 //!
 //! The generation runs `--warmup` times (default 1) untimed, then `--reps` times (default 3);
@@ -16,7 +16,7 @@
 use std::time::Instant;
 
 use burn::tensor::{Device, Tensor, TensorData};
-use flowhoi_flow::dit::{DitConfig, DitInput, HoiDit};
+use flowhoi_flow::dit::{DitConfig, DitInput, Execution, HoiDit, HostDit};
 use flowhoi_flow::pipeline::{GenerationConfig, GenerationNoise, GenerationRequest, generate};
 use flowhoi_flow::weights::WeightMap;
 use flowhoi_hoi_repr::normalize::Normalizer;
@@ -76,14 +76,22 @@ fn main() -> anyhow::Result<()> {
     let device = Device::default();
     let gc = DitConfig::flowhoi_grasp();
     let ic = DitConfig::flowhoi_interaction();
-    let mut grasp = HoiDit::from_weights(&gc, WeightMap::random(1), &device)?;
-    let mut inter = HoiDit::from_weights(&ic, WeightMap::random(2), &device)?;
-    // `--burn-only`: burn's matmul everywhere, without the packed host-CPU kernel.
-    let burn_only = std::env::args().any(|a| a == "--burn-only");
-    if burn_only {
-        grasp.use_cpu_kernels(false)?;
-        inter.use_cpu_kernels(false)?;
-    }
+    let grasp = HoiDit::from_weights(&gc, WeightMap::random(1), &device)?;
+    let inter = HoiDit::from_weights(&ic, WeightMap::random(2), &device)?;
+    // `--execution burn|host` (default: the faster one that applies here); `--burn-only` is
+    // `--execution burn`.
+    let args: Vec<String> = std::env::args().collect();
+    let execution = match args.iter().position(|a| a == "--execution") {
+        Some(i) => args.get(i + 1).map_or("", String::as_str).parse()?,
+        None if args.iter().any(|a| a == "--burn-only") => Execution::Burn,
+        None => Execution::auto(&device),
+    };
+    let t0 = Instant::now();
+    let compiled = match execution {
+        Execution::Host => Some((grasp.compile_host()?, inter.compile_host()?)),
+        Execution::Burn => None,
+    };
+    let compile_s = t0.elapsed().as_secs_f64();
     let mut rng = LegacyRandomState::new(3);
     let mut randn = |n: usize, s: f64| -> Vec<f32> {
         (0..n).map(|_| (rng.standard_normal() * s) as f32).collect()
@@ -124,9 +132,12 @@ fn main() -> anyhow::Result<()> {
             interaction_text: (&i_text.0, &i_text.1),
             bps: bps.clone(),
         };
-        let out = generate(
-            &grasp, &inter, &grasp_t, &inter_t, &config, &request, &noise,
-        )?;
+        let out = match &compiled {
+            Some((g, i)) => generate(g, i, &grasp_t, &inter_t, &config, &request, &noise)?,
+            None => generate(
+                &grasp, &inter, &grasp_t, &inter_t, &config, &request, &noise,
+            )?,
+        };
         std::hint::black_box(out);
         Ok(start.elapsed().as_secs_f64())
     };
@@ -138,7 +149,11 @@ fn main() -> anyhow::Result<()> {
     sorted.sort_by(f64::total_cmp);
     let median = sorted[reps / 2];
     // One guided forward (conditional and unconditional pass) of each model alone.
-    let mut forward_s = |model: &HoiDit, frames: usize, feats: usize| -> anyhow::Result<f64> {
+    let mut forward_s = |model: &HoiDit,
+                         host: Option<&HostDit>,
+                         frames: usize,
+                         feats: usize|
+     -> anyhow::Result<f64> {
         let text = model.encode_text(emb.clone(), None, false)?;
         let uncond = model.encode_text(emb.clone(), None, true)?;
         let x: Tensor<3> = Tensor::from_data(
@@ -153,9 +168,20 @@ fn main() -> anyhow::Result<()> {
             input = input.bps(bps.clone());
         }
         let scales = vec![cfg; batch];
+        let host = match host {
+            Some(h) => Some((h, h.prepare_text(&text)?, h.prepare_text(&uncond)?)),
+            None => None,
+        };
         let once = || -> anyhow::Result<f64> {
             let start = Instant::now();
-            std::hint::black_box(model.forward_cfg(&input, Some(&uncond), &scales)?);
+            match &host {
+                Some((h, c, u)) => std::hint::black_box(h.forward_cfg(
+                    &input.clone().with_text(Some(c)),
+                    Some(u),
+                    &scales,
+                )?),
+                None => std::hint::black_box(model.forward_cfg(&input, Some(&uncond), &scales)?),
+            };
             Ok(start.elapsed().as_secs_f64())
         };
         once()?;
@@ -163,11 +189,11 @@ fn main() -> anyhow::Result<()> {
         t.sort_by(f64::total_cmp);
         Ok(t[3])
     };
-    let grasp_forward_s = forward_s(&grasp, 50, 108)?;
-    let inter_forward_s = forward_s(&inter, 200, 117)?;
+    let grasp_forward_s = forward_s(&grasp, compiled.as_ref().map(|c| &c.0), 50, 108)?;
+    let inter_forward_s = forward_s(&inter, compiled.as_ref().map(|c| &c.1), 200, 117)?;
     // Executed work: the conditional pass in full, the unconditional one without text
     // attention on the host path; PyTorch's (released-style) work: both in full, uncached.
-    let host = inter.uses_cpu_kernels();
+    let host = execution == Execution::Host;
     let pass = |c: &DitConfig, frames: usize, cached: bool, full: bool| {
         forward_flops(c, batch, frames, cached, true)
             + if cfg == 1.0 {
@@ -180,10 +206,9 @@ fn main() -> anyhow::Result<()> {
     let flops = steps as f64 * (pass(&gc, 50, true, !host) + pass(&ic, 200, true, !host));
     let flops_uncached = steps as f64 * (pass(&gc, 50, false, true) + pass(&ic, 200, false, true));
     println!(
-        "{{\"backend\": \"flex\", \"packed_cpu_kernels\": {}, \"instruction_set\": \"{}\", \"batch\": {batch}, \"steps\": {steps}, \"cfg\": {cfg}, \"median_s\": {median:.3}, \
+        "{{\"backend\": \"flex\", \"execution\": \"{execution}\", \"compile_s\": {compile_s:.3}, \"instruction_set\": \"{}\", \"batch\": {batch}, \"steps\": {steps}, \"cfg\": {cfg}, \"median_s\": {median:.3}, \
          \"per_sequence_s\": {:.3}, \"times_s\": {times:?}, \"gflop_executed\": {:.1}, \"gflop_uncached_equivalent\": {:.1}, \
          \"gflop_per_s\": {:.1}, \"grasp_forward_cfg_ms\": {:.1}, \"interaction_forward_cfg_ms\": {:.1}, \"interaction_forward_gflop_per_s\": {:.1}}}",
-        inter.uses_cpu_kernels(),
         flowhoi_flow::kernels::instruction_set().unwrap_or("portable"),
         median / batch as f64,
         flops / 1e9,

@@ -6,8 +6,8 @@
 //! Then one guided interaction forward (`forward_cfg`, CFG 2.5: the conditional pass with text,
 //! scene tokens and global token, the unconditional one with the scene tokens only) on 200
 //! frames with 77 text tokens, the per-step cost of a scene-conditioned generation: on the
-//! host path ([`SceneHoiDit::use_cpu_kernels`], the default) and on the all-burn path,
-//! alternated, median of 7 each.
+//! compiled host model ([`SceneHoiDit::compile_host`], `Execution::Host`) and on the burn
+//! model (`Execution::Burn`), alternated, median of 7 each.
 //!
 //! ```text
 //! cargo run --release -p flowhoi-flow --example bench_scene
@@ -25,7 +25,7 @@ fn main() {
     let device = Device::default();
     let config = SceneConfig::released(DitConfig::flowhoi_interaction());
     let t0 = Instant::now();
-    let mut model = SceneHoiDit::from_weights(&config, WeightMap::random(1), &device).unwrap();
+    let model = SceneHoiDit::from_weights(&config, WeightMap::random(1), &device).unwrap();
     let load_s = t0.elapsed().as_secs_f64();
     let mut rng = LegacyRandomState::new(2);
     let mut randn = |shape: Vec<usize>| {
@@ -76,19 +76,21 @@ fn main() {
     let emb = Tensor::<3>::from_data(randn(vec![1, 77, 1024]), &device) * 0.1;
     let x: Tensor<3> = Tensor::from_data(randn(vec![1, 200, 117]), &device);
     let bps = Tensor::<2>::from_data(randn(vec![1, 3072]), &device) * 0.05;
-    let forward_ms = |model: &SceneHoiDit| -> f64 {
-        let text = model.encode_text(emb.clone(), None, false).unwrap();
-        let uncond = model.encode_text(emb.clone(), None, true).unwrap();
-        let input = DitInput::new(x.clone(), vec![0.5])
-            .text(&text)
-            .x_start(x.clone())
-            .bps(bps.clone());
+    let text = model.encode_text(emb.clone(), None, false).unwrap();
+    let uncond = model.encode_text(emb.clone(), None, true).unwrap();
+    let input = DitInput::new(x.clone(), vec![0.5])
+        .text(&text)
+        .x_start(x.clone())
+        .bps(bps.clone());
+    let compiled = model.compile_host().unwrap();
+    let host_text = compiled.prepare_text(&text).unwrap();
+    let host_uncond = compiled.prepare_text(&uncond).unwrap();
+    let host_scene = compiled.prepare_scene(&scene).unwrap();
+    let host_input = input.clone().with_text(Some(&host_text));
+    let time_ms = |f: &dyn Fn() -> Tensor<3>| -> f64 {
         let once = || {
             let t = Instant::now();
-            let out = model
-                .forward_cfg(&input, Some(&uncond), Some(&scene), &[2.5])
-                .unwrap();
-            let _ = out.into_data();
+            let _ = f().into_data();
             t.elapsed().as_secs_f64() * 1e3
         };
         once();
@@ -96,10 +98,16 @@ fn main() {
     };
     let (mut host, mut burn) = (Vec::new(), Vec::new());
     for _ in 0..7 {
-        model.use_cpu_kernels(true).unwrap();
-        host.push(forward_ms(&model));
-        model.use_cpu_kernels(false).unwrap();
-        burn.push(forward_ms(&model));
+        host.push(time_ms(&|| {
+            compiled
+                .forward_cfg(&host_input, Some(&host_uncond), Some(&host_scene), &[2.5])
+                .unwrap()
+        }));
+        burn.push(time_ms(&|| {
+            model
+                .forward_cfg(&input, Some(&uncond), Some(&scene), &[2.5])
+                .unwrap()
+        }));
     }
     let median = |mut v: Vec<f64>| {
         v.sort_by(f64::total_cmp);

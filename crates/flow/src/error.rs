@@ -66,6 +66,13 @@ pub enum Error {
     /// A [`TextEncoder`](crate::text::TextEncoder) failed.
     #[error("text encoder: {0}")]
     Text(Box<dyn std::error::Error + Send + Sync>),
+    /// The compiled host model ([`Execution::Host`](crate::dit::Execution::Host)) was asked
+    /// for on a CPU that cannot run its kernels.
+    #[error(
+        "the host execution path needs a CPU with AVX-512F, or AVX2 and FMA (this one has \
+         neither, or FLOWHOI_KERNELS=off turned them off); use the burn path"
+    )]
+    HostUnavailable,
 }
 
 impl From<flowhoi_kernels::Error> for Error {

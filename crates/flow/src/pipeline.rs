@@ -11,7 +11,10 @@ use flowhoi_hoi_repr::normalize::{Normalizer, ProjectionUse};
 use flowhoi_hoi_repr::numpy_rng::LegacyRandomState;
 use flowhoi_hoi_repr::{FrameLayout, HoiSequence};
 
-use crate::dit::{DitInput, EncodedScene, EncodedText, HoiDit, SceneHoiDit};
+use crate::dit::{
+    DitInput, EncodedScene, EncodedText, Execution, HoiDit, HostDit, HostScene, HostSceneDit,
+    HostText, SceneHoiDit,
+};
 use crate::error::{Error, Result};
 use crate::sampler::{
     Constraints, EulerSampler, FrameClamp, GuidanceLoss, InpaintPhase, Inpainting,
@@ -319,36 +322,87 @@ pub struct GenerationOutput {
     /// The final interactions, physical, 117-D × `T₂` frames, hand orientations
     /// re-orthonormalised (spec §5.7), per sample.
     pub interaction: Vec<HoiSequence>,
+    /// The path each stage ran on (grasp, interaction).
+    pub execution: [Execution; 2],
 }
 
-/// The stage-2 model: the base HOIDiT, or the scene model with its encoded scene (the HOT3D
-/// variant, spec §3).
+/// A stage's network, and so the path it runs on: a burn model ([`Execution::Burn`]), or one
+/// compiled for the host CPU ([`Execution::Host`], [`HoiDit::compile_host`]). The base HOIDiT
+/// serves both stages; the scene model (the HOT3D variant, spec §3) the interaction stage,
+/// with its encoded scene.
 #[derive(Debug, Clone, Copy)]
-pub enum InteractionModel<'a> {
-    /// The base interaction HOIDiT.
+pub enum StageNetwork<'a> {
+    /// The base HOIDiT, on burn.
     Base(&'a HoiDit),
     /// The scene-conditioned HOIDiT and the scene it attends to (encode it once with
-    /// [`SceneHoiDit::encode_scene`]).
+    /// [`SceneHoiDit::encode_scene`]), on burn.
     Scene(&'a SceneHoiDit, &'a EncodedScene),
+    /// The base HOIDiT compiled for the host.
+    Host(&'a HostDit),
+    /// The scene HOIDiT compiled for the host, and the scene its burn model encoded.
+    HostScene(&'a HostSceneDit, &'a EncodedScene),
 }
 
-impl<'a> From<&'a HoiDit> for InteractionModel<'a> {
+/// The earlier name of [`StageNetwork`], when only stage 2 could be chosen.
+pub type InteractionModel<'a> = StageNetwork<'a>;
+
+impl<'a> From<&'a HoiDit> for StageNetwork<'a> {
     fn from(m: &'a HoiDit) -> Self {
-        InteractionModel::Base(m)
+        StageNetwork::Base(m)
     }
 }
 
-impl InteractionModel<'_> {
+impl<'a> From<&'a HostDit> for StageNetwork<'a> {
+    fn from(m: &'a HostDit) -> Self {
+        StageNetwork::Host(m)
+    }
+}
+
+impl StageNetwork<'_> {
     fn use_pose_cond(&self) -> bool {
         match self {
-            InteractionModel::Base(m) => m.config.use_pose_cond,
-            InteractionModel::Scene(m, _) => m.config.base.use_pose_cond,
+            StageNetwork::Base(m) => m.config.use_pose_cond,
+            StageNetwork::Scene(m, _) => m.config.base.use_pose_cond,
+            StageNetwork::Host(m) => m.config().use_pose_cond,
+            StageNetwork::HostScene(m, _) => m.trunk().config().use_pose_cond,
+        }
+    }
+
+    /// The path this network runs on.
+    pub fn execution(&self) -> Execution {
+        match self {
+            StageNetwork::Base(_) | StageNetwork::Scene(..) => Execution::Burn,
+            StageNetwork::Host(_) | StageNetwork::HostScene(..) => Execution::Host,
         }
     }
 }
 
+/// A stage's network with its conditioning in the form its path reads: the host models'
+/// text and scene are read back once per stage, not per step.
+enum Prepared<'a> {
+    Burn(StageNetwork<'a>),
+    Host(&'a HostDit, [HostText; 2]),
+    HostScene(&'a HostSceneDit, [HostText; 2], HostScene),
+}
+
+impl<'a> Prepared<'a> {
+    fn new(net: StageNetwork<'a>, text: (&EncodedText, &EncodedText)) -> Result<Self> {
+        Ok(match net {
+            StageNetwork::Base(_) | StageNetwork::Scene(..) => Prepared::Burn(net),
+            StageNetwork::Host(m) => {
+                Prepared::Host(m, [m.prepare_text(text.0)?, m.prepare_text(text.1)?])
+            }
+            StageNetwork::HostScene(m, scene) => Prepared::HostScene(
+                m,
+                [m.prepare_text(text.0)?, m.prepare_text(text.1)?],
+                m.prepare_scene(scene)?,
+            ),
+        })
+    }
+}
+
 struct Predictor<'a> {
-    model: InteractionModel<'a>,
+    model: Prepared<'a>,
     text: (&'a EncodedText, &'a EncodedText),
     x_start: Option<Tensor<3>>,
     bps: Tensor<2>,
@@ -357,16 +411,26 @@ struct Predictor<'a> {
 
 impl XPredictor for Predictor<'_> {
     fn predict_x1(&self, x: &Tensor<3>, t: &[f32]) -> Result<Tensor<3>> {
-        let mut input = DitInput::new(x.clone(), t.to_vec())
-            .text(self.text.0)
-            .bps(self.bps.clone());
+        let mut input = DitInput::new(x.clone(), t.to_vec()).bps(self.bps.clone());
         if let Some(xs) = &self.x_start {
             input = input.x_start(xs.clone());
         }
-        match self.model {
-            InteractionModel::Base(m) => m.forward_cfg(&input, Some(self.text.1), &self.scales),
-            InteractionModel::Scene(m, scene) => {
-                m.forward_cfg(&input, Some(self.text.1), Some(scene), &self.scales)
+        let s = &self.scales;
+        match &self.model {
+            Prepared::Burn(StageNetwork::Base(m)) => {
+                m.forward_cfg(&input.text(self.text.0), Some(self.text.1), s)
+            }
+            Prepared::Burn(StageNetwork::Scene(m, scene)) => {
+                m.forward_cfg(&input.text(self.text.0), Some(self.text.1), Some(scene), s)
+            }
+            Prepared::Host(m, [c, u]) => m.forward_cfg(&input.with_text(Some(c)), Some(u), s),
+            Prepared::HostScene(m, [c, u], scene) => {
+                m.forward_cfg(&input.with_text(Some(c)), Some(u), Some(scene), s)
+            }
+            Prepared::Burn(StageNetwork::Host(_) | StageNetwork::HostScene(..)) => {
+                Err(Error::InvalidConfig {
+                    reason: "a host network was not prepared for the host path".into(),
+                })
             }
         }
     }
@@ -398,7 +462,9 @@ fn norm_err(e: flowhoi_hoi_repr::Error) -> Error {
     }
 }
 
-/// Runs both stages. `interaction_model` is a `&HoiDit` or an [`InteractionModel::Scene`].
+/// Runs both stages. Each stage's network is a `&HoiDit`, a `&HostDit` or another
+/// [`StageNetwork`] (the scene models, for stage 2); each runs on its own path, reported in
+/// [`GenerationOutput::execution`].
 ///
 /// `grasp_transform` is the 108-D grasp dataset transform (its projection is never used,
 /// spec §1.5); `interaction_transform` the 117-D interaction transform (with its projection,
@@ -409,9 +475,9 @@ fn norm_err(e: flowhoi_hoi_repr::Error) -> Error {
 /// [`Error::TensorShape`] for inputs that do not match the batch; [`Error::InvalidConfig`] for
 /// transforms of the wrong width, a `T₂` outside `50..=200`, or noised inpainting without its
 /// noises; model errors.
-pub fn generate<'m>(
-    grasp_model: &HoiDit,
-    interaction_model: impl Into<InteractionModel<'m>>,
+pub fn generate<'g, 'm>(
+    grasp_model: impl Into<StageNetwork<'g>>,
+    interaction_model: impl Into<StageNetwork<'m>>,
     grasp_transform: &Normalizer,
     interaction_transform: &Normalizer,
     config: &GenerationConfig,
@@ -436,9 +502,9 @@ pub fn generate<'m>(
 /// # Errors
 /// As [`generate`].
 #[allow(clippy::too_many_arguments)]
-pub fn generate_recorded<'m>(
-    grasp_model: &HoiDit,
-    interaction_model: impl Into<InteractionModel<'m>>,
+pub fn generate_recorded<'g, 'm>(
+    grasp_model: impl Into<StageNetwork<'g>>,
+    interaction_model: impl Into<StageNetwork<'m>>,
     grasp_transform: &Normalizer,
     interaction_transform: &Normalizer,
     config: &GenerationConfig,
@@ -446,7 +512,9 @@ pub fn generate_recorded<'m>(
     noise: &GenerationNoise,
     recorder: &mut dyn GenerationRecorder,
 ) -> Result<GenerationOutput> {
+    let grasp_model = grasp_model.into();
     let interaction_model = interaction_model.into();
+    let execution = [grasp_model.execution(), interaction_model.execution()];
     let (tg, gd, fd) = (GRASP_FRAMES, GRASP_LAYOUT.dim(), FULL_LAYOUT.dim());
     let [b, two, f] = request.keyframes.tensor().dims();
     check("keyframes", &[two, f], &[2, fd])?;
@@ -568,7 +636,7 @@ pub fn generate_recorded<'m>(
         }),
     };
     let p1 = Predictor {
-        model: InteractionModel::Base(grasp_model),
+        model: Prepared::new(grasp_model, request.grasp_text)?,
         text: request.grasp_text,
         x_start: None,
         bps: request.bps.clone(),
@@ -664,7 +732,7 @@ pub fn generate_recorded<'m>(
         .then(|| tf_i(&x0c).map(|v| tensor3(v, inter_shape, &device)))
         .transpose()?;
     let p2 = Predictor {
-        model: interaction_model,
+        model: Prepared::new(interaction_model, request.interaction_text)?,
         text: request.interaction_text,
         x_start,
         bps: request.bps.clone(),
@@ -700,5 +768,9 @@ pub fn generate_recorded<'m>(
             Ok(seq)
         })
         .collect::<Result<Vec<_>>>()?;
-    Ok(GenerationOutput { grasp, interaction })
+    Ok(GenerationOutput {
+        grasp,
+        interaction,
+        execution,
+    })
 }

@@ -1,7 +1,9 @@
 //! HOIDiT single forwards against fixtures A (interaction layout) and B (grasp layout).
 
 use burn::tensor::{Tensor, TensorData};
-use flowhoi_flow::dit::{DitConfig, DitInput, HoiDit, PoseCondType, timestep_embedding};
+use flowhoi_flow::dit::{
+    DitConfig, DitInput, Execution, HoiDit, HostDit, PoseCondType, timestep_embedding,
+};
 use flowhoi_flow::weights::WeightMap;
 
 use crate::common::{self, Cases, assert_close, device, fixture_dir, to_released};
@@ -24,7 +26,14 @@ fn load(dir: &str, file: &str, config: &DitConfig) -> HoiDit {
     HoiDit::from_weights(config, w, &device()).unwrap()
 }
 
-/// Runs one released case: `uncond`, whether `x_start` / mask / BPS are given, CFG scales.
+/// The model compiled for the host where this CPU runs the kernels (`None` elsewhere, and
+/// under `FLOWHOI_KERNELS=off`, where only the burn path runs).
+fn compiled(model: &HoiDit) -> Option<HostDit> {
+    Execution::host_available().then(|| model.compile_host().unwrap())
+}
+
+/// Runs one released case on every path this machine has (burn, and the compiled host
+/// model): `uncond`, whether `x_start` / mask / BPS are given, CFG scales.
 fn run(
     model: &HoiDit,
     c: &Cases,
@@ -33,7 +42,7 @@ fn run(
     mask: bool,
     bps: bool,
     scales: Option<Vec<f32>>,
-) -> Vec<f32> {
+) -> Vec<(Execution, Vec<f32>)> {
     let x = c.motion("in/x");
     let b = x.dims()[0];
     let t = c.raw("in/t").1;
@@ -44,6 +53,7 @@ fn run(
         None
     };
     let text = model.encode_text(emb.clone(), m.clone(), uncond).unwrap();
+    let u = model.encode_text(emb, m, true).unwrap();
     let mut input = DitInput::new(x, t).text(&text);
     if x_start {
         input = input.x_start(c.motion("in/x_start"));
@@ -52,14 +62,29 @@ fn run(
         let raw: Tensor<4> = c.tensor("in/object_bps");
         input = input.bps(raw.reshape([b, 12]));
     }
-    let out = match scales {
+    let burn = match &scales {
         None => model.forward(&input).unwrap(),
-        Some(s) => {
-            let u = model.encode_text(emb, m, true).unwrap();
-            model.forward_cfg(&input, Some(&u), &s).unwrap()
-        }
+        Some(s) => model.forward_cfg(&input, Some(&u), s).unwrap(),
     };
-    to_released(&out)
+    let mut out = vec![(Execution::Burn, to_released(&burn))];
+    if let Some(h) = compiled(model) {
+        let (ht, hu) = (h.prepare_text(&text).unwrap(), h.prepare_text(&u).unwrap());
+        let input = input.with_text(Some(&ht));
+        let host = match &scales {
+            None => h.forward(&input).unwrap(),
+            Some(s) => h.forward_cfg(&input, Some(&hu), s).unwrap(),
+        };
+        out.push((Execution::Host, to_released(&host)));
+    }
+    out
+}
+
+/// Every path's output of a case against the fixture's.
+fn check_case(name: &str, outputs: &[(Execution, Vec<f32>)], want: &[f32]) {
+    for (path, got) in outputs {
+        let err = assert_close(&format!("{name} ({path})"), got, want, ATOL, RTOL);
+        eprintln!("{name} ({path}): max error {err:.2e}");
+    }
 }
 
 #[test]
@@ -139,100 +164,96 @@ fn interaction_forwards_match_reference() {
     ];
     for (name, model, uncond, xs, mask, bps, scales) in cases {
         let got = run(model, &c, uncond, xs, mask, bps, scales);
-        let err = assert_close(
-            name,
-            &got,
-            &c.raw(&format!("{name}/out/x1_hat")).1,
-            ATOL,
-            RTOL,
-        );
-        eprintln!("{name}: max error {err:.2e}");
+        check_case(name, &got, &c.raw(&format!("{name}/out/x1_hat")).1);
     }
 }
 
 #[test]
-fn burn_path_and_host_kernels_both_match_reference() {
-    // By default a host-CPU model with AVX-512F or AVX2 multiplies with packed weights; the all-burn
-    // path (any other device) must match the same fixture.
-    let c = Cases::open("A_base_dit", "cases.safetensors");
-    let mut model = load(
+fn the_host_path_is_chosen_explicitly_and_refused_where_the_kernels_do_not_run() {
+    let model = load(
         "A_base_dit",
         "weights.safetensors",
         &tiny(117, true, PoseCondType::Full, 3),
     );
-    let want = c.raw("a8_cfg_scalar/out/x1_hat").1;
-    let default = run(&model, &c, false, true, true, true, Some(vec![2.5, 2.5]));
-    let packed = model.uses_cpu_kernels();
-    model.use_cpu_kernels(false).unwrap();
-    assert!(!model.uses_cpu_kernels());
-    let burn = run(&model, &c, false, true, true, true, Some(vec![2.5, 2.5]));
-    let e1 = assert_close("default path", &default, &want, ATOL, RTOL);
-    let e2 = assert_close("burn path", &burn, &want, ATOL, RTOL);
-    eprintln!("packed kernels by default: {packed}; max errors {e1:.2e} / {e2:.2e}");
-    // Re-packing after the switch gives the default path back exactly.
-    model.use_cpu_kernels(true).unwrap();
-    assert_eq!(model.uses_cpu_kernels(), packed);
-    assert_eq!(
-        run(&model, &c, false, true, true, true, Some(vec![2.5, 2.5])),
-        default
-    );
+    let dev = device();
+    match model.compile_host() {
+        Ok(h) => {
+            assert!(Execution::host_available());
+            assert_eq!(Execution::auto(&dev), Execution::Host);
+            assert_eq!(h.config(), &model.config);
+        }
+        Err(e) => {
+            // No AVX-512F/AVX2 here, or `FLOWHOI_KERNELS=off` (CI's portable run).
+            assert!(matches!(e, flowhoi_flow::Error::HostUnavailable), "{e}");
+            assert!(!Execution::host_available());
+            assert_eq!(Execution::auto(&dev), Execution::Burn);
+        }
+    }
+    for e in [Execution::Burn, Execution::Host] {
+        assert_eq!(e.name().parse::<Execution>().unwrap(), e);
+        let json = serde_json::to_string(&e).unwrap();
+        assert_eq!(json, format!("\"{}\"", e.name()));
+    }
+    assert!("gpu".parse::<Execution>().is_err());
 }
 
 #[test]
-fn host_forward_matches_burn_path_off_the_fixture_cases() {
+fn host_model_matches_burn_model_off_the_fixture_cases() {
     // Inputs the fixtures do not cover: no text at all, CFG without an unconditional text
     // (the two halves differ in whether they attend to text), and a velocity network. The
-    // host-buffer forward and the all-burn path must agree on each.
+    // compiled host model and the burn model must agree on each.
     let c = Cases::open("A_base_dit", "cases.safetensors");
     let config = tiny(117, true, PoseCondType::Full, 3);
-    let host = load("A_base_dit", "weights.safetensors", &config);
-    let mut burn = load("A_base_dit", "weights.safetensors", &config);
-    burn.use_cpu_kernels(false).unwrap();
+    let burn = load("A_base_dit", "weights.safetensors", &config);
+    let Some(host) = compiled(&burn) else {
+        return; // Only the burn path runs here.
+    };
     let x = c.motion("in/x");
     let t = c.raw("in/t").1;
     let emb: Tensor<3> = c.tensor("in/t5_emb");
     let mask: Tensor<2> = c.tensor("in/t5_mask");
-    let both = |f: &dyn Fn(&HoiDit) -> Tensor<3>| (to_released(&f(&host)), to_released(&f(&burn)));
-    let cases: [(&str, Box<dyn Fn(&HoiDit) -> Tensor<3>>); 3] = [
+    let text = burn
+        .encode_text(emb.clone(), Some(mask.clone()), false)
+        .unwrap();
+    let uncond = burn.encode_text(emb, Some(mask), true).unwrap();
+    let (ht, hu) = (
+        host.prepare_text(&text).unwrap(),
+        host.prepare_text(&uncond).unwrap(),
+    );
+    let plain = DitInput::new(x.clone(), t.clone()).x_start(c.motion("in/x_start"));
+    let velocity = flowhoi_flow::dit::Prediction::Velocity { sigma_min: 1e-4 };
+    let burn_v = burn.clone().with_prediction(velocity);
+    let host_v = burn_v.compile_host().unwrap();
+    let cases: [(&str, Tensor<3>, Tensor<3>); 3] = [
         (
             "no text",
-            Box::new(|m: &HoiDit| {
-                m.forward(&DitInput::new(x.clone(), t.clone()).x_start(c.motion("in/x_start")))
-                    .unwrap()
-            }),
+            burn.forward(&plain).unwrap(),
+            host.forward(&plain.clone().with_text(None)).unwrap(),
         ),
         (
             "CFG without unconditional text",
-            Box::new(|m: &HoiDit| {
-                let text = m
-                    .encode_text(emb.clone(), Some(mask.clone()), false)
-                    .unwrap();
-                let input = DitInput::new(x.clone(), t.clone()).text(&text);
-                m.forward_cfg(&input, None, &[2.5, 1.5]).unwrap()
-            }),
+            burn.forward_cfg(&plain.clone().text(&text), None, &[2.5, 1.5])
+                .unwrap(),
+            host.forward_cfg(&plain.clone().with_text(Some(&ht)), None, &[2.5, 1.5])
+                .unwrap(),
         ),
         (
             "velocity prediction, CFG",
-            Box::new(|m: &HoiDit| {
-                let m = m
-                    .clone()
-                    .with_prediction(flowhoi_flow::dit::Prediction::Velocity { sigma_min: 1e-4 });
-                let text = m
-                    .encode_text(emb.clone(), Some(mask.clone()), false)
-                    .unwrap();
-                let u = m
-                    .encode_text(emb.clone(), Some(mask.clone()), true)
-                    .unwrap();
-                let input = DitInput::new(x.clone(), t.clone()).text(&text);
-                m.forward_cfg(&input, Some(&u), &[2.5, 2.5]).unwrap()
-            }),
+            burn_v
+                .forward_cfg(&plain.clone().text(&text), Some(&uncond), &[2.5, 2.5])
+                .unwrap(),
+            host_v
+                .forward_cfg(&plain.clone().with_text(Some(&ht)), Some(&hu), &[2.5, 2.5])
+                .unwrap(),
         ),
     ];
-    for (name, f) in &cases {
-        let (a, b) = both(f.as_ref());
-        let err = assert_close(name, &a, &b, ATOL, RTOL);
+    for (name, a, b) in &cases {
+        let err = assert_close(name, &to_released(b), &to_released(a), ATOL, RTOL);
         eprintln!("{name}: host vs burn {err:.2e}");
     }
+    // A text prepared for another batch is a shape error, not a wrong answer.
+    let one = DitInput::new(x.narrow(0, 0, 1), t[..1].to_vec()).text(&ht);
+    assert!(host.forward(&one).is_err());
 }
 
 #[test]
@@ -264,14 +285,7 @@ fn grasp_forwards_match_reference() {
     ];
     for (name, model, uncond, xs, scales) in cases {
         let got = run(model, &c, uncond, xs, true, true, scales);
-        let err = assert_close(
-            name,
-            &got,
-            &c.raw(&format!("{name}/out/x1_hat")).1,
-            ATOL,
-            RTOL,
-        );
-        eprintln!("{name}: max error {err:.2e}");
+        check_case(name, &got, &c.raw(&format!("{name}/out/x1_hat")).1);
     }
 }
 
@@ -426,14 +440,12 @@ fn host_and_burn_paths_agree_on_random_configurations() {
         } else {
             Prediction::Velocity { sigma_min: 1e-4 }
         };
-        let w = |seed| WeightMap::random(seed);
-        let host = HoiDit::from_weights(&config, w(case), &dev)
+        let burn = HoiDit::from_weights(&config, WeightMap::random(case), &dev)
             .unwrap()
             .with_prediction(prediction);
-        let mut burn = HoiDit::from_weights(&config, w(case), &dev)
-            .unwrap()
-            .with_prediction(prediction);
-        burn.use_cpu_kernels(false).unwrap();
+        let Some(host) = compiled(&burn) else {
+            return; // Only the burn path runs here.
+        };
         let batch = 1 + rng.pick(3);
         let tensor3 =
             |v: Vec<f32>, d: [usize; 3]| Tensor::<3>::from_data(TensorData::new(v, d), &dev);
@@ -464,31 +476,36 @@ fn host_and_burn_paths_agree_on_random_configurations() {
         let with_text = text_dim > 0;
         let cfg = rng.pick(2) == 0;
         let scales: Vec<f32> = rng.values(batch).iter().map(|v| 1.5 + v).collect();
-        let run = |m: &HoiDit| -> Vec<f32> {
-            let text = m
-                .encode_text(emb.clone(), Some(mask.clone()), false)
-                .unwrap();
-            let uncond = m
-                .encode_text(emb.clone(), Some(mask.clone()), true)
-                .unwrap();
-            let mut input = DitInput::new(x.clone(), t.clone());
-            if with_text {
-                input = input.text(&text);
-            }
-            if config.use_pose_cond {
-                input = input.x_start(x_start.clone());
-            }
-            if config.use_bps {
-                input = input.bps(bps.clone());
-            }
-            let out = if cfg {
-                m.forward_cfg(&input, with_text.then_some(&uncond), &scales)
-            } else {
-                m.forward(&input)
-            };
-            to_released(&out.unwrap())
+        let text = burn
+            .encode_text(emb.clone(), Some(mask.clone()), false)
+            .unwrap();
+        let uncond = burn
+            .encode_text(emb.clone(), Some(mask.clone()), true)
+            .unwrap();
+        let (ht, hu) = (
+            host.prepare_text(&text).unwrap(),
+            host.prepare_text(&uncond).unwrap(),
+        );
+        let mut input = DitInput::new(x.clone(), t.clone());
+        if with_text {
+            input = input.text(&text);
+        }
+        if config.use_pose_cond {
+            input = input.x_start(x_start.clone());
+        }
+        if config.use_bps {
+            input = input.bps(bps.clone());
+        }
+        let host_input = input.clone().with_text(with_text.then_some(&ht));
+        let (a, b) = if cfg {
+            (
+                host.forward_cfg(&host_input, with_text.then_some(&hu), &scales),
+                burn.forward_cfg(&input, with_text.then_some(&uncond), &scales),
+            )
+        } else {
+            (host.forward(&host_input), burn.forward(&input))
         };
-        let (a, b) = (run(&host), run(&burn));
+        let (a, b) = (to_released(&a.unwrap()), to_released(&b.unwrap()));
         let what = format!(
             "case {case}: {config:?}, {prediction:?}, batch {batch}, text {with_text}, cfg {cfg}"
         );
@@ -498,11 +515,9 @@ fn host_and_burn_paths_agree_on_random_configurations() {
         cases += 1;
     }
     assert_eq!(cases, 24);
-    // Where the kernels run, the two paths are different code: their outputs differ in the
-    // last bits (a test of one path against itself would pass trivially).
-    if flowhoi_flow::kernels::instruction_set().is_some() {
-        assert!(differ > 0, "the host path never ran");
-    }
+    // The two paths are different code: their outputs differ in the last bits (a test of
+    // one path against itself would pass trivially).
+    assert!(differ > 0, "the host model never ran");
     eprintln!(
         "host kernels: {:?}; {differ} of {cases} cases differ in rounding",
         flowhoi_flow::kernels::instruction_set()

@@ -282,3 +282,48 @@ fn paper_configuration_keeps_the_grasp_prefix_and_transition_state() {
         }
     }
 }
+
+/// Both stages on the compiled host models: the same sequences as the burn models (the
+/// paper configuration, CFG 2.5 and inpainting, so both the guided and the stacked paths
+/// run), to the sampler's accumulated rounding, the same on every run, and the path of each
+/// stage reported.
+#[test]
+fn the_host_path_generates_what_the_burn_path_does_and_says_so() {
+    use flowhoi_flow::dit::Execution;
+    if !Execution::host_available() {
+        return; // Only the burn path runs here.
+    }
+    let s = setup(false);
+    let (gh, ih) = (
+        s.grasp.compile_host().unwrap(),
+        s.inter.compile_host().unwrap(),
+    );
+    let config = GenerationConfig {
+        interaction_frames: T2,
+        steps: 6,
+        ..GenerationConfig::paper()
+    };
+    let noise = GenerationNoise::from_seed(9, B, T2, &device());
+    let request = GenerationRequest {
+        keyframes: Keyframes::RoundTripped(s.raw.clone()),
+        grasp_text: (&s.g_text.0, &s.g_text.1),
+        interaction_text: (&s.i_text.0, &s.i_text.1),
+        bps: s.bps.clone(),
+    };
+    let (g, i) = (&s.grasp_t, &s.inter_t);
+    let burn = generate(&s.grasp, &s.inter, g, i, &config, &request, &noise).unwrap();
+    let host = generate(&gh, &ih, g, i, &config, &request, &noise).unwrap();
+    let again = generate(&gh, &ih, g, i, &config, &request, &noise).unwrap();
+    assert_eq!(burn.execution, [Execution::Burn; 2]);
+    assert_eq!(host.execution, [Execution::Host; 2]);
+    assert_eq!(host.interaction, again.interaction, "deterministic");
+    let mut differ = false;
+    for (h, b) in host.interaction.iter().zip(&burn.interaction) {
+        differ |= h != b;
+        common::assert_close("interaction", h.as_slice(), b.as_slice(), 1e-4, 1e-3);
+    }
+    assert!(differ, "the host path did not run");
+    // Mixed: a host grasp stage and a burn interaction stage.
+    let mixed = generate(&gh, &s.inter, g, i, &config, &request, &noise).unwrap();
+    assert_eq!(mixed.execution, [Execution::Host, Execution::Burn]);
+}

@@ -3,8 +3,8 @@
 
 use burn::tensor::{Bool, Tensor, TensorData};
 use flowhoi_flow::dit::{
-    DitInput, FusionConfig, OccupancyVit, PoseCondType, SceneConfig, SceneHoiDit, SceneInputs,
-    VitConfig,
+    DitInput, EncodedScene, EncodedText, Execution, FusionConfig, HostSceneDit, OccupancyVit,
+    PoseCondType, SceneConfig, SceneHoiDit, SceneInputs, VitConfig,
 };
 use flowhoi_flow::weights::WeightMap;
 
@@ -88,7 +88,71 @@ fn scene_inputs(c: &Cases, f: &Flags) -> SceneInputs {
     s
 }
 
-fn check_case(model: &SceneHoiDit, c: &Cases, case: &str, f: &Flags) {
+/// A scene model on one path: burn, or compiled for the host (its text and scene prepared
+/// from the burn model's encodings on every call, as the pipeline does once per stage).
+struct OnPath {
+    model: SceneHoiDit,
+    host: Option<HostSceneDit>,
+}
+
+impl OnPath {
+    /// `model` on `path`; `None` for the host path where this CPU does not run it.
+    fn new(model: SceneHoiDit, path: Execution) -> Option<Self> {
+        let host = match path {
+            Execution::Burn => None,
+            Execution::Host if !Execution::host_available() => return None,
+            Execution::Host => Some(model.compile_host().unwrap()),
+        };
+        Some(OnPath { model, host })
+    }
+
+    fn forward(
+        &self,
+        input: &DitInput<'_>,
+        scene: Option<&EncodedScene>,
+        uncond: bool,
+    ) -> flowhoi_flow::Result<Tensor<3>> {
+        let Some(h) = &self.host else {
+            return self.model.forward(input, scene, uncond);
+        };
+        let text = input.text.map(|t| h.prepare_text(t)).transpose()?;
+        let scene = scene.map(|s| h.prepare_scene(s)).transpose()?;
+        h.forward(
+            &input.clone().with_text(text.as_ref()),
+            scene.as_ref(),
+            uncond,
+        )
+    }
+
+    fn forward_cfg(
+        &self,
+        input: &DitInput<'_>,
+        uncond_text: Option<&EncodedText>,
+        scene: Option<&EncodedScene>,
+        scales: &[f32],
+    ) -> flowhoi_flow::Result<Tensor<3>> {
+        let Some(h) = &self.host else {
+            return self.model.forward_cfg(input, uncond_text, scene, scales);
+        };
+        let text = input.text.map(|t| h.prepare_text(t)).transpose()?;
+        let uncond = uncond_text.map(|t| h.prepare_text(t)).transpose()?;
+        let scene = scene.map(|s| h.prepare_scene(s)).transpose()?;
+        let input = input.clone().with_text(text.as_ref());
+        h.forward_cfg(&input, uncond.as_ref(), scene.as_ref(), scales)
+    }
+}
+
+impl std::ops::Deref for OnPath {
+    type Target = SceneHoiDit;
+    fn deref(&self) -> &SceneHoiDit {
+        &self.model
+    }
+}
+
+/// Both paths where this machine has both.
+const PATHS: [Execution; 2] = [Execution::Host, Execution::Burn];
+
+fn check_case(model: &OnPath, c: &Cases, case: &str, f: &Flags) {
     let scene_in = scene_inputs(c, f);
     let x = c.motion("in/x");
     let b = x.dims()[0];
@@ -202,24 +266,23 @@ fn check_case(model: &SceneHoiDit, c: &Cases, case: &str, f: &Flags) {
     eprintln!("{case}: x1_hat max error {err:.2e} (max |ref| {max:.2e})");
 }
 
-/// The fixture's model on the host path (the default where the packed kernels run) and,
-/// with `host` false, on the all-burn path.
-fn load_on(file: &str, hidden: usize, host: bool) -> SceneHoiDit {
-    let mut model = load(file, hidden);
-    model.use_cpu_kernels(host).unwrap();
-    model
+/// The fixture's model on `path` (`None`: the host path, where this CPU does not run it).
+fn load_on(file: &str, hidden: usize, path: Execution) -> Option<OnPath> {
+    OnPath::new(load(file, hidden), path)
 }
 
 #[test]
 fn scene_forwards_match_reference() {
-    for host in [true, false] {
-        scene_forwards_match_reference_on(host);
+    for path in PATHS {
+        scene_forwards_match_reference_on(path);
     }
 }
 
-fn scene_forwards_match_reference_on(host: bool) {
+fn scene_forwards_match_reference_on(path: Execution) {
     let c = Cases::open("C_scene_dit", "cases.safetensors");
-    let model = load_on("weights.safetensors", 16, host);
+    let Some(model) = load_on("weights.safetensors", 16, path) else {
+        return;
+    };
     let all = ALL;
     check_case(&model, &c, "c0_full", &all);
     check_case(
@@ -247,21 +310,23 @@ fn scene_forwards_match_reference_on(host: bool) {
         "c4_no_point_mask",
         &Flags { mask: false, ..all },
     );
-    let same = load_on("weights_hs_eq_d.safetensors", 32, host);
+    let same = load_on("weights_hs_eq_d.safetensors", 32, path).unwrap();
     assert!(same.scene_encoder.as_ref().unwrap().input_proj.is_none());
     check_case(&same, &c, "c6_hs_eq_d", &all);
 }
 
 #[test]
 fn scene_cfg_matches_reference() {
-    for host in [true, false] {
-        scene_cfg_matches_reference_on(host);
+    for path in PATHS {
+        scene_cfg_matches_reference_on(path);
     }
 }
 
-fn scene_cfg_matches_reference_on(host: bool) {
+fn scene_cfg_matches_reference_on(path: Execution) {
     let c = Cases::open("C_scene_dit", "cases.safetensors");
-    let model = load_on("weights.safetensors", 16, host);
+    let Some(model) = load_on("weights.safetensors", 16, path) else {
+        return;
+    };
     let f = ALL;
     let scene = model.encode_scene(&scene_inputs(&c, &f)).unwrap();
     let x = c.motion("in/x");
@@ -297,8 +362,10 @@ fn scene_host_forward_matches_burn_path_off_the_fixture_cases() {
     // occupancy grid (so no global token: the first self-attention is shared) and no
     // unconditional text, and a scene encoded for another batch (an error on both paths).
     let c = Cases::open("C_scene_dit", "cases.safetensors");
-    let host = load_on("weights.safetensors", 16, true);
-    let burn = load_on("weights.safetensors", 16, false);
+    let Some(host) = load_on("weights.safetensors", 16, Execution::Host) else {
+        return;
+    };
+    let burn = load_on("weights.safetensors", 16, Execution::Burn).unwrap();
     let all = ALL;
     let x = c.motion("in/x");
     let b = x.dims()[0];
@@ -308,7 +375,7 @@ fn scene_host_forward_matches_burn_path_off_the_fixture_cases() {
     let base = DitInput::new(x.clone(), t.clone())
         .x_start(c.motion("in/x_start"))
         .bps(bps);
-    let run = |m: &SceneHoiDit, f: &Flags, with_text: bool| {
+    let run = |m: &OnPath, f: &Flags, with_text: bool| {
         let scene = m.encode_scene(&scene_inputs(&c, f)).unwrap();
         let text = m
             .encode_text(c.tensor("in/t5_emb"), Some(c.tensor("in/t5_mask")), false)
@@ -357,9 +424,12 @@ fn scene_forwards_agree_on_both_paths_for_both_prediction_targets() {
     let mut outs = Vec::new();
     for prediction in [Prediction::X1, velocity] {
         let mut per_path = Vec::new();
-        for host in [true, false] {
-            let mut m = load_on("weights.safetensors", 16, host);
+        for path in PATHS {
+            let mut m = load("weights.safetensors", 16);
             m.trunk.prediction = prediction;
+            let Some(m) = OnPath::new(m, path) else {
+                return;
+            };
             let scene = m.encode_scene(&scene_inputs(&c, &ALL)).unwrap();
             let text = m
                 .encode_text(c.tensor("in/t5_emb"), Some(c.tensor("in/t5_mask")), false)

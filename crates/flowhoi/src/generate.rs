@@ -12,10 +12,13 @@ use std::path::{Path, PathBuf};
 
 use burn::tensor::{Device, Tensor, TensorData};
 use flowhoi_flow::card::TrainedModel;
-use flowhoi_flow::dit::{DitConfig, HoiDit, ReleasedConfig, SceneConfig, SceneHoiDit};
+pub use flowhoi_flow::dit::Execution;
+use flowhoi_flow::dit::{
+    DitConfig, HoiDit, HostDit, HostSceneDit, ReleasedConfig, SceneConfig, SceneHoiDit,
+};
 use flowhoi_flow::pipeline::{
-    GenerationConfig, GenerationNoise, GenerationRecorder, GenerationRequest, InteractionModel,
-    Keyframes, NoRecorder, TRANSITION_FRAME,
+    GenerationConfig, GenerationNoise, GenerationRecorder, GenerationRequest, Keyframes,
+    NoRecorder, StageNetwork, TRANSITION_FRAME,
 };
 use flowhoi_flow::text::TextEncoder;
 use flowhoi_flow::weights::WeightMap;
@@ -136,7 +139,25 @@ impl InteractionNetwork {
     }
 }
 
+/// Both stages' networks compiled for the host ([`Execution::Host`]).
+struct Compiled {
+    grasp: HostDit,
+    interaction: CompiledInteraction,
+}
+
+enum CompiledInteraction {
+    Base(HostDit),
+    Scene(HostSceneDit),
+}
+
 /// A grasp model, an interaction model and the text encoder they were trained with.
+///
+/// The networks run on one [`Execution`] path, chosen when the generator is made
+/// ([`Execution::auto`]: the compiled host model on a CPU that runs its kernels, burn
+/// elsewhere) or by [`Generator::set_execution`], and reported by [`Generator::execution`].
+/// On the host path the networks are compiled on the first generation and the compiled copy
+/// is kept; after changing `grasp` or `interaction` in place, call
+/// [`Generator::set_execution`] to compile them again.
 pub struct Generator {
     /// Stage 1.
     pub grasp: StageModel,
@@ -148,6 +169,9 @@ pub struct Generator {
     hands: Option<HandModelsRecord>,
     /// Whether the pair is a released checkpoint (its own preset is the released one).
     released: bool,
+    execution: Execution,
+    /// The compiled networks, for [`Execution::Host`], once made.
+    compiled: std::sync::Mutex<Option<std::sync::Arc<Compiled>>>,
 }
 
 impl std::fmt::Debug for Generator {
@@ -156,6 +180,7 @@ impl std::fmt::Debug for Generator {
             .field("grasp", &self.grasp.source)
             .field("interaction", &self.interaction.source)
             .field("text_dim", &self.text.dim())
+            .field("execution", &self.execution)
             .finish()
     }
 }
@@ -271,6 +296,7 @@ impl Generator {
     /// Only if the embedded files were damaged at build time.
     pub fn demo() -> Result<Self, GenerateError> {
         let device = Device::default();
+        let execution = Execution::auto(&device);
         let g =
             TrainedModel::from_bytes("demo grasp", DEMO_GRASP_CARD, DEMO_GRASP_WEIGHTS, &device)?;
         let i = TrainedModel::from_bytes(
@@ -288,6 +314,8 @@ impl Generator {
             // Trained on the synthesiser's data, made with the embedded hand.
             hands: Some(HandModels::embedded().record().clone()),
             released: false,
+            execution,
+            compiled: std::sync::Mutex::new(None),
         })
     }
 
@@ -405,12 +433,59 @@ impl Generator {
             grasp,
             interaction,
             text,
+            execution: Execution::auto(&device),
             device,
             hands,
             released,
+            compiled: std::sync::Mutex::new(None),
         };
         g.check_text()?;
         Ok(g)
+    }
+
+    /// The path the networks run on.
+    pub fn execution(&self) -> Execution {
+        self.execution
+    }
+
+    /// Runs the networks on `execution` from the next generation on (and compiles them again
+    /// for [`Execution::Host`], after changes to `grasp` or `interaction`).
+    ///
+    /// # Errors
+    /// [`GenerateError::Flow`] with [`flowhoi_flow::Error::HostUnavailable`] for
+    /// [`Execution::Host`] on a CPU that cannot run the kernels.
+    pub fn set_execution(&mut self, execution: Execution) -> Result<(), GenerateError> {
+        if execution == Execution::Host && !Execution::host_available() {
+            return Err(flowhoi_flow::Error::HostUnavailable.into());
+        }
+        self.execution = execution;
+        *self
+            .compiled
+            .get_mut()
+            .unwrap_or_else(std::sync::PoisonError::into_inner) = None;
+        Ok(())
+    }
+
+    /// The networks compiled for the host, made on first use; `None` on the burn path.
+    fn compiled(&self) -> Result<Option<std::sync::Arc<Compiled>>, GenerateError> {
+        if self.execution != Execution::Host {
+            return Ok(None);
+        }
+        let mut slot = self
+            .compiled
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner);
+        if slot.is_none() {
+            let interaction = match &self.interaction.model {
+                InteractionNetwork::Base(m) => CompiledInteraction::Base(m.compile_host()?),
+                InteractionNetwork::Scene(m) => CompiledInteraction::Scene(m.compile_host()?),
+            };
+            *slot = Some(std::sync::Arc::new(Compiled {
+                grasp: self.grasp.model.compile_host()?,
+                interaction,
+            }));
+        }
+        Ok(slot.clone())
     }
 
     /// The hand models the pair's training data was made with, as the model cards record
@@ -573,12 +648,26 @@ impl Generator {
             ),
             InteractionNetwork::Base(_) => None,
         };
-        let stage2 = match (&self.interaction.model, &encoded_scene) {
-            (InteractionNetwork::Scene(m), Some(s)) => InteractionModel::Scene(m, s),
-            _ => InteractionModel::Base(self.interaction.model.trunk()),
+        let compiled = self.compiled()?;
+        let (stage1, stage2) = match compiled.as_deref() {
+            Some(c) => (
+                StageNetwork::Host(&c.grasp),
+                match (&c.interaction, &encoded_scene) {
+                    (CompiledInteraction::Scene(m), Some(s)) => StageNetwork::HostScene(m, s),
+                    (CompiledInteraction::Scene(m), None) => StageNetwork::Host(m.trunk()),
+                    (CompiledInteraction::Base(m), _) => StageNetwork::Host(m),
+                },
+            ),
+            None => (
+                StageNetwork::Base(&self.grasp.model),
+                match (&self.interaction.model, &encoded_scene) {
+                    (InteractionNetwork::Scene(m), Some(s)) => StageNetwork::Scene(m, s),
+                    _ => StageNetwork::Base(self.interaction.model.trunk()),
+                },
+            ),
         };
         let out = flowhoi_flow::pipeline::generate_recorded(
-            &self.grasp.model,
+            stage1,
             stage2,
             &self.grasp.normalizer,
             &self.interaction.normalizer,
@@ -799,6 +888,54 @@ mod tests {
 
     fn tiny_t5() -> PathBuf {
         Path::new(env!("CARGO_MANIFEST_DIR")).join("../text/tests/fixtures/tiny-t5")
+    }
+
+    /// The demo pair on both paths: the path is chosen when the generator is made, can be
+    /// switched, is reported, and both give the same sequences to the sampler's rounding.
+    #[test]
+    fn the_generator_runs_the_path_it_reports_and_both_paths_agree() {
+        let mut g = Generator::demo().unwrap();
+        assert_eq!(g.execution(), Execution::auto(&Device::default()));
+        let inputs = DemoInputs::embedded().unwrap();
+        let mesh = inputs.object().unwrap();
+        let request = Request {
+            text: "lift the mug",
+            object: &mesh,
+            state: &inputs.state,
+            batch: 1,
+            seed: 5,
+            scene: None,
+        };
+        let config = GenerationConfig {
+            steps: 4,
+            ..trained_config()
+        };
+        g.set_execution(Execution::Burn).unwrap();
+        let burn = g.generate(&request, &config).unwrap();
+        if !Execution::host_available() {
+            let e = g.set_execution(Execution::Host).unwrap_err();
+            assert!(e.to_string().contains("host execution path"), "{e}");
+            assert_eq!(g.execution(), Execution::Burn);
+            return;
+        }
+        g.set_execution(Execution::Host).unwrap();
+        assert_eq!(g.execution(), Execution::Host);
+        let host = g.generate(&request, &config).unwrap();
+        assert_eq!(
+            host,
+            g.generate(&request, &config).unwrap(),
+            "deterministic"
+        );
+        assert_ne!(host, burn, "the host path ran");
+        for (h, b) in host.iter().zip(&burn) {
+            let err = h
+                .as_slice()
+                .iter()
+                .zip(b.as_slice())
+                .map(|(x, y)| (x - y).abs() / (1.0 + y.abs()))
+                .fold(0.0f32, f32::max);
+            assert!(err < 1e-3, "host vs burn: {err}");
+        }
     }
 
     /// The released layout (args.json, `model*.pt`, Mean/Std, a flan-t5 directory) end to end:

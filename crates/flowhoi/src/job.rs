@@ -5,6 +5,7 @@
 
 use std::path::{Path, PathBuf};
 
+use flowhoi_flow::dit::Execution;
 use flowhoi_flow::pipeline::{GenerationConfig, GenerationRecorder, Stage, TRANSITION_FRAME};
 use flowhoi_flow::sampler::StepRecord;
 use flowhoi_hoi_repr::mesh::ObjectMesh;
@@ -59,6 +60,9 @@ pub struct JobOptions {
     pub hands: HandModels,
     /// Decode with `hands` even where the model cards record other hand models.
     pub allow_hand_mismatch: bool,
+    /// The path the networks run on (`None`: [`Execution::auto`], the compiled host model
+    /// where this CPU runs its kernels).
+    pub execution: Option<Execution>,
     /// Load and check everything, resolve the sampler configuration, and stop before
     /// sampling: nothing is written.
     pub dry_run: bool,
@@ -90,6 +94,7 @@ impl Default for JobOptions {
             sampler: Sampler::default(),
             hands: HandModels::embedded(),
             allow_hand_mismatch: false,
+            execution: None,
             dry_run: false,
             force: false,
             seed: 0,
@@ -134,6 +139,8 @@ pub struct JobOutput {
     pub config: GenerationConfig,
     /// The hand models it decoded with.
     pub hands: HandModelsRecord,
+    /// The path the networks ran on (or, for a dry run, would run on).
+    pub execution: Execution,
     /// What the job corrected or doubts about its inputs (re-orthonormalised rotations, an
     /// object size that suggests other units, a CFG scale far outside the trained range).
     pub warnings: Vec<String>,
@@ -189,6 +196,10 @@ pub fn run_job_with_progress(
             Generator::demo()?
         }
     };
+    let mut generator = generator;
+    if let Some(e) = opts.execution {
+        generator.set_execution(e)?;
+    }
     generator.check_hands(opts.hands.record(), opts.allow_hand_mismatch)?;
     let config = match &opts.sampler {
         Sampler::Settings(s) => s.resolve(generator.default_mode())?,
@@ -323,6 +334,7 @@ pub fn run_job_with_progress(
         return Ok(JobOutput {
             config,
             hands: opts.hands.record().clone(),
+            execution: generator.execution(),
             warnings,
             files: Vec::new(),
             retargeted: Vec::new(),
@@ -401,6 +413,7 @@ pub fn run_job_with_progress(
     Ok(JobOutput {
         config,
         hands: opts.hands.record().clone(),
+        execution: generator.execution(),
         warnings,
         files,
         retargeted,

@@ -5,32 +5,13 @@
 //!
 //! Tensors are batch-first: `[batch, tokens, features]`.
 
-use std::sync::Arc;
-
 use burn::module::{Module, Param};
 use burn::tensor::module::{attention, linear};
 use burn::tensor::ops::AttentionModuleOptions;
-use burn::tensor::{Bool, Device, Tensor, TensorData};
+use burn::tensor::{Bool, Device, Tensor};
 
 use crate::error::Result;
 use crate::weights::{WeightMap, param, raw};
-use flowhoi_kernels::{PackedMatrix, is_host_cpu};
-
-/// True if layers loaded on `device` should keep a [`PackedMatrix`] copy: a host-CPU device
-/// without autodiff (the packed copy is for inference; it does not follow optimizer steps)
-/// on a CPU that can run the kernel.
-pub(crate) fn packs_for(device: &Device) -> bool {
-    PackedMatrix::available() && is_host_cpu(device) && !device.is_autodiff()
-}
-
-/// `x` through a packed matrix on the host; `None` (the caller falls back to burn) if the
-/// values cannot be read back or the widths do not match.
-fn packed_forward<const D: usize>(p: &PackedMatrix, x: &Tensor<D>) -> Option<Tensor<D>> {
-    let mut dims = x.dims();
-    let y = p.matmul(&raw(x).ok()?.data)?;
-    dims[D - 1] = p.n();
-    Some(Tensor::from_data(TensorData::new(y, dims), &x.device()))
-}
 
 /// `y = x Wᵀ + b` with `W` stored as burn does, `[in, out]` (the PyTorch `[out, in]` is
 /// transposed on load and on save).
@@ -40,25 +21,6 @@ pub struct Linear {
     pub weight: Param<Tensor<2>>,
     /// `[out]`.
     pub bias: Param<Tensor<1>>,
-    /// The same weights packed for the host-CPU kernel (inference on a host-CPU device; see
-    /// [`HoiDit::use_cpu_kernels`](crate::dit::HoiDit::use_cpu_kernels)).
-    #[module(skip)]
-    pub packed: Option<Arc<PackedMatrix>>,
-}
-
-/// Packs an `[d, 3d]` in-projection (`q|k|v` side by side) whole, and its `q` part alone.
-fn pack_in_proj(
-    w: &[f32],
-    b: &[f32],
-    d: usize,
-) -> (Option<Arc<PackedMatrix>>, Option<Arc<PackedMatrix>>) {
-    let qkv = PackedMatrix::pack(w, d, 3 * d, Some(b)).map(Arc::new);
-    let wq: Vec<f32> = w
-        .chunks_exact(3 * d)
-        .flat_map(|row| row[..d].to_vec())
-        .collect();
-    let q = PackedMatrix::pack(&wq, d, d, Some(&b[..d])).map(Arc::new);
-    (qkv, q)
 }
 
 impl Linear {
@@ -75,27 +37,10 @@ impl Linear {
             .take(&format!("{prefix}.weight"), &[d_out, d_in])
             .transposed();
         let bias = w.take(&format!("{prefix}.bias"), &[d_out]);
-        let packed = packs_for(device)
-            .then(|| PackedMatrix::pack(&weight.data, d_in, d_out, Some(&bias.data)))
-            .flatten()
-            .map(Arc::new);
         Linear {
             weight: param(weight, device),
             bias: param(bias, device),
-            packed,
         }
-    }
-
-    /// Builds (or drops) the packed copy from the current parameters.
-    pub(crate) fn set_packed(&mut self, on: bool) -> Result<()> {
-        self.packed = if on && packs_for(&self.weight.val().device()) {
-            let w = raw(&self.weight.val())?;
-            let b = raw(&self.bias.val())?;
-            PackedMatrix::pack(&w.data, w.shape[0], w.shape[1], Some(&b.data)).map(Arc::new)
-        } else {
-            None
-        };
-        Ok(())
     }
 
     /// Writes the parameters back in the PyTorch layout.
@@ -114,9 +59,6 @@ impl Linear {
     /// `x Wᵀ + b` over the last axis. Leading axes are folded into one, so the product is a
     /// single large GEMM (which the CPU backend parallelises) rather than a batch of small ones.
     pub fn forward<const D: usize>(&self, x: Tensor<D>) -> Tensor<D> {
-        if let Some(y) = self.packed.as_deref().and_then(|p| packed_forward(p, &x)) {
-            return y;
-        }
         let dims = x.dims();
         if D <= 2 {
             return linear(x, self.weight.val(), Some(self.bias.val()));
@@ -204,12 +146,6 @@ pub struct MultiheadAttention {
     pub out_proj: Linear,
     /// Number of heads.
     pub heads: usize,
-    /// The packed `q|k|v` projection (host CPU), for self-attention.
-    #[module(skip)]
-    pub packed_qkv: Option<Arc<PackedMatrix>>,
-    /// The packed `q` projection (host CPU), for cross-attention queries.
-    #[module(skip)]
-    pub packed_q: Option<Arc<PackedMatrix>>,
 }
 
 /// Keys and values of a context, projected once (they do not change across sampling steps).
@@ -229,31 +165,12 @@ impl MultiheadAttention {
             .take(&format!("{prefix}.in_proj_weight"), &[3 * d, d])
             .transposed();
         let bias = w.take(&format!("{prefix}.in_proj_bias"), &[3 * d]);
-        let (packed_qkv, packed_q) = if packs_for(device) {
-            pack_in_proj(&weight.data, &bias.data, d)
-        } else {
-            (None, None)
-        };
         MultiheadAttention {
             in_proj_weight: param(weight, device),
             in_proj_bias: param(bias, device),
             out_proj: Linear::load(w, &format!("{prefix}.out_proj"), d, d, device),
             heads,
-            packed_qkv,
-            packed_q,
         }
-    }
-
-    /// Builds (or drops) the packed copies from the current parameters.
-    pub(crate) fn set_packed(&mut self, on: bool) -> Result<()> {
-        (self.packed_qkv, self.packed_q) = if on && packs_for(&self.in_proj_weight.val().device()) {
-            let w = raw(&self.in_proj_weight.val())?;
-            let b = raw(&self.in_proj_bias.val())?;
-            pack_in_proj(&w.data, &b.data, w.shape[0])
-        } else {
-            (None, None)
-        };
-        self.out_proj.set_packed(on)
     }
 
     /// Writes the parameters back in PyTorch's layout.
@@ -308,16 +225,7 @@ impl MultiheadAttention {
         key_padding: Option<&Tensor<2, Bool>>,
     ) -> Tensor<3> {
         let [bsz, n, d] = query.dims();
-        let q = match self
-            .packed_q
-            .as_deref()
-            .and_then(|p| packed_forward(p, &query))
-        {
-            Some(q) => q
-                .reshape([bsz, n, self.heads, d / self.heads])
-                .swap_dims(1, 2),
-            None => self.project(query, 0),
-        };
+        let q = self.project(query, 0);
         self.attend(q, kv, key_padding, [bsz, n, d])
     }
 
@@ -353,23 +261,6 @@ impl MultiheadAttention {
 
     /// Self-attention.
     pub fn forward_self(&self, x: Tensor<3>) -> Tensor<3> {
-        if let Some(qkv) = self
-            .packed_qkv
-            .as_deref()
-            .and_then(|p| packed_forward(p, &x))
-        {
-            let [bsz, n, d] = x.dims();
-            let heads = |t: Tensor<3>| {
-                t.reshape([bsz, n, self.heads, d / self.heads])
-                    .swap_dims(1, 2)
-            };
-            let q = heads(qkv.clone().narrow(2, 0, d));
-            let kv = KeyValue {
-                k: heads(qkv.clone().narrow(2, d, d)),
-                v: heads(qkv.narrow(2, 2 * d, d)),
-            };
-            return self.attend(q, &kv, None, [bsz, n, d]);
-        }
         let kv = self.key_value(x.clone());
         self.forward_kv(x, &kv, None)
     }

@@ -5,17 +5,14 @@ use burn::module::Module;
 use burn::tensor::activation::{gelu, relu, silu};
 use burn::tensor::{Bool, Device, Tensor, TensorData};
 
-use std::sync::Arc;
-
 use crate::dit::config::{DitConfig, PoseCondType};
-use crate::dit::host::HostText;
 use crate::dit::layers::{KeyValue, LayerNorm, Linear, MultiheadAttention};
+use crate::dit::modulation::Chunk;
 use crate::error::{Error, Result};
 use crate::weights::{RawTensor, WeightMap, raw, tensor};
-use flowhoi_kernels::{gelu_erf, map_in_place};
 
 /// Rows of the positional table (`max_len` upstream).
-const PE_ROWS: usize = 5000;
+pub(crate) const PE_ROWS: usize = 5000;
 /// `max_period` of the sinusoidal embeddings.
 const MAX_PERIOD: f64 = 10000.0;
 /// LayerNorm eps of blocks and projections.
@@ -77,18 +74,8 @@ pub fn positional_table(rows: usize, dim: usize) -> Vec<f32> {
     out
 }
 
-/// `l2(GELU(l1(u)))` with the exact GELU; on the host when both layers are packed.
+/// `l2(GELU(l1(u)))` with the exact GELU.
 pub(crate) fn feed_forward(l1: &Linear, l2: &Linear, u: Tensor<3>) -> Tensor<3> {
-    if let (Some(p1), Some(p2)) = (&l1.packed, &l2.packed) {
-        let mut dims = u.dims();
-        if let Some(mut y) = raw(&u).ok().and_then(|x| p1.matmul(&x.data)) {
-            map_in_place(&mut y, gelu_erf);
-            if let Some(z) = p2.matmul(&y) {
-                dims[2] = p2.n();
-                return Tensor::from_data(TensorData::new(z, dims), &u.device());
-            }
-        }
-    }
     l2.forward(gelu(l1.forward(u)))
 }
 
@@ -165,7 +152,7 @@ impl DitBlock {
                 w,
                 &format!("{p}.adaLN_modulation.1"),
                 d,
-                if scene { 12 } else { 9 } * d,
+                Chunk::count(scene) * d,
                 device,
             ),
         }
@@ -194,11 +181,7 @@ impl DitBlock {
     pub fn modulation(&self, c_act: &Tensor<2>) -> Vec<Tensor<3>> {
         let [b, _] = c_act.dims();
         let m = self.ada_ln_modulation.forward(c_act.clone());
-        let k = if self.scene_cross_attn.is_some() {
-            12
-        } else {
-            9
-        };
+        let k = Chunk::count(self.scene_cross_attn.is_some());
         let d = m.dims()[1] / k;
         (0..k)
             .map(|i| m.clone().narrow(1, i * d, d).reshape([b, 1, d]))
@@ -216,28 +199,47 @@ impl DitBlock {
         scene: Option<&KeyValue>,
     ) -> Tensor<3> {
         let m = self.modulation(c_act);
-        let u = modulate(self.norm1.forward(h.clone()), &m[0], &m[1]);
-        let mut h = h + m[2].clone() * self.self_attn.forward_self(u);
+        let with_scene = self.scene_cross_attn.is_some();
+        // Every chunk but a scene one exists in every block; a scene chunk is only asked
+        // for in a block with scene attention.
+        let at = |c: Chunk| &m[c.index(with_scene).unwrap_or(0)];
+        let u = modulate(
+            self.norm1.forward(h.clone()),
+            at(Chunk::SelfShift),
+            at(Chunk::SelfScale),
+        );
+        let mut h = h + at(Chunk::SelfGate).clone() * self.self_attn.forward_self(u);
         if let Some((kv, kpm)) = text {
-            let u = modulate(self.norm_ca.forward(h.clone()), &m[3], &m[4]);
-            h = h + m[5].clone() * self.cross_attn.forward_kv(u, kv, kpm);
+            let u = modulate(
+                self.norm_ca.forward(h.clone()),
+                at(Chunk::TextShift),
+                at(Chunk::TextScale),
+            );
+            h = h + at(Chunk::TextGate).clone() * self.cross_attn.forward_kv(u, kv, kpm);
         }
         if let (Some(kv), Some(attn), Some(norm)) =
             (scene, &self.scene_cross_attn, &self.norm_scene)
         {
-            let u = modulate(norm.forward(h.clone()), &m[6], &m[7]);
-            h = h + m[8].clone() * attn.forward_kv(u, kv, None);
+            let u = modulate(
+                norm.forward(h.clone()),
+                at(Chunk::SceneShift),
+                at(Chunk::SceneScale),
+            );
+            h = h + at(Chunk::SceneGate).clone() * attn.forward_kv(u, kv, None);
         }
-        let f = m.len() - 3;
-        let u = modulate(self.norm2.forward(h.clone()), &m[f], &m[f + 1]);
-        h + m[f + 2].clone() * feed_forward(&self.linear1, &self.linear2, u)
+        let u = modulate(
+            self.norm2.forward(h.clone()),
+            at(Chunk::FfnShift),
+            at(Chunk::FfnScale),
+        );
+        h + at(Chunk::FfnGate).clone() * feed_forward(&self.linear1, &self.linear2, u)
     }
 }
 
 /// Text conditioning, projected once and reused across sampling steps: the projected tokens,
 /// the key-padding mask and every block's cross-attention keys and values
-/// ([`HoiDit::encode_text`]). Read-only: the host forward keeps a copy of the keys and values
-/// made with them.
+/// ([`HoiDit::encode_text`]). The compiled host model reads its keys and values once
+/// ([`HostDit::prepare_text`](crate::dit::HostDit::prepare_text)).
 #[derive(Debug, Clone)]
 pub struct EncodedText {
     /// `LayerNorm(Linear(emb))`, `[batch, tokens, d]`.
@@ -246,9 +248,6 @@ pub struct EncodedText {
     pub(crate) key_padding: Option<Tensor<2, Bool>>,
     /// Per block, the cross-attention keys and values.
     pub(crate) kv: Vec<KeyValue>,
-    /// The same on host buffers for the host forward, made once by `encode_text` where that
-    /// forward applies (else per forward).
-    pub(crate) host: Option<Arc<HostText>>,
 }
 
 impl EncodedText {
@@ -269,14 +268,17 @@ impl EncodedText {
 }
 
 /// Inputs of one forward pass (batch-first, frame-major).
-#[derive(Debug, Clone)]
-pub struct DitInput<'a> {
+///
+/// `T` is the text conditioning of the model that runs it: [`EncodedText`] for the burn
+/// models, [`HostText`](crate::dit::HostText) for the compiled host model.
+#[derive(Debug)]
+pub struct DitInput<'a, T = EncodedText> {
     /// The flow state `x_t`, `[batch, frames, F]`.
     pub x: Tensor<3>,
     /// Flow time per sample, `[batch]`, in `[0, 1)`.
     pub t: Vec<f32>,
     /// Encoded text, conditional or unconditional (see [`HoiDit::encode_text`]).
-    pub text: Option<&'a EncodedText>,
+    pub text: Option<&'a T>,
     /// Pose-condition source `x_start`, `[batch, frames, F]`.
     pub x_start: Option<Tensor<3>>,
     /// `cond_mask`, `[batch, frames]`: 0 keeps `x_start` at that frame. Default: 0 at frame 0
@@ -286,7 +288,20 @@ pub struct DitInput<'a> {
     pub bps: Option<Tensor<2>>,
 }
 
-impl<'a> DitInput<'a> {
+impl<T> Clone for DitInput<'_, T> {
+    fn clone(&self) -> Self {
+        DitInput {
+            x: self.x.clone(),
+            t: self.t.clone(),
+            text: self.text,
+            x_start: self.x_start.clone(),
+            cond_mask: self.cond_mask.clone(),
+            bps: self.bps.clone(),
+        }
+    }
+}
+
+impl<'a, T> DitInput<'a, T> {
     /// The flow state and times; everything else absent.
     pub fn new(x: Tensor<3>, t: Vec<f32>) -> Self {
         DitInput {
@@ -300,9 +315,21 @@ impl<'a> DitInput<'a> {
     }
 
     /// Sets the text conditioning.
-    pub fn text(mut self, text: &'a EncodedText) -> Self {
+    pub fn text(mut self, text: &'a T) -> Self {
         self.text = Some(text);
         self
+    }
+
+    /// The same inputs with another text conditioning (or none), of this or another kind.
+    pub fn with_text<'b, U>(self, text: Option<&'b U>) -> DitInput<'b, U> {
+        DitInput {
+            x: self.x,
+            t: self.t,
+            text,
+            x_start: self.x_start,
+            cond_mask: self.cond_mask,
+            bps: self.bps,
+        }
     }
 
     /// Sets the pose-condition source.
@@ -601,62 +628,11 @@ impl HoiDit {
             .iter()
             .map(|blk| blk.cross_attn.key_value(tokens.clone()))
             .collect();
-        let mut text = EncodedText {
+        Ok(EncodedText {
             tokens,
             key_padding: mask.map(|m| m.equal_elem(0.0)),
             kv,
-            host: None,
-        };
-        if self.host_ready() {
-            text.host = Some(Arc::new(HostText::new(self, &text)?));
-        }
-        Ok(text)
-    }
-
-    /// Turns the host-CPU matmul on or off: every linear layer and attention projection
-    /// keeps a [`PackedMatrix`](crate::kernels::PackedMatrix) copy of its weights and
-    /// multiplies with it instead of burn's matmul, and the blocks and final layer then run
-    /// on host buffers (norms, attention and residuals by the [`kernels`](crate::kernels)
-    /// module, the two CFG passes stacked into one batch). On by default where it applies (a
-    /// host-CPU device without autodiff, a CPU with AVX-512F or AVX2, and FMA); results agree
-    /// with the burn path to `f32` rounding. Call it with `false` before changing parameters in
-    /// place (the copy does not follow them), and with `true` to re-pack after.
-    ///
-    /// # Errors
-    /// [`Error::InvalidConfig`] if a parameter cannot be read back from the device.
-    pub fn use_cpu_kernels(&mut self, on: bool) -> Result<()> {
-        for l in [
-            &mut self.time_embed_0,
-            &mut self.time_embed_2,
-            &mut self.text_proj_0,
-            &mut self.pose_embedding,
-            &mut self.final_ada_ln_modulation,
-            &mut self.final_linear,
-        ] {
-            l.set_packed(on)?;
-        }
-        for l in [&mut self.bps_encoder_0, &mut self.bps_encoder_2]
-            .into_iter()
-            .flatten()
-        {
-            l.set_packed(on)?;
-        }
-        for b in &mut self.blocks {
-            b.self_attn.set_packed(on)?;
-            b.cross_attn.set_packed(on)?;
-            if let Some(a) = &mut b.scene_cross_attn {
-                a.set_packed(on)?;
-            }
-            for l in [&mut b.linear1, &mut b.linear2, &mut b.ada_ln_modulation] {
-                l.set_packed(on)?;
-            }
-        }
-        Ok(())
-    }
-
-    /// True if the host-CPU matmul is in use.
-    pub fn uses_cpu_kernels(&self) -> bool {
-        self.final_linear.packed.is_some()
+        })
     }
 
     /// The predicted clean sample `x̂₁`, `[batch, frames, F]` (spec §2.3).
@@ -664,12 +640,6 @@ impl HoiDit {
     /// # Errors
     /// [`Error::TensorShape`] for inputs whose shapes do not match `x` and the configuration.
     pub fn forward(&self, input: &DitInput<'_>) -> Result<Tensor<3>> {
-        if let Some(out) = self.forward_host(input, &[input.text])? {
-            return Ok(Tensor::from_data(
-                TensorData::new(out, input.x.dims()),
-                &self.device(),
-            ));
-        }
         let (mut h, c_act) = self.embed(input, None)?;
         for (i, blk) in self.blocks.iter().enumerate() {
             let ctx = input.text.map(|tx| (&tx.kv[i], tx.key_padding.as_ref()));
@@ -801,18 +771,7 @@ impl HoiDit {
         uncond_text: Option<&EncodedText>,
         scales: &[f32],
     ) -> Result<Tensor<3>> {
-        let [b, t, f] = input.x.dims();
-        if scales.len() == b
-            && scales.iter().any(|&s| s != 1.0)
-            && let Some(out) = self.forward_host(input, &[input.text, uncond_text])?
-        {
-            return Ok(Tensor::from_data(
-                TensorData::new(combine_guided(&out, scales, t * f), [b, t, f]),
-                &self.device(),
-            ));
-        }
-        let mut u_in = input.clone();
-        u_in.text = uncond_text;
+        let u_in = input.clone().with_text(uncond_text);
         guided(
             scales,
             input.x.dims(),
@@ -823,27 +782,13 @@ impl HoiDit {
     }
 }
 
-/// The released CFG combination `f_u + s·(f_c − f_u)`, in the same order, of a stacked host
-/// forward's output (`[2·batch, per]`: the conditional samples, then the unconditional).
-pub(crate) fn combine_guided(out: &[f32], scales: &[f32], per: usize) -> Vec<f32> {
-    let (cond, uncond) = out.split_at(scales.len() * per);
-    let mut x = Vec::with_capacity(cond.len());
-    for ((c, u), s) in cond
-        .chunks_exact(per)
-        .zip(uncond.chunks_exact(per))
-        .zip(scales)
-    {
-        x.extend(c.iter().zip(u).map(|(c, u)| u + s * (c - u)));
-    }
-    x
-}
-
 /// The released CFG combination `f_u + s·(f_c − f_u)` per sample (spec §2.5), shared by the
 /// base and the scene model on the burn path: one conditional pass when every scale is 1;
 /// otherwise the conditional and unconditional passes run on two threads. On the 2-core CPU
 /// that beat one stacked batch through burn (11.9 s against 15.6 s for the paper-size
-/// two-stage run): burn-flex's GEMM uses little of the second core on these shapes. (The host
-/// path, `HoiDit::forward_host`, stacks them instead: its kernels use both cores.)
+/// two-stage run): burn-flex's GEMM uses little of the second core on these shapes. (The
+/// compiled host model, [`HostDit`](crate::dit::HostDit), stacks them instead: its kernels use
+/// both cores.)
 pub(crate) fn guided(
     scales: &[f32],
     [b, t, f]: [usize; 3],

@@ -9,8 +9,6 @@
 //! The paper's supplementary Sec. A describes the scene fusion as bidirectional cross-attention;
 //! the released code (and so the released checkpoint) uses the gated fusion + Perceiver here.
 
-use std::sync::Arc;
-
 use burn::module::{Module, Param};
 use burn::tensor::activation::{gelu, sigmoid, softmax};
 use burn::tensor::module::linear;
@@ -19,11 +17,9 @@ use burn::tensor::{Bool, Device, Tensor, TensorData};
 use flowhoi_scene_tokens::fourier::fourier_features;
 
 use crate::dit::config::DitConfig;
-use crate::dit::host::{HostScene, Pass};
 use crate::dit::layers::{KeyValue, LayerNorm, Linear, MultiheadAttention};
 use crate::dit::model::{
-    DitBlock, DitInput, EncodedText, HoiDit, LN_EPS, check_dims, combine_guided, feed_forward,
-    guided,
+    DitBlock, DitInput, EncodedText, HoiDit, LN_EPS, check_dims, feed_forward, guided,
 };
 use crate::error::{Error, Result};
 use crate::weights::{WeightMap, param, raw};
@@ -703,8 +699,8 @@ pub struct SceneInputs {
 }
 
 /// Scene conditioning computed once per batch and reused across sampling steps
-/// ([`SceneHoiDit::encode_scene`]). Read-only: the host forward keeps a copy of the keys and
-/// values made with it.
+/// ([`SceneHoiDit::encode_scene`]). The compiled host model reads it once
+/// ([`HostSceneDit::prepare_scene`](crate::dit::HostSceneDit::prepare_scene)).
 #[derive(Debug, Clone)]
 pub struct EncodedScene {
     /// Scene tokens `[B, K, D]` (absent without point features).
@@ -713,9 +709,6 @@ pub struct EncodedScene {
     pub(crate) kv: Vec<KeyValue>,
     /// The ViT's global token `[B, D]` (absent without an occupancy grid).
     pub(crate) global: Option<Tensor<2>>,
-    /// `kv` on host buffers for the host forward, made once by `encode_scene` where that
-    /// forward applies and there are scene tokens.
-    pub(crate) host: Option<Arc<HostScene>>,
 }
 
 impl EncodedScene {
@@ -819,46 +812,6 @@ impl SceneHoiDit {
         Ok(w)
     }
 
-    /// [`HoiDit::use_cpu_kernels`] for the whole scene model (trunk, fusion, Perceiver, ViT).
-    ///
-    /// # Errors
-    /// [`Error::InvalidConfig`] if a parameter cannot be read back from the device.
-    pub fn use_cpu_kernels(&mut self, on: bool) -> Result<()> {
-        self.trunk.use_cpu_kernels(on)?;
-        if let Some(f) = &mut self.scene_fusion {
-            for l in [
-                &mut f.spatial_proj_0,
-                &mut f.semantic_proj_0,
-                &mut f.xyz_proj_0,
-                &mut f.xyz_proj_2,
-                &mut f.output_proj_0,
-            ] {
-                l.set_packed(on)?;
-            }
-        }
-        if let Some(e) = &mut self.scene_encoder {
-            if let Some(l) = &mut e.input_proj {
-                l.set_packed(on)?;
-            }
-            for l in &mut e.layers {
-                l.cross_attn.set_packed(on)?;
-                l.self_attn.set_packed(on)?;
-                l.ffn_0.set_packed(on)?;
-                l.ffn_2.set_packed(on)?;
-            }
-        }
-        if let Some(v) = &mut self.vit {
-            v.patch_linear.set_packed(on)?;
-            v.mlp_head.set_packed(on)?;
-            for l in &mut v.layers {
-                l.to_out.set_packed(on)?;
-                l.ff_1.set_packed(on)?;
-                l.ff_4.set_packed(on)?;
-            }
-        }
-        Ok(())
-    }
-
     /// Projects text once ([`HoiDit::encode_text`] on the trunk, whose blocks' text
     /// attention is the released `text_cross_attn`).
     ///
@@ -922,49 +875,7 @@ impl SceneHoiDit {
             (Some(v), Some(occ)) => Some(v.forward(occ.clone())?.1),
             _ => None,
         };
-        let host = match &tokens {
-            Some(t) if self.trunk.host_ready() => Some(Arc::new(HostScene::new(&kv, t.dims()[0])?)),
-            _ => None,
-        };
-        Ok(EncodedScene {
-            tokens,
-            kv,
-            global,
-            host,
-        })
-    }
-
-    /// The host forward ([`HoiDit::use_cpu_kernels`]) of `passes` stacked (see
-    /// `HoiDit::forward_host_with`), every pass attending to `scene`'s tokens, or `None`
-    /// where it does not apply.
-    fn forward_host(
-        &self,
-        input: &DitInput<'_>,
-        scene: Option<&EncodedScene>,
-        passes: &[Pass<'_>],
-    ) -> Result<Option<Vec<f32>>> {
-        if !self.trunk.host_ready() {
-            return Ok(None);
-        }
-        let host;
-        let tokens = match scene.and_then(|s| s.tokens.as_ref().map(|t| (s, t))) {
-            Some((s, t)) => {
-                check_dims(
-                    "scene tokens",
-                    &t.dims(),
-                    &[input.x.dims()[0], 0, self.config.base.latent_dim],
-                )?;
-                Some(match &s.host {
-                    Some(h) => &**h,
-                    None => {
-                        host = HostScene::new(&s.kv, t.dims()[0])?;
-                        &host
-                    }
-                })
-            }
-            None => None,
-        };
-        self.trunk.forward_host_with(input, passes, tokens)
+        Ok(EncodedScene { tokens, kv, global })
     }
 
     /// The predicted clean sample `x̂₁`, `[batch, frames, F]` (spec §3.7). With `uncond`, the
@@ -980,16 +891,6 @@ impl SceneHoiDit {
         uncond: bool,
     ) -> Result<Tensor<3>> {
         let global = scene.and_then(|s| s.global.as_ref()).filter(|_| !uncond);
-        let pass = Pass {
-            text: input.text,
-            global,
-        };
-        if let Some(out) = self.forward_host(input, scene, &[pass])? {
-            return Ok(Tensor::from_data(
-                TensorData::new(out, input.x.dims()),
-                &self.trunk.device(),
-            ));
-        }
         let (mut h, c_act) = self.trunk.embed(input, global.cloned())?;
         let scene_kv = scene.filter(|s| s.tokens.is_some()).map(|s| &s.kv);
         if let Some(s) = scene.and_then(|s| s.tokens.as_ref()) {
@@ -1020,30 +921,7 @@ impl SceneHoiDit {
         scene: Option<&EncodedScene>,
         scales: &[f32],
     ) -> Result<Tensor<3>> {
-        let [b, t, f] = input.x.dims();
-        if scales.len() == b && scales.iter().any(|&s| s != 1.0) {
-            // Both passes stacked on the host: the conditional with text and global token,
-            // the unconditional without either.
-            let global = scene.and_then(|s| s.global.as_ref());
-            let passes = [
-                Pass {
-                    text: input.text,
-                    global,
-                },
-                Pass {
-                    text: uncond_text,
-                    global: None,
-                },
-            ];
-            if let Some(out) = self.forward_host(input, scene, &passes)? {
-                return Ok(Tensor::from_data(
-                    TensorData::new(combine_guided(&out, scales, t * f), [b, t, f]),
-                    &self.trunk.device(),
-                ));
-            }
-        }
-        let mut u_in = input.clone();
-        u_in.text = uncond_text;
+        let u_in = input.clone().with_text(uncond_text);
         guided(
             scales,
             input.x.dims(),

@@ -156,6 +156,11 @@ enum Command {
         /// paper 0.9, trained 1).
         #[arg(long)]
         impute_until: Option<f64>,
+        /// Which implementation runs the networks: host (the compiled CPU model: packed
+        /// weights, AVX-512F or AVX2 kernels) or burn (burn's CPU backend). Default: host where
+        /// this CPU runs its kernels, burn elsewhere.
+        #[arg(long)]
+        execution: Option<String>,
         /// Check every input and print the sampler configuration; write nothing.
         #[arg(long)]
         dry_run: bool,
@@ -582,6 +587,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             steps,
             cfg,
             impute_until,
+            execution,
             dry_run,
             force,
             hands,
@@ -612,6 +618,13 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 Some("allegro") => Some(RetargetTarget::Allegro),
                 Some(other) => bail!("--retarget {other:?}: only allegro is known"),
             };
+            let execution = match execution.as_deref() {
+                None => None,
+                Some(e) => Some(
+                    e.parse::<flowhoi::flow::dit::Execution>()
+                        .map_err(|e| anyhow::anyhow!("--execution: {e}"))?,
+                ),
+            };
             let bars = Bars::new();
             let o = run_job_with_progress(
                 &JobOptions {
@@ -627,6 +640,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                     sampler: Sampler::Settings(settings),
                     hands: hands.load()?,
                     allow_hand_mismatch: hands.allow_hand_mismatch,
+                    execution,
                     dry_run,
                     force,
                     seed,
@@ -642,6 +656,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 eprintln!("warning: {w}");
             }
             eprintln!("sampler: {:?}", o.config);
+            eprintln!("execution: {}", o.execution.describe());
             eprintln!("hand models: {}", o.hands.describe());
             if dry_run {
                 eprintln!("dry run: every input checked, nothing written");
