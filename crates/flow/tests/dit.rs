@@ -6,7 +6,7 @@ use flowhoi_flow::dit::{
 };
 use flowhoi_flow::weights::WeightMap;
 
-use crate::common::{self, Cases, assert_close, device, fixture_dir, to_released};
+use crate::common::{self, Cases, Rng, assert_close, device, fixture_dir, to_released};
 
 const ATOL: f32 = 1e-6;
 const RTOL: f32 = 1e-5;
@@ -388,25 +388,6 @@ fn the_dit_takes_any_text_encoder() {
 fn host_and_burn_paths_agree_on_random_configurations() {
     use flowhoi_flow::dit::Prediction;
     let dev = device();
-    /// xorshift64: the cases are the same on every run.
-    struct Rng(u64);
-    impl Rng {
-        fn next(&mut self) -> u64 {
-            self.0 ^= self.0 << 13;
-            self.0 ^= self.0 >> 7;
-            self.0 ^= self.0 << 17;
-            self.0
-        }
-        fn pick(&mut self, n: usize) -> usize {
-            (self.next() % n as u64) as usize
-        }
-        /// Uniform in [-1, 1).
-        fn values(&mut self, n: usize) -> Vec<f32> {
-            (0..n)
-                .map(|_| (self.next() >> 40) as f32 / (1u64 << 24) as f32 * 2.0 - 1.0)
-                .collect()
-        }
-    }
     let mut rng = Rng(0x2545_f491);
     let (mut cases, mut differ) = (0, 0);
     for case in 0..24u32 {

@@ -8,7 +8,7 @@ use flowhoi_flow::dit::{
 };
 use flowhoi_flow::weights::WeightMap;
 
-use crate::common::{self, Cases, assert_close, device, fixture_dir, to_released};
+use crate::common::{self, Cases, Rng, assert_close, device, fixture_dir, to_released};
 
 const ATOL: f32 = 1e-6;
 const RTOL: f32 = 1e-5;
@@ -462,6 +462,172 @@ fn scene_forwards_agree_on_both_paths_for_both_prediction_targets() {
         .map(|(i, (o, xv))| (1.0 - k * t[i / per]) * o + k * xv)
         .collect();
     assert_close("velocity closed form", &outs[1], &want, ATOL, RTOL);
+}
+
+/// The compiled scene model against the burn scene model on random configurations: widths,
+/// heads, layers, frames, batch, with and without scene points (with and without a point
+/// mask, `H_s` equal to `D` or not), occupancy grid (so global token), text, BPS and pose
+/// condition, both prediction targets, the conditional and unconditional single pass and CFG
+/// with random per-sample scales. Random weights and inputs, seeded. Within the fixtures'
+/// tolerance.
+#[test]
+fn host_and_burn_scene_models_agree_on_random_configurations() {
+    use flowhoi_flow::dit::{DitConfig, Prediction};
+    if !Execution::host_available() {
+        return; // Only the burn path runs here.
+    }
+    let dev = device();
+    let mut rng = Rng(0x9e37_79b9);
+    let (mut cases, mut differ) = (0, 0);
+    for case in 0..16u32 {
+        let heads = [1, 2][rng.pick(2)];
+        let latent = heads * [8, 16][rng.pick(2)];
+        let frames = 4 + rng.pick(6);
+        let pose = rng.pick(2) == 0;
+        let base = DitConfig {
+            n_feats: 117,
+            latent_dim: latent,
+            ff_size: latent * (1 + rng.pick(2)),
+            layers: 1 + rng.pick(2),
+            heads,
+            text_dim: 16,
+            use_pose_cond: pose,
+            pose_cond_type: PoseCondType::Full,
+            grasp_frame: 1 + rng.pick(frames - 1),
+            use_bps: rng.pick(2) == 0,
+            bps_dim: 12,
+            bps_hidden: 8,
+            bps_encoder_hidden: 16,
+        };
+        let fusion = (rng.pick(3) != 0).then(|| FusionConfig {
+            spatial_dim: 6,
+            semantic_dim: 5,
+            hidden_dim: [latent, 12][rng.pick(2)],
+            xyz_freqs: 2,
+            xyz_enc_dim: 4,
+            latents: 2 + rng.pick(3),
+            perceiver_layers: 1 + rng.pick(2),
+            perceiver_heads: heads,
+        });
+        let vit = (rng.pick(3) != 0).then_some(VitConfig {
+            image_size: 4,
+            patch_size: 2,
+            channels: 2,
+            dim: 8,
+            depth: 1,
+            heads: 2,
+            dim_head: 4,
+            mlp_dim: 8,
+        });
+        let config = SceneConfig { base, fusion, vit };
+        let prediction = if rng.pick(2) == 0 {
+            Prediction::X1
+        } else {
+            Prediction::Velocity { sigma_min: 1e-4 }
+        };
+        let mut model = SceneHoiDit::from_weights(&config, WeightMap::random(case), &dev).unwrap();
+        model.trunk.prediction = prediction;
+        let host = model.compile_host().unwrap();
+        let batch = 1 + rng.pick(3);
+        let t3 = |v: Vec<f32>, d: [usize; 3]| Tensor::<3>::from_data(TensorData::new(v, d), &dev);
+        let mut scene_in = SceneInputs::default();
+        if let Some(f) = &config.fusion {
+            let n = 3 + rng.pick(8);
+            scene_in.spatial = Some(t3(rng.values(batch * n * 6), [batch, n, f.spatial_dim]));
+            scene_in.semantic = Some(t3(rng.values(batch * n * 5), [batch, n, f.semantic_dim]));
+            scene_in.coords = Some(t3(rng.values(batch * n * 3), [batch, n, 3]));
+            if rng.pick(2) == 0 {
+                // Every sample keeps its first point and drops about a third of the rest.
+                let keep: Vec<f32> = (0..batch * n)
+                    .map(|i| f32::from(i % n == 0 || rng.pick(3) != 0))
+                    .collect();
+                let keep = Tensor::<2>::from_data(TensorData::new(keep, [batch, n]), &dev);
+                scene_in.mask = Some(keep.equal_elem(1.0));
+            }
+        }
+        if config.vit.is_some() {
+            let occ: Vec<f32> = rng
+                .values(batch * 2 * 16)
+                .iter()
+                .map(|v| f32::from(*v > 0.3))
+                .collect();
+            let occ = Tensor::<4>::from_data(TensorData::new(occ, [batch, 2, 4, 4]), &dev);
+            scene_in.occupancy = Some(occ);
+        }
+        let scene = model.encode_scene(&scene_in).unwrap();
+        let host_scene = host.prepare_scene(&scene).unwrap();
+        let tokens = 2 + rng.pick(5);
+        let emb = t3(rng.values(batch * tokens * 16), [batch, tokens, 16]);
+        let mask: Vec<f32> = (0..batch)
+            .flat_map(|_| {
+                let real = 1 + rng.pick(tokens);
+                (0..tokens).map(move |j| f32::from(j < real))
+            })
+            .collect();
+        let mask = Tensor::<2>::from_data(TensorData::new(mask, [batch, tokens]), &dev);
+        let text = model
+            .encode_text(emb.clone(), Some(mask.clone()), false)
+            .unwrap();
+        let uncond = model.encode_text(emb, Some(mask), true).unwrap();
+        let (ht, hu) = (
+            host.prepare_text(&text).unwrap(),
+            host.prepare_text(&uncond).unwrap(),
+        );
+        let x = t3(rng.values(batch * frames * 117), [batch, frames, 117]);
+        let t: Vec<f32> = rng.values(batch).iter().map(|v| (v + 1.0) * 0.45).collect();
+        let mut input = DitInput::new(x.clone(), t);
+        if pose {
+            input = input.x_start(t3(rng.values(batch * frames * 117), [batch, frames, 117]));
+        }
+        if config.base.use_bps {
+            let bps =
+                Tensor::<2>::from_data(TensorData::new(rng.values(batch * 12), [batch, 12]), &dev);
+            input = input.bps(bps);
+        }
+        let with_text = rng.pick(3) != 0;
+        let burn_input = if with_text {
+            input.clone().text(&text)
+        } else {
+            input.clone()
+        };
+        let host_input = input.with_text(with_text.then_some(&ht));
+        let mode = rng.pick(3);
+        let scales: Vec<f32> = rng.values(batch).iter().map(|v| 1.5 + v).collect();
+        let (a, b) = match mode {
+            0 | 1 => {
+                let uncond_pass = mode == 1;
+                (
+                    host.forward(&host_input, Some(&host_scene), uncond_pass),
+                    model.forward(&burn_input, Some(&scene), uncond_pass),
+                )
+            }
+            _ => (
+                host.forward_cfg(
+                    &host_input,
+                    with_text.then_some(&hu),
+                    Some(&host_scene),
+                    &scales,
+                ),
+                model.forward_cfg(
+                    &burn_input,
+                    with_text.then_some(&uncond),
+                    Some(&scene),
+                    &scales,
+                ),
+            ),
+        };
+        let (a, b) = (to_released(&a.unwrap()), to_released(&b.unwrap()));
+        let what = format!(
+            "case {case}: {config:?}, {prediction:?}, batch {batch}, text {with_text}, mode {mode}"
+        );
+        let err = assert_close(&what, &a, &b, ATOL, RTOL);
+        assert!(err.is_finite(), "{what}");
+        differ += usize::from(a != b);
+        cases += 1;
+    }
+    assert_eq!(cases, 16);
+    assert!(differ > 0, "the host model never ran");
+    eprintln!("{differ} of {cases} scene cases differ in rounding");
 }
 
 #[test]

@@ -14,7 +14,7 @@ use burn::tensor::{Device, Tensor, TensorData};
 use flowhoi_flow::card::TrainedModel;
 pub use flowhoi_flow::dit::Execution;
 use flowhoi_flow::dit::{
-    DitConfig, HoiDit, HostDit, HostSceneDit, ReleasedConfig, SceneConfig, SceneHoiDit,
+    DitConfig, HoiDit, HostDit, HostSceneDit, ReleasedConfig, SceneConfig, SceneHoiDit, SceneInputs,
 };
 use flowhoi_flow::pipeline::{
     GenerationConfig, GenerationNoise, GenerationRecorder, GenerationRequest, Keyframes,
@@ -53,6 +53,9 @@ pub enum GenerateError {
     /// Hand models that do not load, or are not the ones the models were trained with.
     #[error(transparent)]
     Hands(#[from] flowhoi_mano::Error),
+    /// A scene that does not load or does not fit the model (the error names its path).
+    #[error(transparent)]
+    Scene(#[from] flowhoi_scene_tokens::Error),
 }
 
 impl From<flowhoi_flow::kernels::Error> for GenerateError {
@@ -642,7 +645,7 @@ impl Generator {
                 m.encode_scene(
                     &request
                         .scene
-                        .map(|s| s.to_inputs(b, dev))
+                        .map(|s| SceneInputs::from_scene(s, b, dev))
                         .unwrap_or_default(),
                 )?,
             ),
@@ -796,7 +799,8 @@ pub struct Request<'a> {
     pub batch: usize,
     /// Seed of the noises.
     pub seed: u32,
-    /// The scene, for a scene-conditioned interaction model ([`SceneInput::load`]).
+    /// The scene, for a scene-conditioned interaction model
+    /// ([`load_scene`](crate::scene::load_scene)).
     pub scene: Option<&'a SceneInput>,
 }
 
@@ -1060,7 +1064,7 @@ mod tests {
         let features = PointFeatures::from_arrays(coords, spatial, 12, semantic, 10).unwrap();
         let path = dir.path().join("scene.safetensors");
         features.write_safetensors(&path).unwrap();
-        let scene = SceneInput::load(&path, anchor, &c).unwrap();
+        let scene = crate::scene::load_scene(&path, anchor, &c).unwrap();
         let (grid, shape) = scene.occupancy.clone().unwrap();
         assert_eq!(shape, [3, 8, 8]);
         assert!(grid.iter().any(|&x| x > 0.0), "the points fill some cells");
@@ -1096,7 +1100,11 @@ mod tests {
         );
 
         // Bad scenes.
-        let err = |p: &Path| SceneInput::load(p, anchor, &c).unwrap_err().to_string();
+        let err = |p: &Path| {
+            crate::scene::load_scene(p, anchor, &c)
+                .unwrap_err()
+                .to_string()
+        };
         let ply = dir.path().join("room.ply");
         flowhoi_scene_tokens::ply::write_splats_ply(
             &ply,

@@ -18,7 +18,6 @@ use crate::generate::{
 };
 use crate::mesh::MeshUnit;
 use crate::preset::SamplerSettings;
-use crate::scene::SceneInput;
 
 /// Robot hands `--retarget` can target.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -36,7 +35,7 @@ pub struct JobOptions {
     pub object: Option<PathBuf>,
     /// The unit of `object`'s coordinates (metres by default), scaled to metres on load.
     pub mesh_unit: MeshUnit,
-    /// A scene for a scene-conditioned interaction model ([`SceneInput::load`]: a bundle
+    /// A scene for a scene-conditioned interaction model ([`load_scene`](crate::scene::load_scene): a bundle
     /// directory, a `.safetensors` of point features, a `.ply` or a `.npy` occupancy grid).
     pub scene: Option<PathBuf>,
     /// An initial state JSON ([`InitialState`]; the demo's if absent).
@@ -267,7 +266,7 @@ pub fn run_job_with_progress(
             let anchor = items
                 .first()
                 .map_or_else(nalgebra::Vector3::zeros, |i| i.state.anchor());
-            Some(SceneInput::load(p, anchor.into(), c)?)
+            Some(crate::scene::load_scene(p, anchor.into(), c)?)
         }
         (Some(p), None) => {
             return Err(not_a_scene_model(p.display().to_string()));

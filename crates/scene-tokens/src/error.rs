@@ -24,6 +24,23 @@ pub enum Error {
         /// The allowed range.
         domain: &'static str,
     },
+    /// A scene input a model cannot use (see [`SceneInput::load`](crate::input::SceneInput::load)).
+    #[error("{path}: {reason}")]
+    SceneInput {
+        /// The scene's path.
+        path: String,
+        /// What is wrong.
+        reason: String,
+    },
+    /// A file of a scene input that could not be read.
+    #[error("{path}: {source}")]
+    SceneFile {
+        /// The file.
+        path: String,
+        /// The reader's error.
+        #[source]
+        source: Box<Error>,
+    },
     /// A file could not be read or written.
     #[error("{path}: {source}")]
     Io {

@@ -9,6 +9,7 @@ mod error;
 pub mod features;
 pub mod fourier;
 pub mod fps;
+pub mod input;
 pub mod occupancy;
 pub mod ply;
 

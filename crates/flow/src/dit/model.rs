@@ -12,7 +12,7 @@ use crate::error::{Error, Result};
 use crate::weights::{RawTensor, WeightMap, raw, tensor};
 
 /// Rows of the positional table (`max_len` upstream).
-pub(crate) const PE_ROWS: usize = 5000;
+const PE_ROWS: usize = 5000;
 /// `max_period` of the sinusoidal embeddings.
 const MAX_PERIOD: f64 = 10000.0;
 /// LayerNorm eps of blocks and projections.
@@ -448,6 +448,41 @@ impl Prediction {
     }
 }
 
+/// The checks every path makes of a forward's `x` and `t`: `[batch, frames, n_feats]`, one
+/// time per sample, at most the positional table's rows of frames. Returns `x`'s dims.
+pub(crate) fn check_input<T>(c: &DitConfig, input: &DitInput<'_, T>) -> Result<[usize; 3]> {
+    let [b, t, f] = input.x.dims();
+    check_dims("x", &[b, t, f], &[0, 0, c.n_feats])?;
+    if input.t.len() != b {
+        return Err(Error::TensorShape {
+            what: "t".into(),
+            expected: vec![b],
+            got: vec![input.t.len()],
+        });
+    }
+    if t > PE_ROWS {
+        return Err(Error::TensorShape {
+            what: "frames".into(),
+            expected: vec![PE_ROWS],
+            got: vec![t],
+        });
+    }
+    Ok([b, t, f])
+}
+
+/// One CFG scale per sample of a batch of `b`.
+pub(crate) fn check_scales(scales: &[f32], b: usize) -> Result<()> {
+    if scales.len() == b {
+        Ok(())
+    } else {
+        Err(Error::TensorShape {
+            what: "CFG scales".into(),
+            expected: vec![b],
+            got: vec![scales.len()],
+        })
+    }
+}
+
 pub(crate) fn check_dims(what: &str, got: &[usize], expected: &[usize]) -> Result<()> {
     let ok =
         got.len() == expected.len() && got.iter().zip(expected).all(|(g, e)| *e == 0 || g == e);
@@ -664,22 +699,7 @@ impl HoiDit {
         c_extra: Option<Tensor<2>>,
     ) -> Result<(Tensor<3>, Tensor<2>)> {
         let c = &self.config;
-        let [b, t, f] = input.x.dims();
-        check_dims("x", &[b, t, f], &[0, 0, c.n_feats])?;
-        if input.t.len() != b {
-            return Err(Error::TensorShape {
-                what: "t".into(),
-                expected: vec![b],
-                got: vec![input.t.len()],
-            });
-        }
-        if t > PE_ROWS {
-            return Err(Error::TensorShape {
-                what: "frames".into(),
-                expected: vec![PE_ROWS],
-                got: vec![t],
-            });
-        }
+        let [b, t, f] = check_input(c, input)?;
         let device = self.device();
         let c_act = self.condition(&input.t, c_extra)?;
         let mut parts = vec![input.x.clone()];
@@ -796,13 +816,7 @@ pub(crate) fn guided(
     cond: impl FnOnce() -> Result<Tensor<3>>,
     uncond: impl FnOnce() -> Result<Tensor<3>> + Send,
 ) -> Result<Tensor<3>> {
-    if scales.len() != b {
-        return Err(Error::TensorShape {
-            what: "CFG scales".into(),
-            expected: vec![b],
-            got: vec![scales.len()],
-        });
-    }
+    check_scales(scales, b)?;
     if scales.iter().all(|&s| s == 1.0) {
         return cond();
     }

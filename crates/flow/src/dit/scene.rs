@@ -15,6 +15,7 @@ use burn::tensor::module::linear;
 use burn::tensor::{Bool, Device, Tensor, TensorData};
 
 use flowhoi_scene_tokens::fourier::fourier_features;
+use flowhoi_scene_tokens::input::{SceneInput, SceneNeeds};
 
 use crate::dit::config::DitConfig;
 use crate::dit::layers::{KeyValue, LayerNorm, Linear, MultiheadAttention};
@@ -158,6 +159,15 @@ pub struct SceneConfig {
 }
 
 impl SceneConfig {
+    /// What scene inputs a model of this configuration takes, for
+    /// [`SceneInput::load`](flowhoi_scene_tokens::input::SceneInput::load).
+    pub fn scene_needs(&self) -> SceneNeeds {
+        SceneNeeds {
+            point_features: self.fusion.map(|f| (f.spatial_dim, f.semantic_dim)),
+            occupancy: self.vit.map(|v| [v.channels, v.image_size, v.image_size]),
+        }
+    }
+
     /// Both scene branches with the released widths around `base`.
     pub fn released(base: DitConfig) -> Self {
         SceneConfig {
@@ -696,6 +706,39 @@ pub struct SceneInputs {
     pub mask: Option<Tensor<2, Bool>>,
     /// Occupancy grids `[B, Z, Y, X]`.
     pub occupancy: Option<Tensor<4>>,
+}
+
+impl SceneInputs {
+    /// `batch` copies of a scene read by `flowhoi-scene-tokens`
+    /// ([`SceneInput::load`](flowhoi_scene_tokens::input::SceneInput::load)) as tensors on
+    /// `device`: its points and features (with their mask) and its occupancy grid, whichever
+    /// it holds.
+    pub fn from_scene(scene: &SceneInput, batch: usize, device: &Device) -> Self {
+        let rep = |v: &[f32]| -> Vec<f32> { (0..batch).flat_map(|_| v.iter().copied()).collect() };
+        let mut s = SceneInputs::default();
+        if let Some(p) = &scene.points {
+            let n = p.len();
+            let t3 = |v: Vec<f32>, d: usize| {
+                Tensor::<3>::from_data(TensorData::new(v, [batch, n, d]), device)
+            };
+            s.spatial = Some(t3(rep(&p.spatial), p.spatial_dim));
+            s.semantic = Some(t3(rep(&p.semantic), p.semantic_dim));
+            let xyz: Vec<f32> = p.coords.iter().flatten().copied().collect();
+            s.coords = Some(t3(rep(&xyz), 3));
+            let mask: Vec<bool> = (0..batch).flat_map(|_| p.mask.iter().copied()).collect();
+            s.mask = Some(Tensor::<2, Bool>::from_data(
+                TensorData::new(mask, [batch, n]),
+                device,
+            ));
+        }
+        if let Some((g, [z, y, x])) = &scene.occupancy {
+            s.occupancy = Some(Tensor::<4>::from_data(
+                TensorData::new(rep(g), [batch, *z, *y, *x]),
+                device,
+            ));
+        }
+        s
+    }
 }
 
 /// Scene conditioning computed once per batch and reused across sampling steps

@@ -8,7 +8,7 @@ use flowhoi_kernels::{
 
 use super::{HostDit, HostScene, HostText, Norm};
 use crate::dit::config::PoseCondType;
-use crate::dit::model::{DitInput, PE_ROWS, Prediction, check_dims, timestep_embedding};
+use crate::dit::model::{DitInput, Prediction, check_dims, check_input, timestep_embedding};
 use crate::dit::modulation::Chunk;
 use crate::error::{Error, Result};
 use crate::weights::raw;
@@ -130,22 +130,7 @@ impl HostDit {
     /// Everything before the blocks (spec §2.3 steps 1–6), as `HoiDit::embed`.
     fn embed(&self, input: &DitInput<'_, HostText>) -> Result<Embedded> {
         let c = &self.config;
-        let [b, t, f] = input.x.dims();
-        check_dims("x", &[b, t, f], &[0, 0, c.n_feats])?;
-        if input.t.len() != b {
-            return Err(Error::TensorShape {
-                what: "t".into(),
-                expected: vec![b],
-                got: vec![input.t.len()],
-            });
-        }
-        if t > PE_ROWS {
-            return Err(Error::TensorShape {
-                what: "frames".into(),
-                expected: vec![PE_ROWS],
-                got: vec![t],
-            });
-        }
+        let [b, t, f] = check_input(c, input)?;
         let d = c.latent_dim;
         // c = W2·SiLU(W1·e + b1) + b2.
         let mut c_time = product(
@@ -282,7 +267,10 @@ impl HostDit {
         } = self.embed(input)?;
         let copies = passes.len();
         let Buffers { h, w, a, tq, ta, o } = bufs;
+        // A scene without tokens or global token (a model with neither branch) conditions
+        // nothing, whatever batch it was made for, as on the burn path.
         if let Some(s) = scene
+            && (s.kv.is_some() || s.global.is_some())
             && s.batch != b
         {
             return Err(Error::TensorShape {

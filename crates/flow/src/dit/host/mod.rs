@@ -33,7 +33,7 @@ use burn::tensor::{Tensor, TensorData};
 
 use crate::dit::config::DitConfig;
 use crate::dit::layers::{LayerNorm, Linear, MultiheadAttention};
-use crate::dit::model::{DitInput, EncodedText, FINAL_LN_EPS, HoiDit, Prediction};
+use crate::dit::model::{DitInput, EncodedText, FINAL_LN_EPS, HoiDit, Prediction, check_scales};
 use crate::dit::scene::{EncodedScene, SceneHoiDit};
 use crate::error::{Error, Result};
 use crate::weights::raw;
@@ -413,13 +413,7 @@ impl HostDit {
         scales: &[f32],
     ) -> Result<Tensor<3>> {
         let [b, t, f] = input.x.dims();
-        if scales.len() != b {
-            return Err(Error::TensorShape {
-                what: "CFG scales".into(),
-                expected: vec![b],
-                got: vec![scales.len()],
-            });
-        }
+        check_scales(scales, b)?;
         if scales.iter().all(|&s| s == 1.0) {
             return Ok(output(self.run(input, &passes[..1], scene)?, input));
         }
