@@ -16,6 +16,7 @@ use nalgebra::{DMatrix, DVector, Isometry3, Vector3};
 use serde::Serialize;
 
 use crate::error::{Error, Result};
+use crate::lm;
 use crate::so3;
 use crate::tree::KinematicTree;
 
@@ -263,114 +264,142 @@ impl ArmIk {
 
     fn attempt(&self, target: &Isometry3<f64>, seed: &[f64]) -> ArmSolution {
         let c = &self.config;
-        let n = self.tree.num_dofs();
         let seed: Vec<f64> = seed
             .iter()
             .zip(&self.limits)
             .map(|(v, &(lo, hi))| v.clamp(lo, hi))
             .collect();
-        let mut q = seed.clone();
-        let mut poses = vec![Isometry3::identity(); self.tree.num_links()];
-        let eval = |q: &[f64], poses: &mut Vec<Isometry3<f64>>, jac: bool| {
-            self.tree.link_poses_into(q, poses);
-            let pose = poses[self.ee] * self.tool;
-            let p = pose.translation.vector;
-            let e = so3::log(&(target.rotation.inverse() * pose.rotation));
-            let mut r = DVector::zeros(6 + n);
-            r.fixed_rows_mut::<3>(0)
-                .copy_from(&((p - target.translation.vector) * c.position_weight));
-            r.fixed_rows_mut::<3>(3).copy_from(&(e * c.rotation_weight));
-            for d in 0..n {
-                r[6 + d] = (q[d] - seed[d]) * c.posture_weight;
-            }
-            let mut j = DMatrix::zeros(6 + n, n);
-            if jac {
-                let jr = so3::right_jacobian_inv(&e)
-                    * pose.rotation.inverse().to_rotation_matrix().matrix();
-                for &d in self.tree.dof_chain(self.ee) {
-                    let lin = self.tree.point_jacobian_column(poses, d, &p);
-                    let ang: Vector3<f64> = jr * self.tree.angular_jacobian_column(poses, d);
-                    j.fixed_view_mut::<3, 1>(0, d)
-                        .copy_from(&(lin * c.position_weight));
-                    j.fixed_view_mut::<3, 1>(3, d)
-                        .copy_from(&(ang * c.rotation_weight));
-                }
-                for d in 0..n {
-                    j[(6 + d, d)] = c.posture_weight;
-                }
-            }
-            (r, j, pose)
+        let mut problem = ArmProblem {
+            ik: self,
+            target,
+            poses: vec![Isometry3::identity(); self.tree.num_links()],
+            current: Point::default(),
+            trial: Point::default(),
+            seed,
         };
-        let (mut r, mut j, mut pose) = eval(&q, &mut poses, true);
-        let mut cost = 0.5 * r.norm_squared();
-        let mut lambda = 1e-3;
-        let mut iterations = 0;
-        while iterations < c.max_iterations {
-            let (pe, re) = self.errors(target, &pose);
-            if pe < c.position_tolerance * 0.1 && re < c.rotation_tolerance * 0.1 {
-                break;
-            }
-            let h = j.tr_mul(&j);
-            let g = j.tr_mul(&r);
-            let active: Vec<bool> = (0..n)
-                .map(|d| {
-                    let (lo, hi) = self.limits[d];
-                    (q[d] <= lo + 1e-12 && g[d] > 0.0) || (q[d] >= hi - 1e-12 && g[d] < 0.0)
-                })
-                .collect();
-            let mut accepted = false;
-            for _ in 0..12 {
-                let mut a = h.clone();
-                for d in 0..n {
-                    a[(d, d)] += lambda * h[(d, d)].max(1e-9) + 1e-12;
-                    if active[d] {
-                        for k in 0..n {
-                            a[(d, k)] = 0.0;
-                            a[(k, d)] = 0.0;
-                        }
-                        a[(d, d)] = 1.0;
-                    }
-                }
-                let rhs = DVector::from_fn(n, |d, _| if active[d] { 0.0 } else { -g[d] });
-                let Some(chol) = a.cholesky() else {
-                    lambda *= 10.0;
-                    continue;
-                };
-                let step = chol.solve(&rhs);
-                let trial: Vec<f64> = (0..n)
-                    .map(|d| {
-                        let (lo, hi) = self.limits[d];
-                        (q[d] + step[d]).clamp(lo, hi)
-                    })
-                    .collect();
-                let (r2, j2, pose2) = eval(&trial, &mut poses, true);
-                let c2 = 0.5 * r2.norm_squared();
-                if c2.is_finite() && c2 < cost {
-                    q = trial;
-                    r = r2;
-                    j = j2;
-                    pose = pose2;
-                    let dec = cost - c2;
-                    cost = c2;
-                    lambda = (lambda / 3.0).max(1e-12);
-                    accepted = dec > 1e-18;
-                    break;
-                }
-                lambda *= 5.0;
-            }
-            iterations += 1;
-            if !accepted {
-                break;
-            }
-        }
-        let (position_error, rotation_error) = self.errors(target, &pose);
+        problem.current = problem.eval(problem.seed.clone());
+        let options = lm::Options {
+            initial_damping: 1e-3,
+            max_iterations: c.max_iterations,
+            damping: lm::Damping::Fixed,
+            held: lm::HeldStep::Zero,
+            relative_tolerance: 0.0,
+            absolute_tolerance: 1e-18,
+        };
+        let outcome = lm::minimize(&mut problem, &options);
+        let (position_error, rotation_error) = self.errors(target, &problem.current.pose);
         ArmSolution {
             converged: position_error <= c.position_tolerance
                 && rotation_error <= c.rotation_tolerance,
-            q,
+            q: problem.current.q,
             position_error,
             rotation_error,
-            iterations,
+            iterations: outcome.iterations,
         }
+    }
+}
+
+/// A point of an IK solve: joint values, weighted residuals `[position, rotation, posture]`,
+/// their Jacobian and the tool pose.
+#[derive(Debug, Clone, Default)]
+struct Point {
+    q: Vec<f64>,
+    r: DVector<f64>,
+    j: DMatrix<f64>,
+    pose: Isometry3<f64>,
+}
+
+/// One IK solve as a least-squares problem for [`lm::minimize`]: dense normal equations, the
+/// joint limits as bounds, held joints stay put, and it is done when both errors are a tenth
+/// of their tolerances.
+struct ArmProblem<'a> {
+    ik: &'a ArmIk,
+    target: &'a Isometry3<f64>,
+    seed: Vec<f64>,
+    poses: Vec<Isometry3<f64>>,
+    current: Point,
+    trial: Point,
+}
+
+impl ArmProblem<'_> {
+    fn eval(&mut self, q: Vec<f64>) -> Point {
+        let (ik, c, target) = (self.ik, &self.ik.config, self.target);
+        let n = ik.tree.num_dofs();
+        ik.tree.link_poses_into(&q, &mut self.poses);
+        let poses = &self.poses;
+        let pose = poses[ik.ee] * ik.tool;
+        let p = pose.translation.vector;
+        let e = so3::log(&(target.rotation.inverse() * pose.rotation));
+        let mut r = DVector::zeros(6 + n);
+        r.fixed_rows_mut::<3>(0)
+            .copy_from(&((p - target.translation.vector) * c.position_weight));
+        r.fixed_rows_mut::<3>(3).copy_from(&(e * c.rotation_weight));
+        for d in 0..n {
+            r[6 + d] = (q[d] - self.seed[d]) * c.posture_weight;
+        }
+        let mut j = DMatrix::zeros(6 + n, n);
+        let jr =
+            so3::right_jacobian_inv(&e) * pose.rotation.inverse().to_rotation_matrix().matrix();
+        for &d in ik.tree.dof_chain(ik.ee) {
+            let lin = ik.tree.point_jacobian_column(poses, d, &p);
+            let ang: Vector3<f64> = jr * ik.tree.angular_jacobian_column(poses, d);
+            j.fixed_view_mut::<3, 1>(0, d)
+                .copy_from(&(lin * c.position_weight));
+            j.fixed_view_mut::<3, 1>(3, d)
+                .copy_from(&(ang * c.rotation_weight));
+        }
+        for d in 0..n {
+            j[(6 + d, d)] = c.posture_weight;
+        }
+        Point { q, r, j, pose }
+    }
+}
+
+impl lm::Problem for ArmProblem<'_> {
+    type Matrix = lm::Dense;
+
+    fn dim(&self) -> usize {
+        self.ik.tree.num_dofs()
+    }
+
+    fn cost(&self) -> f64 {
+        0.5 * self.current.r.norm_squared()
+    }
+
+    fn new_matrix(&self) -> lm::Dense {
+        lm::Dense::zeros(self.dim())
+    }
+
+    fn normal_equations(&mut self, h: &mut lm::Dense, g: &mut [f64]) {
+        let Point { r, j, .. } = &self.current;
+        h.a = j.tr_mul(j);
+        g.copy_from_slice(j.tr_mul(r).as_slice());
+    }
+
+    fn held(&self, d: usize, gd: f64) -> bool {
+        let (lo, hi) = self.ik.limits[d];
+        let q = self.current.q[d];
+        (q <= lo + 1e-12 && gd > 0.0) || (q >= hi - 1e-12 && gd < 0.0)
+    }
+
+    fn satisfied(&self, _: f64) -> bool {
+        let c = &self.ik.config;
+        let (pe, re) = self.ik.errors(self.target, &self.current.pose);
+        pe < c.position_tolerance * 0.1 && re < c.rotation_tolerance * 0.1
+    }
+
+    fn try_step(&mut self, step: &[f64]) -> f64 {
+        let trial: Vec<f64> = (0..step.len())
+            .map(|d| {
+                let (lo, hi) = self.ik.limits[d];
+                (self.current.q[d] + step[d]).clamp(lo, hi)
+            })
+            .collect();
+        self.trial = self.eval(trial);
+        0.5 * self.trial.r.norm_squared()
+    }
+
+    fn accept(&mut self) {
+        std::mem::swap(&mut self.current, &mut self.trial);
     }
 }

@@ -10,6 +10,7 @@ pub mod arm;
 mod banded;
 pub mod error;
 pub mod hand;
+mod lm;
 pub mod output;
 pub mod so3;
 pub mod synthetic;
