@@ -30,9 +30,19 @@ use flowhoi_mano::{HandModel, HandParams, HandPose};
 use nalgebra::{Point3, Vector3};
 
 /// Why an alignment could not run.
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
-#[error("hand-object alignment: {0}")]
-pub struct AlignError(pub String);
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum AlignError {
+    /// Inputs the alignment does not take (an axis-angle pose, a sequence too short).
+    #[error("hand-object alignment: {0}")]
+    Invalid(String),
+    /// The sequence refused a value (its cause is the source).
+    #[error("hand-object alignment: {0}")]
+    Sequence(#[from] flowhoi_hoi_repr::Error),
+    /// The hand model's forward pass failed (its cause is the source).
+    #[error("hand-object alignment: {0}")]
+    Hand(#[from] flowhoi_mano::Error),
+}
 
 type AResult<T> = Result<T, AlignError>;
 
@@ -309,7 +319,7 @@ pub fn contact_report(
     let p = problem(model, params, mesh, pose, cfg)?;
     let verts = p
         .vertices(&[])
-        .ok_or_else(|| AlignError("MANO forward failed".into()))?;
+        .ok_or_else(|| AlignError::Invalid("MANO forward failed".into()))?;
     Ok(p.loss(&verts, &Vector3::zeros()).2)
 }
 
@@ -323,14 +333,12 @@ fn problem<'a>(
     let base_pca = match &params.pose {
         HandPose::Pca(c) => c.clone(),
         HandPose::AxisAngle(_) => {
-            return Err(AlignError(
+            return Err(AlignError::Invalid(
                 "alignment refines PCA poses; got axis-angle".into(),
             ));
         }
     };
-    model
-        .forward(params)
-        .map_err(|e| AlignError(e.to_string()))?;
+    model.forward(params).map_err(AlignError::from)?;
     let pads = fingerpad_vertices(model);
     let extra = match cfg.penetration {
         PenetrationSet::Fingerpads => Vec::new(),
@@ -365,7 +373,7 @@ pub fn align_grasp(
     let p = problem(model, params, mesh, pose, cfg)?;
     let verts0 = p
         .vertices(&[])
-        .ok_or_else(|| AlignError("MANO forward failed".into()))?;
+        .ok_or_else(|| AlignError::Invalid("MANO forward failed".into()))?;
     let (_, _, before) = p.loss(&verts0, &Vector3::zeros());
     let mut dp = Vector3::zeros();
     // Stage 1: the offset only.
@@ -401,7 +409,7 @@ pub fn align_grasp(
             let th = &x[3..];
             let verts = p
                 .vertices(th)
-                .ok_or_else(|| AlignError("MANO forward failed".into()))?;
+                .ok_or_else(|| AlignError::Invalid("MANO forward failed".into()))?;
             let reg: f32 = th.iter().map(|v| v * v).sum::<f32>() * cfg.lambda_reg;
             let (l0, g_off, rep) = p.loss(&verts, &off);
             let total = l0 + reg;
@@ -417,7 +425,7 @@ pub fn align_grasp(
                 tm[k] -= h;
                 let (vp, vm) = match (p.vertices(&tp), p.vertices(&tm)) {
                     (Some(a), Some(b)) => (a, b),
-                    _ => return Err(AlignError("MANO forward failed".into())),
+                    _ => return Err(AlignError::Invalid("MANO forward failed".into())),
                 };
                 let lp = p.loss(&vp, &off).0;
                 let lm = p.loss(&vm, &off).0;
@@ -428,7 +436,7 @@ pub fn align_grasp(
         let off = Vector3::new(x[0], x[1], x[2]);
         let verts = p
             .vertices(&x[3..])
-            .ok_or_else(|| AlignError("MANO forward failed".into()))?;
+            .ok_or_else(|| AlignError::Invalid("MANO forward failed".into()))?;
         let reg: f32 = x[3..].iter().map(|v| v * v).sum::<f32>() * cfg.lambda_reg;
         let (l0, _, rep) = p.loss(&verts, &off);
         if l0 + reg < best.0 && (rep.ok || !best.2.ok) {
@@ -465,7 +473,7 @@ pub fn propagate(
     mesh: &ObjectMesh,
 ) -> AResult<()> {
     if transition >= seq.frames() {
-        return Err(AlignError(format!(
+        return Err(AlignError::Invalid(format!(
             "transition {transition} of {} frames",
             seq.frames()
         )));
@@ -476,35 +484,29 @@ pub fn propagate(
         SignMode::Unsigned
     };
     for t in 0..=transition {
-        let mut f = seq.frame_mut(t).map_err(|e| AlignError(e.to_string()))?;
-        let pose = f
-            .as_view()
-            .object_pose()
-            .map_err(|e| AlignError(e.to_string()))?;
+        let mut f = seq.frame_mut(t).map_err(AlignError::from)?;
+        let pose = f.as_view().object_pose().map_err(AlignError::from)?;
         let moved = ObjectPose::from_column_rotation(
             pose.world_r_obj(),
             pose.world_t_obj() + alignment.offset,
         );
-        f.set_object_pose(&moved)
-            .map_err(|e| AlignError(e.to_string()))?;
+        f.set_object_pose(&moved).map_err(AlignError::from)?;
         if !alignment.pca_delta.is_empty() {
             let mut pca = f.as_view().pose_pca(hand).to_vec();
             for (a, d) in pca.iter_mut().zip(&alignment.pca_delta) {
                 *a += d;
             }
-            f.set_pose_pca(hand, &pca)
-                .map_err(|e| AlignError(e.to_string()))?;
+            f.set_pose_pca(hand, &pca).map_err(AlignError::from)?;
         }
         for (h, m) in [(Hand::Left, left), (Hand::Right, right)] {
             let view = f.as_view();
             let out = m
                 .forward(&m.params_from_frame(&view, h))
-                .map_err(|e| AlignError(e.to_string()))?;
+                .map_err(AlignError::from)?;
             let mut d = [0.0f32; 21];
             joint_distances_into(mesh, &moved, &out.joints21, mode, &mut d)
-                .map_err(|e| AlignError(e.to_string()))?;
-            f.set_joint_distances(h, &d)
-                .map_err(|e| AlignError(e.to_string()))?;
+                .map_err(AlignError::from)?;
+            f.set_joint_distances(h, &d).map_err(AlignError::from)?;
         }
     }
     Ok(())

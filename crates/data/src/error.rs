@@ -97,6 +97,19 @@ pub enum Error {
         /// What went wrong.
         reason: String,
     },
+    /// A step of processing a file failed on another crate's error, kept as the source (a
+    /// sequence or mesh hoi-repr refused, a hand model that failed, an alignment, a mirror
+    /// image, a file its writer could not write).
+    #[error("{}: {stage}: {source}", path.display())]
+    Failed {
+        /// The file (or, for the synthesiser, the sequence or object).
+        path: PathBuf,
+        /// What was being done.
+        stage: &'static str,
+        /// The cause.
+        #[source]
+        source: Box<dyn std::error::Error + Send + Sync>,
+    },
     /// A dataset directory that is malformed (manifest, shards, statistics).
     #[error("{}: {reason}", path.display())]
     Dataset {
@@ -110,6 +123,19 @@ pub enum Error {
     /// failed to load).
     #[error(transparent)]
     Hands(#[from] flowhoi_mano::Error),
+}
+
+/// [`Error::Failed`]: `stage` of `path` failed on `source`.
+pub(crate) fn failed(
+    path: impl Into<PathBuf>,
+    stage: &'static str,
+    source: impl std::error::Error + Send + Sync + 'static,
+) -> Error {
+    Error::Failed {
+        path: path.into(),
+        stage,
+        source: Box::new(source),
+    }
 }
 
 /// The result type of this crate.

@@ -235,10 +235,7 @@ fn text(v: &NpzValue) -> Option<String> {
 
 fn mesh_at(root: &Path, rel: &str) -> Result<PlyMesh> {
     let path = root.join(rel);
-    read_ply_mesh(&path).map_err(|e| Error::Mesh {
-        path,
-        reason: e.to_string(),
-    })
+    read_ply_mesh(&path).map_err(|e| crate::error::failed(path, "object mesh", e))
 }
 
 impl GrabSequence {

@@ -21,7 +21,7 @@ use flowhoi_mano::{HandModel, HandParams, HandPose};
 use nalgebra::{DMatrix, DVector, Matrix3, Point3};
 
 /// Why a sequence cannot be mirrored.
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[derive(Debug, thiserror::Error)]
 #[non_exhaustive]
 pub enum MirrorError {
     /// The two hand models are not mirror images across any axis.
@@ -38,9 +38,12 @@ pub enum MirrorError {
     /// The sequence has no object or is not a GRAB-convention layout.
     #[error("mirroring needs a 117-D GRAB-convention sequence, got {0}")]
     Layout(&'static str),
-    /// A mesh that cannot be rebuilt.
+    /// A mesh that cannot be rebuilt, or hand models whose PCA bases cannot be mirrored.
     #[error("mirrored mesh: {0}")]
     Mesh(String),
+    /// The mirrored mesh or sequence was refused (its cause is the source).
+    #[error("mirroring: {0}")]
+    Repr(#[from] flowhoi_hoi_repr::Error),
 }
 
 fn reflect(axis: usize) -> Matrix3<f32> {
@@ -60,7 +63,7 @@ fn reflect(axis: usize) -> Matrix3<f32> {
 /// use flowhoi_mano::embedded::embedded_hand;
 /// use flowhoi_hoi_repr::Hand;
 /// let axis = flowhoi_data::mirror::hand_mirror_axis(embedded_hand(Hand::Left), embedded_hand(Hand::Right));
-/// assert_eq!(axis, Ok(2));
+/// assert_eq!(axis.ok(), Some(2));
 /// ```
 pub fn hand_mirror_axis(left: &HandModel, right: &HandModel) -> Result<usize, MirrorError> {
     // The rest joints correspond one to one (the two templates' vertex orders need not).
@@ -110,7 +113,7 @@ pub fn mirror_mesh(mesh: &ObjectMesh, axis: usize) -> Result<ObjectMesh, MirrorE
         })
         .collect();
     let f: Vec<[u32; 3]> = mesh.faces().iter().map(|t| [t[0], t[2], t[1]]).collect();
-    ObjectMesh::new(v, f).map_err(|e| MirrorError::Mesh(e.to_string()))
+    ObjectMesh::new(v, f).map_err(MirrorError::from)
 }
 
 /// `seq` reflected across world axis `world_axis`, hands swapped (see the module docs).
@@ -164,10 +167,8 @@ pub fn mirror_sequence(
     };
     let mut out = seq.clone();
     for t in 0..seq.frames() {
-        let src = seq.frame(t).map_err(|e| MirrorError::Mesh(e.to_string()))?;
-        let mut dst = out
-            .frame_mut(t)
-            .map_err(|e| MirrorError::Mesh(e.to_string()))?;
+        let src = seq.frame(t).map_err(MirrorError::from)?;
+        let mut dst = out.frame_mut(t).map_err(MirrorError::from)?;
         for (from, to, c_from, p_to) in [
             (Hand::Right, Hand::Left, &cr, &pl),
             (Hand::Left, Hand::Right, &cl, &pr),
@@ -187,18 +188,14 @@ pub fn mirror_sequence(
             let c = p_to * pose;
             let mut slots = vec![0.0; layout.pca_len()];
             slots.copy_from_slice(c.as_slice());
-            dst.set_pose_pca(to, &slots)
-                .map_err(|e| MirrorError::Mesh(e.to_string()))?;
+            dst.set_pose_pca(to, &slots).map_err(MirrorError::from)?;
             dst.set_joint_distances(to, src.joint_distances(from))
-                .map_err(|e| MirrorError::Mesh(e.to_string()))?;
+                .map_err(MirrorError::from)?;
         }
-        let pose = src
-            .object_pose()
-            .map_err(|e| MirrorError::Mesh(e.to_string()))?;
+        let pose = src.object_pose().map_err(MirrorError::from)?;
         let r = sw * pose.world_r_obj() * sw;
         let mirrored = ObjectPose::from_column_rotation(&r, sw * pose.world_t_obj());
-        dst.set_object_pose(&mirrored)
-            .map_err(|e| MirrorError::Mesh(e.to_string()))?;
+        dst.set_object_pose(&mirrored).map_err(MirrorError::from)?;
     }
     Ok(out)
 }

@@ -198,7 +198,7 @@ pub fn subject_hand(base: &HandModel, template: &[[f32; 3]], path: &Path) -> Res
     }
     let mut parts = base.to_parts();
     parts.v_template = template.iter().flatten().copied().collect();
-    HandModel::new(parts).map_err(|e| bad(e.to_string()))
+    HandModel::new(parts).map_err(|e| crate::error::failed(path, "subject hand template", e))
 }
 
 /// The 117-D frames of `frames` (indices into the sequence) with the given hand models (already
@@ -240,8 +240,8 @@ pub fn frames_117(
     } else {
         SignMode::Unsigned
     };
-    let mut out =
-        HoiSequence::zeros(layout, frames.len()).map_err(|e| fail("frames", e.to_string()))?;
+    let mut out = HoiSequence::zeros(layout, frames.len())
+        .map_err(|e| crate::error::failed(&seq.path, "frames", e))?;
     for (hand, model, data) in [
         (Hand::Left, left, &seq.lhand),
         (Hand::Right, right, &seq.rhand),
@@ -259,15 +259,15 @@ pub fn frames_117(
             let r = rotmat_from_axis_angle(&Vector3::from(data.global_orient[t]));
             let mut f = out
                 .frame_mut(k)
-                .map_err(|e| fail("frames", e.to_string()))?;
+                .map_err(|e| crate::error::failed(&seq.path, "frames", e))?;
             f.set_wrist_position(hand, o.joints21[0].coords);
             f.set_orientation_6d(hand, &rot6d_from_rotmat(&r));
             f.set_pose_pca(hand, &data.hand_pose[t])
-                .map_err(|e| fail("PCA pose", e.to_string()))?;
+                .map_err(|e| crate::error::failed(&seq.path, "PCA pose", e))?;
             f.set_joint_distances(hand, &d)
-                .map_err(|e| fail("joint distances", e.to_string()))?;
+                .map_err(|e| crate::error::failed(&seq.path, "joint distances", e))?;
             f.set_object_pose(&pose)
-                .map_err(|e| fail("object pose", e.to_string()))?;
+                .map_err(|e| crate::error::failed(&seq.path, "object pose", e))?;
         }
     }
     Ok((out, signed))
@@ -361,11 +361,8 @@ pub fn cut_window(
         data.extend_from_slice(&src[t * dim..(t + 1) * dim]);
     }
     let length = ((n as isize - start).max(0) as usize).min(frames);
-    let sequence = HoiSequence::new(full.layout(), data).map_err(|e| Error::Process {
-        path: path.to_path_buf(),
-        stage: "window",
-        reason: e.to_string(),
-    })?;
+    let sequence = HoiSequence::new(full.layout(), data)
+        .map_err(|e| crate::error::failed(path.to_path_buf(), "window", e))?;
     Ok(Window {
         sequence,
         length,
@@ -442,9 +439,12 @@ pub fn preprocess_sequence(
         mesh.vertices.iter().map(|&v| Point3::from(v)).collect(),
         mesh.faces.clone(),
     )
-    .map_err(|e| Error::Mesh {
-        path: root.join(seq.object.mesh.as_deref().unwrap_or_default()),
-        reason: e.to_string(),
+    .map_err(|e| {
+        crate::error::failed(
+            root.join(seq.object.mesh.as_deref().unwrap_or_default()),
+            "object mesh",
+            e,
+        )
     })?;
     let left = subject_hand(
         hands.left(),
@@ -475,13 +475,8 @@ pub fn preprocess_sequence(
     )?;
     let mut anchor = [0.0; 3];
     if config.canonicalize {
-        let c = canonicalize(&window.sequence, config.grasp_frames - 1).map_err(|e| {
-            Error::Process {
-                path: seq.path.clone(),
-                stage: "canonicalise",
-                reason: e.to_string(),
-            }
-        })?;
+        let c = canonicalize(&window.sequence, config.grasp_frames - 1)
+            .map_err(|e| crate::error::failed(seq.path.clone(), "canonicalise", e))?;
         window.sequence = c.sequence;
         anchor = c.anchor.into();
     }
@@ -638,11 +633,8 @@ pub fn write_grab_dataset(
     config: &PreprocessConfig,
     mirror: bool,
 ) -> Result<Manifest> {
-    let mirror_err = |path: &Path, e: MirrorError| Error::Process {
-        path: path.to_path_buf(),
-        stage: "mirror",
-        reason: e.to_string(),
-    };
+    let mirror_err =
+        |path: &Path, e: MirrorError| crate::error::failed(path.to_path_buf(), "mirror", e);
     let mut w = DatasetWriter::create(
         out,
         "grab",
@@ -661,10 +653,7 @@ pub fn write_grab_dataset(
                 ply.vertices.iter().map(|&v| Point3::from(v)).collect(),
                 ply.faces.clone(),
             )
-            .map_err(|e| Error::Mesh {
-                path: mesh_path.clone(),
-                reason: e.to_string(),
-            })?;
+            .map_err(|e| crate::error::failed(mesh_path.clone(), "object mesh", e))?;
             w.add_object(&p.object, &mesh)?;
             if mirror {
                 let mirrored = mirror_mesh(&mesh, 0).map_err(|e| mirror_err(&mesh_path, e))?;

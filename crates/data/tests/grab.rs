@@ -113,8 +113,15 @@ fn the_named_meshes_load() {
         .hand_template(&root, flowhoi_hoi_repr::Hand::Right)
         .unwrap();
     assert_eq!(t.len(), 10);
+    // A mesh file that does not parse names the file and keeps the reader's error.
     match s.object_mesh(fixture("bad")) {
-        Err(Error::Mesh { path, .. }) => assert!(path.ends_with("mug.ply")),
+        Err(e @ Error::Failed { .. }) => {
+            assert!(std::error::Error::source(&e).is_some());
+            let Error::Failed { path, stage, .. } = e else {
+                unreachable!()
+            };
+            assert!(path.ends_with("mug.ply") && stage == "object mesh");
+        }
         other => panic!("{other:?}"),
     }
 }

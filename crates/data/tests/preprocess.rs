@@ -152,7 +152,7 @@ fn a_directory_run_reports_every_bad_file_and_keeps_every_good_one() {
         errs[2]
     );
     assert!(
-        matches!(errs[3], Error::Mesh { path, .. } if path.ends_with("ghost.ply")),
+        matches!(errs[3], Error::Failed { path, stage: "object mesh", .. } if path.ends_with("ghost.ply")),
         "{}",
         errs[3]
     );
@@ -414,7 +414,13 @@ fn the_grab_dataset_holds_each_window_the_failures_and_the_three_splits() {
         &config,
         true,
     ) {
-        Err(Error::Process { path, stage, .. }) => {
+        Err(e @ Error::Failed { .. }) => {
+            // The mirror error is the source, typed.
+            let source = std::error::Error::source(&e).unwrap();
+            assert!(source.is::<flowhoi_data::mirror::MirrorError>(), "{source}");
+            let Error::Failed { path, stage, .. } = e else {
+                unreachable!()
+            };
             assert_eq!(stage, "mirror");
             assert!(
                 path.ends_with("ellipsoid_brief_1.npz"),

@@ -356,10 +356,8 @@ impl Dataset {
     /// # Errors
     /// [`Error::Dataset`] for a layout name flowhoi does not know.
     pub fn layout(&self) -> Result<&'static FrameLayout> {
-        FrameLayout::by_name(&self.manifest.layout).map_err(|e| Error::Dataset {
-            path: self.dir.join("manifest.json"),
-            reason: e.to_string(),
-        })
+        FrameLayout::by_name(&self.manifest.layout)
+            .map_err(|e| crate::error::failed(self.dir.join("manifest.json"), "dataset file", e))
     }
 
     /// The hand models the data was made with. A manifest written before flowhoi recorded
@@ -440,10 +438,8 @@ impl Dataset {
             if cache.as_ref().is_none_or(|(s, _)| *s != m.shard) {
                 let (rel, rows) = &self.manifest.shards[m.shard];
                 let path = self.dir.join(rel);
-                let arr = read_npz_array::<f32>(&path, "motion").map_err(|e| Error::Dataset {
-                    path: path.clone(),
-                    reason: e.to_string(),
-                })?;
+                let arr = read_npz_array::<f32>(&path, "motion")
+                    .map_err(|e| crate::error::failed(path.clone(), "dataset file", e))?;
                 if arr.shape() != [*rows, self.manifest.frames, layout.dim()] {
                     return Err(Error::Dataset {
                         path,
@@ -462,9 +458,12 @@ impl Dataset {
                 .as_ref()
                 .map(|(_, d)| &d[m.row * f..(m.row + 1) * f])
                 .unwrap_or(&[]);
-            let sequence = HoiSequence::new(layout, data.to_vec()).map_err(|e| Error::Dataset {
-                path: self.dir.join(&self.manifest.shards[m.shard].0),
-                reason: e.to_string(),
+            let sequence = HoiSequence::new(layout, data.to_vec()).map_err(|e| {
+                crate::error::failed(
+                    self.dir.join(&self.manifest.shards[m.shard].0),
+                    "dataset file",
+                    e,
+                )
             })?;
             out.push(Sample {
                 meta: m.clone(),
@@ -481,10 +480,8 @@ impl Dataset {
     pub fn object_bps(&self, object: &str) -> Result<Vec<f32>> {
         let e = self.object(object)?;
         let path = self.dir.join(&e.bps);
-        let a = read_npy::<f32>(&path).map_err(|err| Error::Dataset {
-            path: path.clone(),
-            reason: err.to_string(),
-        })?;
+        let a = read_npy::<f32>(&path)
+            .map_err(|err| crate::error::failed(path.clone(), "dataset file", err))?;
         Ok(a.into_data())
     }
 

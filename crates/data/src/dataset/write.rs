@@ -204,8 +204,8 @@ impl DatasetWriter {
         let bps = BpsBasis::flowhoi().encode_mesh(mesh);
         let rel_bps = format!("bps/{name}.npy");
         let arr = NpyArray::new(vec![bps.deltas.len(), 3], bps.deltas_flat())
-            .map_err(|e| self.bad(e.to_string()))?;
-        write_npy(self.dir.join(&rel_bps), &arr).map_err(|e| self.bad(e.to_string()))?;
+            .map_err(|e| self.failed("object BPS", e))?;
+        write_npy(self.dir.join(&rel_bps), &arr).map_err(|e| self.failed("object BPS", e))?;
         let rel_mesh = format!("meshes/{name}.ply");
         write_ply_mesh(&self.dir.join(&rel_mesh), mesh)?;
         self.objects.insert(
@@ -227,7 +227,7 @@ impl DatasetWriter {
             return Err(self.bad(format!("scene name {name:?} is not a plain file name")));
         }
         let rel = format!("scenes/{name}.ply");
-        write_splats_ply(self.dir.join(&rel), splats).map_err(|e| self.bad(e.to_string()))?;
+        write_splats_ply(self.dir.join(&rel), splats).map_err(|e| self.failed("scene", e))?;
         self.scenes.insert(name.into(), rel);
         Ok(())
     }
@@ -307,6 +307,15 @@ impl DatasetWriter {
         }
     }
 
+    /// [`Error::Failed`] for `stage` of writing this dataset.
+    fn failed(
+        &self,
+        stage: &'static str,
+        e: impl std::error::Error + Send + Sync + 'static,
+    ) -> Error {
+        crate::error::failed(&self.dir, stage, e)
+    }
+
     fn bad(&self, reason: String) -> Error {
         Error::Dataset {
             path: self.dir.clone(),
@@ -328,13 +337,14 @@ impl DatasetWriter {
             anchor.extend_from_slice(&m.anchor);
         }
         let motion = NpyArray::new(vec![n, self.frames, dim], motion)
-            .map_err(|e| self.bad(e.to_string()))?;
-        let anchor = NpyArray::new(vec![n, 3], anchor).map_err(|e| self.bad(e.to_string()))?;
+            .map_err(|e| self.failed("motion shard", e))?;
+        let anchor =
+            NpyArray::new(vec![n, 3], anchor).map_err(|e| self.failed("motion shard", e))?;
         write_npz(
             self.dir.join(&rel),
             &[("motion", &motion), ("anchor", &anchor)],
         )
-        .map_err(|e| self.bad(e.to_string()))?;
+        .map_err(|e| self.failed("motion shard", e))?;
         self.shards.push((rel, n));
         self.pending.clear();
         Ok(())
@@ -383,12 +393,13 @@ impl DatasetWriter {
         ] {
             let (mean, std) = statistics(&picked, layout, grasp, std_mode);
             for (kind, v) in [("Mean", mean), ("Std", std)] {
-                let arr = NpyArray::new(vec![v.len()], v).map_err(|e| self.bad(e.to_string()))?;
+                let arr =
+                    NpyArray::new(vec![v.len()], v).map_err(|e| self.failed("statistics", e))?;
                 write_npy(
                     self.dir.join(format!("{kind}_{}_{suffix}.npy", self.name)),
                     &arr,
                 )
-                .map_err(|e| self.bad(e.to_string()))?;
+                .map_err(|e| self.failed("statistics", e))?;
             }
         }
         let manifest = Manifest {
@@ -409,9 +420,9 @@ impl DatasetWriter {
             failures: self.failures.clone(),
             hands: Some(self.hands.clone()),
         };
-        let json = serde_json::to_vec_pretty(&manifest).map_err(|e| self.bad(e.to_string()))?;
+        let json = serde_json::to_vec_pretty(&manifest).map_err(|e| self.failed("manifest", e))?;
         let path = self.dir.join("manifest.json");
-        atomic_write(&path, |f| f.write_all(&json)).map_err(|e| self.bad(e.to_string()))?;
+        atomic_write(&path, |f| f.write_all(&json)).map_err(|e| self.failed("manifest", e))?;
         self.finished = true;
         staging::unstage(&self.staged);
         // The manifest makes it a dataset; a marker that would not go is harmless after it.
@@ -525,8 +536,6 @@ pub fn write_ply_mesh(path: &Path, mesh: &ObjectMesh) -> Result<()> {
             bytes.extend_from_slice(&(i as i32).to_le_bytes());
         }
     }
-    atomic_write(path, |w| w.write_all(&bytes)).map_err(|e| Error::Dataset {
-        path: path.to_path_buf(),
-        reason: e.to_string(),
-    })
+    atomic_write(path, |w| w.write_all(&bytes))
+        .map_err(|e| crate::error::failed(path.to_path_buf(), "dataset file", e))
 }

@@ -147,6 +147,10 @@ pub fn instruction(action: &str, object: &str, k: usize) -> String {
     forms[k % forms.len()].replace("{}", object)
 }
 
+/// A grasp searched once per object and hand, shared by every sequence that uses it (its
+/// error too).
+type GraspSlot = OnceLock<std::result::Result<Grasp, std::sync::Arc<Error>>>;
+
 /// A grasp in the object frame.
 #[derive(Debug, Clone)]
 struct Grasp {
@@ -177,11 +181,7 @@ fn axes(model: &HandModel) -> Result<HandAxes> {
     let pose = |p: Vec<f32>| {
         model
             .forward(&HandParams::new(HandPose::Pca(p)).flat_hand_mean(true))
-            .map_err(|e| Error::Process {
-                path: "synthesiser".into(),
-                stage: "hand axes",
-                reason: e.to_string(),
-            })
+            .map_err(|e| crate::error::failed("synthesiser", "hand axes", e))
     };
     let open = pose(vec![0.0; 24])?;
     let closed = pose(closure_pca(model, 1.0))?;
@@ -252,14 +252,8 @@ fn find_grasp(
             .flat_hand_mean(true)
             .global_orient(Rotation3::from_matrix_unchecked(orient).scaled_axis())
             .transl(transl);
-        let al =
-            align_grasp(model, &params, &obj.mesh, &ObjectPose::identity(), &cfg).map_err(|e| {
-                Error::Process {
-                    path: obj.name.clone().into(),
-                    stage: "grasp",
-                    reason: e.to_string(),
-                }
-            })?;
+        let al = align_grasp(model, &params, &obj.mesh, &ObjectPose::identity(), &cfg)
+            .map_err(|e| crate::error::failed(obj.name.clone(), "grasp", e))?;
         let mut pca = pca;
         for (p, d) in pca.iter_mut().zip(&al.pca_delta) {
             *p += d;
@@ -360,7 +354,7 @@ struct Ctx<'a> {
     axes: [&'a HandAxes; 2],
     /// Per object: [left from the person, left from the outside, right …, right …], each
     /// searched the first time a sequence needs it (a few sequences need a few grasps).
-    grasps: &'a [[OnceLock<std::result::Result<Grasp, String>>; 4]],
+    grasps: &'a [[GraspSlot; 4]],
     scenes: &'a [Scene],
 }
 
@@ -381,12 +375,16 @@ impl Ctx<'_> {
             } else {
                 Vector3::new(-sgn, 0.0, 0.0)
             };
-            find_grasp(model, ax, &self.objects[o], a).map_err(|e| e.to_string())
+            find_grasp(model, ax, &self.objects[o], a).map_err(std::sync::Arc::new)
         });
-        found.as_ref().map_err(|reason| Error::Process {
-            path: self.objects[o].name.clone().into(),
-            stage: "grasp",
-            reason: reason.clone(),
+        // The search runs once per object and hand; every sequence that needs the grasp
+        // gets its error, shared.
+        found.as_ref().map_err(|e| {
+            crate::error::failed(
+                self.objects[o].name.clone(),
+                "grasp",
+                std::sync::Arc::clone(e),
+            )
         })
     }
 
@@ -682,12 +680,8 @@ fn generate(cx: &Ctx<'_>, index: usize) -> Result<Generated> {
     })
 }
 
-fn proc_err(index: usize, e: impl std::fmt::Display) -> Error {
-    Error::Process {
-        path: format!("synth/{index:05}").into(),
-        stage: "synthesis",
-        reason: e.to_string(),
-    }
+fn proc_err(index: usize, e: impl std::error::Error + Send + Sync + 'static) -> Error {
+    crate::error::failed(format!("synth/{index:05}"), "synthesis", e)
 }
 
 /// A table (and maybe a shelf and clutter) as a 3DGS-style splat cloud.
@@ -838,7 +832,7 @@ pub fn synthesize_with_progress(
         })
         .collect();
     let (ax_l, ax_r) = (axes(left)?, axes(right)?);
-    let grasps: Vec<[OnceLock<std::result::Result<Grasp, String>>; 4]> = objects
+    let grasps: Vec<[GraspSlot; 4]> = objects
         .iter()
         .map(|_| std::array::from_fn(|_| OnceLock::new()))
         .collect();

@@ -5,7 +5,7 @@ use flowhoi_hoi_repr::mesh::ObjectMesh;
 use nalgebra::{Point3, Vector3};
 
 use super::ACTIONS;
-use crate::error::{Error, Result};
+use crate::error::Result;
 
 /// Object families.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -236,11 +236,8 @@ pub fn make_object(kind: ObjectKind, r: f32, h: f32, name: &str) -> Result<Synth
         }
         ObjectKind::Box => cuboid(2.0 * r, 1.4 * r, h, Vector3::zeros()),
     };
-    let mesh = ObjectMesh::new(v, f).map_err(|e| Error::Process {
-        path: name.into(),
-        stage: "synthetic object",
-        reason: e.to_string(),
-    })?;
+    let mesh =
+        ObjectMesh::new(v, f).map_err(|e| crate::error::failed(name, "synthetic object", e))?;
     Ok(SynthObject {
         name: name.into(),
         kind,
