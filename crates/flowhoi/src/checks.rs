@@ -133,7 +133,7 @@ pub fn mesh_scale_warning(what: &str, mesh: &ObjectMesh) -> Option<String> {
         format!(
             "{what}: the object is {d:.3} m across (bounding-box diagonal); flowhoi expects \
              metres and tabletop objects ({min}-{max} m): if it is in millimetres or centimetres, \
-             say so with --mesh-unit mm|cm"
+             say so with `mesh_unit` mm|cm"
         )
     })
 }

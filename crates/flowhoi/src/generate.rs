@@ -34,6 +34,11 @@ use nalgebra::Point3;
 use serde::{Deserialize, Serialize};
 
 /// Errors of generation, naming the input at fault.
+///
+/// An option is named by its [`JobOptions`] field in backticks (`` `batch` ``,
+/// `` `text_encoder` ``; `` `grasp_checkpoint` `` and `` `interaction_checkpoint` `` are the two
+/// halves of `stages`, `` `mano` `` the hand-model directory of `hands`); the `flowhoi` CLI
+/// shows each as its flag (`--batch`).
 #[derive(Debug, thiserror::Error)]
 pub enum GenerateError {
     /// An input file or value is wrong.
@@ -370,13 +375,13 @@ impl Generator {
                 &grasp.source,
                 grasp.model.config.n_feats,
                 &FrameLayout::GRASP_108,
-                "--grasp-checkpoint",
+                "`grasp_checkpoint`",
             ),
             (
                 &interaction.source,
                 interaction.model.config().n_feats,
                 &FrameLayout::GRAB_117,
-                "--interaction-checkpoint",
+                "`interaction_checkpoint`",
             ),
         ] {
             if got != layout.dim() {
@@ -412,10 +417,10 @@ impl Generator {
             // the same width as garbage: --text-encoder only relocates a T5 encoder.
             (Some(_), Some((_, flowhoi_flow::card::TextConfig::Hashed { .. }))) => {
                 return Err(input(
-                    "--text-encoder",
+                    "`text_encoder`",
                     format!(
                         "{} was trained with the word-hash text encoder its card names; a \
-                         flan-t5 encoder gives other features. Leave --text-encoder out",
+                         flan-t5 encoder gives other features. Leave `text_encoder` out",
                         interaction.source
                     ),
                 ));
@@ -428,7 +433,7 @@ impl Generator {
             (None, None) => {
                 return Err(input(
                     dir.display().to_string(),
-                    "released checkpoints need --text-encoder <flan-t5 directory>",
+                    "released checkpoints need `text_encoder` (a flan-t5 directory)",
                 ));
             }
         };
@@ -531,7 +536,7 @@ impl Generator {
             None => Err(input(
                 what,
                 "its model cards record no hand models (written before flowhoi recorded \
-                 them): pass --allow-hand-mismatch with the --mano models its data was made with",
+                 them): pass `allow_hand_mismatch` with the `mano` models its data was made with",
             )),
         }
     }
@@ -589,7 +594,7 @@ impl Generator {
     ) -> Result<Vec<HoiSequence>, GenerateError> {
         let b = request.batch.max(1);
         if request.text.trim().is_empty() {
-            return Err(input("--text", "the instruction is empty"));
+            return Err(input("`text`", "the instruction is empty"));
         }
         request.state.check("initial state")?;
         let dev = &self.device;
@@ -947,7 +952,7 @@ mod tests {
     #[test]
     fn a_released_checkpoint_pair_loads_and_generates() {
         let err = Generator::from_dir(&released_pair(), None).unwrap_err();
-        assert!(err.to_string().contains("--text-encoder"), "{err}");
+        assert!(err.to_string().contains("`text_encoder`"), "{err}");
 
         let g = Generator::from_dir(&released_pair(), Some(&tiny_t5())).unwrap();
         assert!(

@@ -44,8 +44,8 @@ pub fn resolve(mano: Option<&Path>, options: &LoadOptions) -> flowhoi_mano::Resu
         None => {
             if options.fix_left_shapedirs {
                 return Err(flowhoi_mano::Error::InvalidValue {
-                    what: "--fix-left-shapedirs".into(),
-                    reason: "applies to MANO files; give --mano DIR (the embedded hand has \
+                    what: "`fix_left_shapedirs`".into(),
+                    reason: "applies to MANO files; give `mano` (a MANO directory; the embedded hand has \
                              no such quirk)"
                         .into(),
                 });

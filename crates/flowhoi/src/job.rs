@@ -178,8 +178,8 @@ pub fn run_job_with_progress(
     let generator = match (&opts.checkpoint, &opts.stages) {
         (Some(_), Some(_)) => {
             return Err(input(
-                "--checkpoint",
-                "give a model pair directory or --grasp-checkpoint and --interaction-checkpoint, \
+                "`checkpoint`",
+                "give a model pair directory or `grasp_checkpoint` and `interaction_checkpoint`, \
                  not both",
             ));
         }
@@ -188,8 +188,8 @@ pub fn run_job_with_progress(
         (None, None) => {
             if opts.text_encoder.is_some() {
                 return Err(input(
-                    "--text-encoder",
-                    "the embedded demo uses its own word-hash encoder; give --checkpoint too",
+                    "`text_encoder`",
+                    "the embedded demo uses its own word-hash encoder; give `checkpoint` too",
                 ));
             }
             Generator::demo()?
@@ -205,12 +205,12 @@ pub fn run_job_with_progress(
         Sampler::Config(c) => c.clone(),
     };
     if opts.batch == 0 {
-        return Err(input("--batch", "must be at least 1"));
+        return Err(input("`batch`", "must be at least 1"));
     }
     if opts.mesh_unit != MeshUnit::M && opts.object.is_none() {
         return Err(input(
-            "--mesh-unit",
-            "it scales --object, and none was given (the demo's and datasets' meshes are in \
+            "`mesh_unit`",
+            "it scales `object`, and none was given (the demo's and datasets' meshes are in \
              metres)",
         ));
     }
@@ -220,7 +220,7 @@ pub fn run_job_with_progress(
         None => {
             let object = match &opts.object {
                 Some(p) => crate::mesh::load_object_mesh_in(p, opts.mesh_unit)
-                    .map_err(|e| input("--object", e))?,
+                    .map_err(|e| input("`object`", e))?,
                 None => demo.object()?,
             };
             let state = match &opts.init {
@@ -255,7 +255,7 @@ pub fn run_job_with_progress(
         && *c > crate::preset::CFG_WARN
     {
         warnings.push(format!(
-            "--cfg {c} is far above the trained range (the paper uses 2.5; outputs drift out of \
+            "`cfg` {c} is far above the trained range (the paper uses 2.5; outputs drift out of \
              the scene above ~{})",
             crate::preset::CFG_WARN
         ));
@@ -281,7 +281,7 @@ pub fn run_job_with_progress(
         largest,
         guided,
     )
-    .map_err(|e| input("--batch", e))?;
+    .map_err(|e| input("`batch`", e))?;
     let hands = opts.hands.pair();
     let robots = match opts.retarget {
         Some(RetargetTarget::Allegro) => {
@@ -293,7 +293,7 @@ pub fn run_job_with_progress(
                             flowhoi_retarget::RetargetConfig::default(),
                         )
                     })
-                    .map_err(|e| input("--retarget allegro", e))
+                    .map_err(|e| input("`retarget` allegro", e))
             };
             Some([
                 mk(flowhoi_hoi_repr::Hand::Left)?,
@@ -327,7 +327,7 @@ pub fn run_job_with_progress(
     if let Some((g, i)) = &opts.stages {
         inputs.extend([g.as_path(), i.as_path()]);
     }
-    crate::outputs::check_outputs(&outputs, &inputs, opts.force).map_err(|e| input("--out", e))?;
+    crate::outputs::check_outputs(&outputs, &inputs, opts.force).map_err(|e| input("`out`", e))?;
     let text = items.first().map(|i| i.text.clone()).unwrap_or_default();
     if opts.dry_run {
         return Ok(JobOutput {
@@ -450,7 +450,7 @@ fn start_drift(stem: &str, seq: &HoiSequence, state: &InitialState) -> Option<St
     (d > START_DRIFT_WARN_M).then(|| {
         format!(
             "{stem}: the generated hands start {d:.2} m from the given initial state; a preset \
-             that inpaints the grasp prefix (--mode paper or trained) holds frame 0"
+             that inpaints the grasp prefix (`mode` paper or trained) holds frame 0"
         )
     })
 }
@@ -472,15 +472,15 @@ struct Item {
 fn dataset_items(opts: &JobOptions, d: &DatasetJob) -> Result<Vec<Item>, GenerateError> {
     let what = d.dir.display().to_string();
     for (given, flag) in [
-        (opts.text.is_some(), "--text"),
-        (opts.object.is_some(), "--object"),
-        (opts.init.is_some(), "--init"),
-        (opts.batch != 1, "--batch"),
+        (opts.text.is_some(), "`text`"),
+        (opts.object.is_some(), "`object`"),
+        (opts.init.is_some(), "`init`"),
+        (opts.batch != 1, "`batch`"),
     ] {
         if given {
             return Err(input(
                 flag,
-                "comes from each dataset sequence with --dataset; leave it out",
+                "comes from each dataset sequence with `dataset`; leave it out",
             ));
         }
     }

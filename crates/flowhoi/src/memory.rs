@@ -77,7 +77,7 @@ pub fn check_batch(
     Err(format!(
         "{batch} sequences of {frames} frames need about {} MiB, over the limit of {} MiB \
          (half the machine's memory, or ${MEMORY_LIMIT_ENV}); at most {} fit: use a smaller \
-         --batch, or several runs with different --seed",
+         `batch`, or several runs with different `seed`",
         mib(need),
         mib(limit),
         limit / one

@@ -47,7 +47,7 @@ impl MeshUnit {
             "cm" => Ok(MeshUnit::Cm),
             "mm" => Ok(MeshUnit::Mm),
             other => Err(MeshError {
-                path: "--mesh-unit".into(),
+                path: "`mesh_unit`".into(),
                 reason: format!("{other:?}: use m, cm or mm"),
             }),
         }

@@ -84,7 +84,7 @@ pub fn check_outputs(
         }
         if !force && r.exists() {
             return Err(refuse(
-                "exists; pass --force to replace it, or choose another output".into(),
+                "exists; pass `force` to replace it, or choose another output".into(),
             ));
         }
         if !seen.insert(r) {

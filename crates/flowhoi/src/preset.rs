@@ -49,7 +49,7 @@ impl SamplerMode {
             "trained" => SamplerMode::Trained,
             other => {
                 return Err(GenerateError::Input {
-                    what: "--mode".into(),
+                    what: "`mode`".into(),
                     reason: format!("{other:?}: use paper, released or trained"),
                 });
             }
@@ -105,20 +105,20 @@ impl SamplerSettings {
         let mut config = self.mode.unwrap_or(model_default).config();
         if let Some(steps) = self.steps {
             if steps == 0 {
-                return Err(bad("--steps", "must be at least 1".into()));
+                return Err(bad("`steps`", "must be at least 1".into()));
             }
             config.steps = steps;
         }
         if let Some(cfg) = self.cfg {
             if !cfg.is_finite() || cfg < 0.0 {
-                return Err(bad("--cfg", format!("{cfg}: use a finite scale ≥ 0")));
+                return Err(bad("`cfg`", format!("{cfg}: use a finite scale ≥ 0")));
             }
             (config.grasp_cfg, config.interaction_cfg) = (cfg, cfg);
         }
         if let Some(t) = self.impute_until {
             if !(0.0..=1.0).contains(&t) {
                 return Err(bad(
-                    "--impute-until",
+                    "`impute_until`",
                     format!("{t}: use a flow time in [0, 1]"),
                 ));
             }

@@ -80,9 +80,9 @@ pub enum Error {
 
     /// Data (a dataset, a model card) was made with other hand models than the ones given.
     #[error(
-        "{what} was made with {recorded}, but the hand models given are {given}: pass \
-         --mano DIR (or set FLOWHOI_MANO_DIR) with the models the data was made with, or \
-         --allow-hand-mismatch if you know the two agree"
+        "{what} was made with {recorded}, but the hand models given are {given}: give \
+         `mano` (a MANO directory, or set FLOWHOI_MANO_DIR) with the models the data was made \
+         with, or `allow_hand_mismatch` if you know the two agree"
     )]
     HandModelsMismatch {
         /// The data, e.g. `dataset target/grab`.

@@ -477,7 +477,7 @@ fn refuse_leftovers(run_dir: &Path, resume: bool) -> Result<()> {
             reason: format!(
                 "holds {} checkpoint(s) (newest checkpoints/step-{newest:08}) but no state.json; \
                  nothing was changed. To continue from that checkpoint, pass \
-                 --resume-from {}; to start over, choose another --out",
+                 `resume_from` {}; to start over, choose another `out`",
                 steps.len(),
                 run_dir
                     .join("checkpoints")
@@ -494,8 +494,8 @@ fn refuse_leftovers(run_dir: &Path, resume: bool) -> Result<()> {
         return Err(Error::Config {
             path: run_dir.to_path_buf(),
             reason: format!(
-                "holds {} of a run that never checkpointed; --resume restarts it from step 0 \
-                 with its config.toml, or choose another --out",
+                "holds {} of a run that never checkpointed; `resume` restarts it from step 0 \
+                 with its config.toml, or choose another `out`",
                 found.join(", ")
             ),
         });
@@ -619,7 +619,7 @@ pub fn train_resume_from(
     if run_dir.join("state.json").exists() {
         return Err(refuse(
             &run_dir.join("state.json"),
-            "the run has its state: continue it with --resume".into(),
+            "the run has its state: continue it with `resume`".into(),
         ));
     }
     let steps = checkpoint_steps(run_dir);

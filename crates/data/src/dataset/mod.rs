@@ -389,7 +389,7 @@ impl Dataset {
             None => Err(Error::Dataset {
                 path: self.dir.join("manifest.json"),
                 reason: "the manifest records no hand models (it was written before flowhoi \
-                         recorded them): re-run the conversion, or pass --allow-hand-mismatch \
+                         recorded them): re-run the conversion, or pass `allow_hand_mismatch` \
                          if you know which models made it"
                     .into(),
             }),

@@ -354,7 +354,7 @@ fn main() -> ExitCode {
     let code = match result {
         Ok(code) => code,
         Err(e) => {
-            eprintln!("error: {}", once_each(&format!("{e:#}")));
+            eprintln!("error: {}", as_flags(&once_each(&format!("{e:#}"))));
             ExitCode::FAILURE
         }
     };
@@ -371,6 +371,43 @@ fn main() -> ExitCode {
         );
     }
     code
+}
+
+/// The library names options by their `JobOptions` fields in backticks (`` `text_encoder` ``);
+/// here they are the flags that set them.
+const FLAGS: [(&str, &str); 25] = [
+    ("`allow_hand_mismatch`", "--allow-hand-mismatch"),
+    ("`batch`", "--batch"),
+    ("`cfg`", "--cfg"),
+    ("`checkpoint`", "--checkpoint"),
+    ("`dataset`", "--dataset"),
+    ("`execution`", "--execution"),
+    ("`fix_left_shapedirs`", "--fix-left-shapedirs"),
+    ("`force`", "--force"),
+    ("`grasp_checkpoint`", "--grasp-checkpoint"),
+    ("`impute_until`", "--impute-until"),
+    ("`init`", "--init"),
+    ("`interaction_checkpoint`", "--interaction-checkpoint"),
+    ("`mano`", "--mano"),
+    ("`mesh_unit`", "--mesh-unit"),
+    ("`mode`", "--mode"),
+    ("`object`", "--object"),
+    ("`out`", "--out"),
+    ("`resume`", "--resume"),
+    ("`resume_from`", "--resume-from"),
+    ("`retarget`", "--retarget"),
+    ("`scene`", "--scene"),
+    ("`seed`", "--seed"),
+    ("`steps`", "--steps"),
+    ("`text`", "--text"),
+    ("`text_encoder`", "--text-encoder"),
+];
+
+/// `message` with every option the library names shown as its flag.
+fn as_flags(message: &str) -> String {
+    FLAGS
+        .iter()
+        .fold(message.to_string(), |m, (name, flag)| m.replace(name, flag))
 }
 
 /// `a: a: b` → `a: b`: where two layers of an error both name the file, it is shown once.
@@ -653,7 +690,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             bars.finish();
             let o = o?;
             for w in &o.warnings {
-                eprintln!("warning: {w}");
+                eprintln!("warning: {}", as_flags(w));
             }
             eprintln!("sampler: {:?}", o.config);
             eprintln!("execution: {}", o.execution.describe());
@@ -704,7 +741,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 seq, mesh, stem, ..
             } = sequence.load(0)?;
             if let Some(w) = flowhoi::checks::mesh_scale_warning("the object", &mesh) {
-                eprintln!("warning: {w}");
+                eprintln!("warning: {}", as_flags(&w));
             }
             let outputs = ["npz", "glb"]
                 .map(|e| out.join(format!("{stem}.{e}")))
