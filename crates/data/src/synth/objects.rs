@@ -169,7 +169,8 @@ pub struct SynthObject {
 /// An object of `kind` with half-width `r` and height `h`.
 ///
 /// # Errors
-/// [`Error::Process`] if the mesh cannot be built (sizes that are not positive).
+/// [`Error::Failed`](crate::Error::Failed), holding the mesh error, if the mesh cannot be built
+/// (sizes that are not positive).
 ///
 /// # Example
 /// ```
