@@ -12,6 +12,7 @@ pub mod grab;
 pub mod mirror;
 pub mod npz;
 pub mod preprocess;
+pub mod shard;
 pub mod synth;
 pub mod transition;
 

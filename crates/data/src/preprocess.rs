@@ -36,10 +36,14 @@ use flowhoi_hoi_repr::{FrameLayout, Hand, HoiSequence};
 use flowhoi_mano::{HandModel, HandModels, HandParams, HandPose};
 use nalgebra::{Point3, Vector3};
 
-use crate::dataset::{DatasetWriter, Manifest, SequenceMeta, SplitRule, StdMode, UNSEEN_SUBJECTS};
+use crate::dataset::{
+    Dataset, DatasetWriter, Manifest, SequenceMeta, ShardRecord, SplitRule, StdMode,
+    UNSEEN_SUBJECTS,
+};
 use crate::error::{Error, Result};
 use crate::grab::{GrabHand, GrabSequence};
 use crate::mirror::{MirrorError, mirror_mesh, mirror_sequence};
+use crate::shard::Shard;
 
 /// The DiffH2O-lineage grasp-to-manipulation rule: the first frame where the object lifts,
 /// slides, or is touched enough.
@@ -513,6 +517,9 @@ pub struct DirReport {
     pub processed: Vec<Processed>,
     /// Files that failed, in file order.
     pub failures: Vec<(PathBuf, Error)>,
+    /// Which shard of the GRAB files this is ([`Shard::WHOLE`] for all), and how many files
+    /// all shards have.
+    pub shard: ShardRecord,
 }
 
 /// The sequence files under `root/grab/`: `s*/*.npz`, sorted.
@@ -568,7 +575,29 @@ pub fn preprocess_dir_with_progress(
     config: &PreprocessConfig,
     progress: &dyn Progress,
 ) -> Result<DirReport> {
-    let files = grab_files(root)?;
+    preprocess_shard_with_progress(root, hands, config, Shard::WHOLE, progress)
+}
+
+/// [`preprocess_dir_with_progress`] on shard `shard` of the sorted GRAB files
+/// ([`grab_files`]; see [`crate::shard`]): `N` machines each convert one shard,
+/// [`write_grab_dataset`] writes each as a shard dataset, and [`merge_grab_shards`] merges
+/// them into the dataset of the whole conversion.
+///
+/// # Errors
+/// As [`preprocess_dir`].
+pub fn preprocess_shard_with_progress(
+    root: &Path,
+    hands: &HandModels,
+    config: &PreprocessConfig,
+    shard: Shard,
+    progress: &dyn Progress,
+) -> Result<DirReport> {
+    let all = grab_files(root)?;
+    let record = ShardRecord {
+        shard,
+        files: all.len(),
+    };
+    let (_, files) = shard.take(all);
     let ticker = Ticker::new(progress, "files", files.len());
     let one = |p: &PathBuf| {
         let r = GrabSequence::read(p).and_then(|s| preprocess_sequence(&s, root, hands, config));
@@ -605,6 +634,7 @@ pub fn preprocess_dir_with_progress(
     let mut report = DirReport {
         processed: Vec::new(),
         failures: Vec::new(),
+        shard: record,
     };
     for (path, r) in files.into_iter().zip(results) {
         match r {
@@ -622,6 +652,11 @@ pub fn preprocess_dir_with_progress(
 /// splits (`objects_unseen`, the statistics' split; `grab_official`; `subjects_unseen`, the
 /// subjects of [`UNSEEN_SUBJECTS`]) and grouped Mean/Std. Returns the manifest.
 ///
+/// The report of a shard ([`preprocess_shard_with_progress`]) is written as a shard dataset:
+/// the manifest records the shard, and its statistics are over all its sequences (a shard
+/// may hold no training sequence of `objects_unseen`); [`merge_grab_shards`] makes the whole
+/// dataset of the shards.
+///
 /// # Errors
 /// [`Error::Mesh`] for an object mesh that cannot be read, the dataset writer's errors, and
 /// [`Error::Process`] for a sequence or mesh that cannot be mirrored.
@@ -635,15 +670,17 @@ pub fn write_grab_dataset(
 ) -> Result<Manifest> {
     let mirror_err =
         |path: &Path, e: MirrorError| crate::error::failed(path.to_path_buf(), "mirror", e);
+    let sharded = !report.shard.shard.is_whole();
     let mut w = DatasetWriter::create(
         out,
-        "grab",
-        256,
+        GRAB_STATS_NAME,
+        GRAB_SHARD_ROWS,
         config.frames,
         config.grasp_frames,
         config.target_fps,
         hands.record(),
-    )?;
+    )?
+    .with_shard(sharded.then_some(report.shard));
     for p in &report.processed {
         if !w.has_object(&p.object) {
             let seq = GrabSequence::read(&p.path)?;
@@ -687,14 +724,158 @@ pub fn write_grab_dataset(
     for (path, e) in &report.failures {
         w.add_failure(path, e);
     }
+    let stats = if sharded {
+        None
+    } else {
+        Some(GRAB_STATS_SPLIT)
+    };
+    w.finish(&grab_splits(), stats, StdMode::Grouped)
+}
+
+/// The statistics' name of a GRAB dataset (`Mean_grab_full.npy`).
+const GRAB_STATS_NAME: &str = "grab";
+/// Sequences per shard file of a GRAB dataset.
+const GRAB_SHARD_ROWS: usize = 256;
+/// The split whose training part the statistics are computed on.
+const GRAB_STATS_SPLIT: &str = "objects_unseen";
+
+/// The three GRAB splits.
+fn grab_splits() -> [(&'static str, SplitRule); 3] {
     let subjects = UNSEEN_SUBJECTS.iter().map(|s| s.to_string()).collect();
-    w.finish(
-        &[
-            ("objects_unseen", SplitRule::ObjectsUnseen),
-            ("grab_official", SplitRule::GrabOfficial),
-            ("subjects_unseen", SplitRule::SubjectsUnseen(subjects)),
-        ],
-        Some("objects_unseen"),
-        StdMode::Grouped,
-    )
+    [
+        ("objects_unseen", SplitRule::ObjectsUnseen),
+        ("grab_official", SplitRule::GrabOfficial),
+        ("subjects_unseen", SplitRule::SubjectsUnseen(subjects)),
+    ]
+}
+
+/// Merges the shard datasets of one GRAB conversion (`preprocess-grab --shard I/N`, each
+/// written by [`write_grab_dataset`]) into the dataset of the whole conversion at `out`: the
+/// same sequences, objects, failures, splits and statistics as the unsharded conversion
+/// writes. `parts` may come in any order; every shard `0/N .. N-1/N` must be there, once.
+///
+/// # Errors
+/// [`Error::Dataset`] for a part that is not a shard dataset, shards of different
+/// conversions (counts, file totals, frames, rates, layouts, hand models), a missing or
+/// repeated shard, an object two shards disagree on; the parts' read errors and the
+/// writer's.
+pub fn merge_grab_shards(out: &Path, parts: &[PathBuf]) -> Result<Manifest> {
+    let mut opened = Vec::with_capacity(parts.len());
+    for p in parts {
+        let ds = Dataset::open(p)?;
+        let bad = |reason: String| Error::Dataset {
+            path: p.join("manifest.json"),
+            reason,
+        };
+        let Some(record) = ds.manifest.shard else {
+            return Err(bad(
+                "not a shard dataset (written without `shard`); only the shards of one \
+                 conversion merge"
+                    .into(),
+            ));
+        };
+        if ds.manifest.stats_name != GRAB_STATS_NAME {
+            return Err(bad(format!(
+                "statistics {:?}: not a GRAB conversion",
+                ds.manifest.stats_name
+            )));
+        }
+        opened.push((record, ds));
+    }
+    let Some((first, head)) = opened.first() else {
+        return Err(Error::Dataset {
+            path: out.to_path_buf(),
+            reason: "no shard datasets to merge".into(),
+        });
+    };
+    let (first, m0) = (*first, &head.manifest);
+    for (record, ds) in &opened {
+        let m = &ds.manifest;
+        let differs = [
+            (record.shard.count() != first.shard.count(), "shard count"),
+            (record.files != first.files, "number of GRAB files"),
+            (m.frames != m0.frames, "frames per window"),
+            (m.grasp_frames != m0.grasp_frames, "grasp frames"),
+            (m.fps != m0.fps, "frame rate"),
+            (m.layout != m0.layout, "frame layout"),
+            (m.hands != m0.hands, "hand models"),
+            (m.std_mode != m0.std_mode, "statistics mode"),
+        ]
+        .into_iter()
+        .find_map(|(d, what)| d.then_some(what));
+        if let Some(what) = differs {
+            return Err(Error::Dataset {
+                path: ds.dir().join("manifest.json"),
+                reason: format!(
+                    "its {what} differs from {}'s: shards of different conversions",
+                    head.dir().display()
+                ),
+            });
+        }
+    }
+    let count = first.shard.count();
+    opened.sort_by_key(|(r, _)| r.shard.index());
+    let (head, m0) = (&opened[0].1, &opened[0].1.manifest);
+    let have: Vec<usize> = opened.iter().map(|(r, _)| r.shard.index()).collect();
+    if have != (0..count).collect::<Vec<_>>() {
+        return Err(Error::Dataset {
+            path: out.to_path_buf(),
+            reason: format!(
+                "the shards of a {count}-shard conversion are 0..{count}, each once; given {have:?}"
+            ),
+        });
+    }
+    let layout = head.layout()?;
+    let hands = m0.hands.clone().ok_or_else(|| Error::Dataset {
+        path: head.dir().join("manifest.json"),
+        reason: "the manifest records no hand models".into(),
+    })?;
+    let mut w = DatasetWriter::create(
+        out,
+        GRAB_STATS_NAME,
+        GRAB_SHARD_ROWS,
+        m0.frames,
+        m0.grasp_frames,
+        m0.fps,
+        &hands,
+    )?
+    .with_layout(layout)?;
+    let mut meshes: std::collections::BTreeMap<String, (PathBuf, ObjectMesh)> = Default::default();
+    for (_, ds) in &opened {
+        for name in ds.manifest.objects.keys() {
+            let path = ds.object_mesh_path(name)?;
+            let ply = flowhoi_scene_tokens::ply::read_ply_mesh(&path)
+                .map_err(|e| crate::error::failed(path.clone(), "object mesh", e))?;
+            let mesh = ObjectMesh::new(
+                ply.vertices.iter().map(|&v| Point3::from(v)).collect(),
+                ply.faces,
+            )
+            .map_err(|e| crate::error::failed(path.clone(), "object mesh", e))?;
+            match meshes.get(name) {
+                Some((seen, m)) if m.vertices() != mesh.vertices() || m.faces() != mesh.faces() => {
+                    return Err(Error::Dataset {
+                        path,
+                        reason: format!(
+                            "object {name:?} differs from {}: shards of different conversions",
+                            seen.display()
+                        ),
+                    });
+                }
+                Some(_) => {}
+                None => {
+                    w.add_object(name, &mesh)?;
+                    meshes.insert(name.clone(), (path, mesh));
+                }
+            }
+        }
+    }
+    for (_, ds) in &opened {
+        for s in ds.load(None)? {
+            w.push(s.meta, s.sequence)?;
+        }
+        for (path, error) in &ds.manifest.failures {
+            w.add_failure_record(path, error);
+        }
+    }
+    w.finish(&grab_splits(), Some(GRAB_STATS_SPLIT), StdMode::Grouped)
 }

@@ -431,3 +431,131 @@ fn the_grab_dataset_holds_each_window_the_failures_and_the_three_splits() {
         other => panic!("expected a mirror error, got {other:?}"),
     }
 }
+
+/// Every file under `dir`, relative path → bytes.
+fn tree(dir: &Path) -> std::collections::BTreeMap<String, Vec<u8>> {
+    let mut out = std::collections::BTreeMap::new();
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).unwrap() {
+            let p = e.unwrap().path();
+            if p.is_dir() {
+                stack.push(p);
+            } else {
+                let rel = p.strip_prefix(dir).unwrap().display().to_string();
+                out.insert(rel, std::fs::read(&p).unwrap());
+            }
+        }
+    }
+    out
+}
+
+/// `preprocess-grab --shard I/N` on N machines, then `--merge`: the same dataset, file for
+/// file, as the unsharded conversion (sequences, shards, objects, BPS, failures, splits,
+/// statistics), whatever order the shards are given in; shards that do not belong together
+/// are refused.
+#[test]
+fn grab_shards_merge_to_the_unsharded_dataset_file_for_file() {
+    use flowhoi_data::preprocess::{
+        merge_grab_shards, preprocess_shard_with_progress, write_grab_dataset,
+    };
+    use flowhoi_data::shard::Shard;
+    use flowhoi_hoi_repr::progress::NoProgress;
+    let dir = tempfile::tempdir().unwrap();
+    let (hands, config) = (hands(), PreprocessConfig::default());
+    let whole = dir.path().join("whole");
+    let report = preprocess_dir(&root(), &hands, &config).unwrap();
+    write_grab_dataset(&whole, &root(), &report, &hands, &config, false).unwrap();
+    let mut parts = Vec::new();
+    let mut sizes = Vec::new();
+    for i in 0..3 {
+        let shard = Shard::new(i, 3).unwrap();
+        let r =
+            preprocess_shard_with_progress(&root(), &hands, &config, shard, &NoProgress).unwrap();
+        sizes.push(r.processed.len() + r.failures.len());
+        assert_eq!(r.shard.files, 7);
+        let p = dir.path().join(format!("part_{i}"));
+        let m = write_grab_dataset(&p, &root(), &r, &hands, &config, false).unwrap();
+        assert_eq!(m.shard.map(|s| s.shard), Some(shard));
+        assert_eq!(m.stats_split, "all");
+        parts.push(p);
+    }
+    assert_eq!(sizes, [2, 2, 3]);
+    let merged = dir.path().join("merged");
+    // Any order.
+    let shuffled = [parts[2].clone(), parts[0].clone(), parts[1].clone()];
+    let m = merge_grab_shards(&merged, &shuffled).unwrap();
+    assert_eq!(m.shard, None);
+    assert_eq!(m.sequences.len(), 3);
+    let (a, b) = (tree(&whole), tree(&merged));
+    assert_eq!(a.keys().collect::<Vec<_>>(), b.keys().collect::<Vec<_>>());
+    for (k, v) in &a {
+        assert!(v == &b[k], "{k} differs");
+    }
+    // A missing shard, a repeated one, a part that is not a shard, a shard of another count.
+    let e = merge_grab_shards(&dir.path().join("m2"), &parts[..2]).unwrap_err();
+    assert!(e.to_string().contains("0..3, each once"), "{e}");
+    let twice = [parts[0].clone(), parts[0].clone(), parts[1].clone()];
+    let e = merge_grab_shards(&dir.path().join("m3"), &twice).unwrap_err();
+    assert!(e.to_string().contains("[0, 0, 1]"), "{e}");
+    let e = merge_grab_shards(&dir.path().join("m4"), std::slice::from_ref(&whole)).unwrap_err();
+    assert!(e.to_string().contains("not a shard dataset"), "{e}");
+    let r = preprocess_shard_with_progress(
+        &root(),
+        &hands,
+        &config,
+        Shard::new(0, 2).unwrap(),
+        &NoProgress,
+    )
+    .unwrap();
+    let other = dir.path().join("other");
+    write_grab_dataset(&other, &root(), &r, &hands, &config, false).unwrap();
+    let mixed = [other, parts[1].clone(), parts[2].clone()];
+    let e = merge_grab_shards(&dir.path().join("m5"), &mixed).unwrap_err();
+    assert!(e.to_string().contains("shard count differs"), "{e}");
+    for m in ["m2", "m3", "m4", "m5"] {
+        assert!(!dir.path().join(m).exists(), "{m} left behind");
+    }
+}
+
+/// A selection: the split's part, then the limit, then the shard, with the shard's offset in
+/// the limited selection.
+#[test]
+fn a_selection_takes_the_limit_before_the_shard() {
+    use flowhoi_data::dataset::Selection;
+    use flowhoi_data::shard::Shard;
+    let dir = tempfile::tempdir().unwrap();
+    let (hands, config) = (hands(), PreprocessConfig::default());
+    let report = preprocess_dir(&root(), &hands, &config).unwrap();
+    let out = dir.path().join("ds");
+    flowhoi_data::preprocess::write_grab_dataset(&out, &root(), &report, &hands, &config, false)
+        .unwrap();
+    let ds = Dataset::open(&out).unwrap();
+    let ids = |sel: &Selection| {
+        let s = ds.select(sel).unwrap();
+        let ids: Vec<String> = s.samples.iter().map(|s| s.meta.id.clone()).collect();
+        (s.offset, s.total, ids)
+    };
+    let all: Vec<String> = ds
+        .load(None)
+        .unwrap()
+        .into_iter()
+        .map(|s| s.meta.id)
+        .collect();
+    assert_eq!(ids(&Selection::default()), (0, 3, all.clone()));
+    let two = Selection::default().with_limit(Some(2));
+    assert_eq!(ids(&two), (0, 2, all[..2].to_vec()));
+    let second = two.clone().with_shard(Shard::new(1, 2).unwrap());
+    assert_eq!(ids(&second), (1, 2, all[1..2].to_vec()));
+    let none = two.with_shard(Shard::new(0, 3).unwrap());
+    assert_eq!(ids(&none), (0, 2, Vec::<String>::new()));
+    let split = Selection::split(Some(("objects_unseen", Part::Train)));
+    assert_eq!(
+        ids(&split).2,
+        ds.load(Some(("objects_unseen", Part::Train)))
+            .unwrap()
+            .iter()
+            .map(|s| s.meta.id.clone())
+            .collect::<Vec<_>>()
+    );
+}

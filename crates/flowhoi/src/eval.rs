@@ -11,7 +11,7 @@
 use std::ops::Range;
 use std::path::{Path, PathBuf};
 
-use flowhoi_data::dataset::{Dataset, Part, Sample};
+use flowhoi_data::dataset::{Dataset, Sample, Selection};
 use flowhoi_hoi_repr::mesh::ObjectMesh;
 use flowhoi_hoi_repr::object_pose::ObjectPose;
 use flowhoi_hoi_repr::progress::{NoProgress, Progress, Ticker};
@@ -229,8 +229,9 @@ pub fn evaluate_prepared(
     evaluate_sequence(&input, &config).map_err(|e| bad(e.to_string()))
 }
 
-/// Evaluates the sequences of a dataset split (all for `None`), or the generated sequences in
-/// `generated` against them, at most `limit` of them, on all cores, decoding both with
+/// Evaluates the sequences `selection` names (a split's part or all, at most a limit, a
+/// shard), or the generated sequences in `generated` against them, on all cores, decoding both
+/// with
 /// `hands`: the hand models the dataset records ([`Dataset::check_hands`]; a mismatch is an
 /// error unless `allow_hand_mismatch`).
 ///
@@ -239,17 +240,15 @@ pub fn evaluate_prepared(
 /// generated file, a bad mesh or a metric failure, naming the file or sequence.
 pub fn evaluate_dataset(
     dataset: &Path,
-    split: Option<(&str, Part)>,
+    selection: &Selection,
     generated: Option<&Path>,
-    limit: Option<usize>,
     hands: &HandModels,
     allow_hand_mismatch: bool,
 ) -> Result<EvalReport, EvalError> {
     evaluate_dataset_with_progress(
         dataset,
-        split,
+        selection,
         generated,
-        limit,
         hands,
         allow_hand_mismatch,
         &NoProgress,
@@ -263,14 +262,13 @@ pub fn evaluate_dataset(
 /// As [`evaluate_dataset`].
 pub fn evaluate_dataset_with_progress(
     dataset: &Path,
-    split: Option<(&str, Part)>,
+    selection: &Selection,
     generated: Option<&Path>,
-    limit: Option<usize>,
     hands: &HandModels,
     allow_hand_mismatch: bool,
     progress: &dyn Progress,
 ) -> Result<EvalReport, EvalError> {
-    let (ds, samples) = open_checked(dataset, split, limit, hands, allow_hand_mismatch)?;
+    let (ds, samples) = open_checked(dataset, selection, hands, allow_hand_mismatch)?;
     let models = hands.pair();
     let ticker = Ticker::new(progress, "sequences", samples.len());
     let evaluate_one = |s: &Sample| -> Result<flowhoi_metrics::report::SequenceRow, EvalError> {
@@ -331,12 +329,11 @@ pub fn evaluate_dataset_with_progress(
 /// selection is empty.
 pub(crate) fn open_checked(
     dataset: &Path,
-    split: Option<(&str, Part)>,
-    limit: Option<usize>,
+    selection: &Selection,
     hands: &HandModels,
     allow_hand_mismatch: bool,
 ) -> Result<(Dataset, Vec<Sample>), EvalError> {
-    let (ds, samples) = open_samples(dataset, split, limit)?;
+    let (ds, samples) = open_samples(dataset, selection)?;
     ds.check_hands(hands.record(), allow_hand_mismatch)
         .map_err(|e| EvalError {
             path: dataset.into(),
@@ -345,28 +342,39 @@ pub(crate) fn open_checked(
     if samples.is_empty() {
         return Err(EvalError {
             path: dataset.into(),
-            reason: "no sequences in the selection (split, part and limit)".into(),
+            reason: format!("no sequences in the selection ({})", describe(selection)),
         });
     }
     Ok((ds, samples))
 }
 
-/// A dataset and its samples (`split`'s part, or all; at most `limit`).
+/// A dataset and the samples `selection` names.
 fn open_samples(
     dataset: &Path,
-    split: Option<(&str, Part)>,
-    limit: Option<usize>,
+    selection: &Selection,
 ) -> Result<(Dataset, Vec<Sample>), EvalError> {
     let bad = |e: flowhoi_data::Error| EvalError {
         path: dataset.into(),
         reason: e.to_string(),
     };
     let ds = Dataset::open(dataset).map_err(bad)?;
-    let mut samples = ds.load(split).map_err(bad)?;
-    if let Some(n) = limit {
-        samples.truncate(n);
-    }
+    let samples = ds.select(selection).map_err(bad)?.samples;
     Ok((ds, samples))
+}
+
+/// A selection in words, for errors: `split random (test), limit 5, shard 2/4`.
+pub(crate) fn describe(selection: &Selection) -> String {
+    let mut parts = vec![match &selection.split {
+        Some((s, p)) => format!("split {s} ({p:?})").to_lowercase(),
+        None => "all sequences".to_string(),
+    }];
+    if let Some(n) = selection.limit {
+        parts.push(format!("limit {n}"));
+    }
+    if !selection.shard.is_whole() {
+        parts.push(format!("shard {}", selection.shard));
+    }
+    parts.join(", ")
 }
 
 /// The generated `[T, 117]` sequence of dataset sample `s` in `dir` (see the
@@ -454,28 +462,44 @@ pub fn carry_drift(
 /// Action-recognition accuracy (AR, paper Sec. V-A): the fraction of sequences that
 /// `classifier` labels with their dataset action (`intent`) — the generated sequences in
 /// `generated` (see the [module docs](self)), or the dataset's own for `None`. Each is judged
-/// over its real frames (`length`).
+/// over its real frames (`length`). The mean of [`action_judgements`].
+///
+/// # Errors
+/// As [`action_judgements`].
+pub fn action_recognition(
+    dataset: &Path,
+    selection: &Selection,
+    generated: Option<&Path>,
+    classifier: &LogisticActionClassifier,
+) -> Result<f64, EvalError> {
+    let judged = action_judgements(dataset, selection, generated, classifier)?;
+    let correct = judged.iter().filter(|(_, ok)| *ok).count();
+    Ok(correct as f64 / judged.len() as f64)
+}
+
+/// Whether `classifier` labels each selected sequence with its dataset action, by dataset id
+/// (the report rows' names: [`EvalReport::attach_actions`] makes AR of them, and a merge of
+/// shard reports keeps it exact).
 ///
 /// # Errors
 /// [`EvalError`] for an unreadable dataset or generated file, a sequence the classifier's
 /// features cannot be computed on, an action the classifier does not know (it names the
 /// labels it has), or no sequences.
-pub fn action_recognition(
+pub fn action_judgements(
     dataset: &Path,
-    split: Option<(&str, Part)>,
+    selection: &Selection,
     generated: Option<&Path>,
-    limit: Option<usize>,
     classifier: &LogisticActionClassifier,
-) -> Result<f64, EvalError> {
-    let (ds, samples) = open_samples(dataset, split, limit)?;
+) -> Result<Vec<(String, bool)>, EvalError> {
+    let (ds, samples) = open_samples(dataset, selection)?;
     let frames = ds.manifest.frames;
     if samples.is_empty() {
         return Err(EvalError {
             path: dataset.into(),
-            reason: "no sequences to classify".into(),
+            reason: format!("no sequences to classify ({})", describe(selection)),
         });
     }
-    let mut correct = 0usize;
+    let mut judged = Vec::with_capacity(samples.len());
     for s in &samples {
         let at = |reason: String| EvalError {
             path: s.meta.id.clone().into(),
@@ -492,9 +516,9 @@ pub fn action_recognition(
             Some(dir) => classifier.predict(&read_generated(dir, s, frames)?, s.meta.length),
         }
         .map_err(at)?;
-        correct += usize::from(predicted == label);
+        judged.push((s.meta.id.clone(), predicted == label));
     }
-    Ok(correct as f64 / samples.len() as f64)
+    Ok(judged)
 }
 
 /// The distributions of the per-sequence metrics as histograms (one panel per metric that any

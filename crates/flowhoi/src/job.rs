@@ -105,14 +105,15 @@ impl Default for JobOptions {
 }
 
 /// The dataset sequences a job generates for.
+///
+/// Sequence `k` of the selection (before sharding) draws its noise from seed `seed + k`, so
+/// the shards `0/N .. N-1/N` of a job write exactly the files of the unsharded job.
 #[derive(Debug, Clone, PartialEq)]
 pub struct DatasetJob {
     /// The dataset directory.
     pub dir: PathBuf,
-    /// A split and its part (all sequences for `None`).
-    pub split: Option<(String, flowhoi_data::dataset::Part)>,
-    /// At most this many sequences.
-    pub limit: Option<usize>,
+    /// The sequences: a split's part or all, at most a limit, a shard.
+    pub selection: flowhoi_data::dataset::Selection,
 }
 
 /// How a job chooses its sampler configuration.
@@ -238,6 +239,7 @@ pub fn run_job_with_progress(
                 .as_ref()
                 .map_or("the demo object".to_string(), |p| p.display().to_string());
             vec![Item {
+                position: 0,
                 stems: (0..opts.batch).map(|k| format!("sequence_{k}")).collect(),
                 text: opts.text.clone().unwrap_or_else(|| demo.text.clone()),
                 object,
@@ -356,10 +358,13 @@ pub fn run_job_with_progress(
         "writing",
         items.iter().map(|i| i.stems.len()).sum(),
     );
-    for (n, item) in items.iter().enumerate() {
+    for item in &items {
         let t0 = std::time::Instant::now();
-        // Dataset sequences each draw from their own seed (seed + position).
-        let seed = opts.seed.wrapping_add(u32::try_from(n).unwrap_or(u32::MAX));
+        // Dataset sequences each draw from their own seed (seed + position in the unsharded
+        // selection).
+        let seed = opts
+            .seed
+            .wrapping_add(u32::try_from(item.position).unwrap_or(u32::MAX));
         let seqs = generator.generate_recorded(
             &Request {
                 text: &item.text,
@@ -460,6 +465,8 @@ pub const START_DRIFT_WARN_M: f32 = 0.10;
 
 /// One request of a job: its output stems (one per sequence), instruction, object and state.
 struct Item {
+    /// The position in the unsharded selection (0 for a request that is not a dataset's).
+    position: usize,
     stems: Vec<String>,
     text: String,
     object: ObjectMesh,
@@ -487,20 +494,19 @@ fn dataset_items(opts: &JobOptions, d: &DatasetJob) -> Result<Vec<Item>, Generat
     let ds = flowhoi_data::dataset::Dataset::open(&d.dir).map_err(|e| input(&what, e))?;
     ds.check_hands(opts.hands.record(), opts.allow_hand_mismatch)
         .map_err(|e| input(&what, e))?;
-    let split = d.split.as_ref().map(|(s, p)| (s.as_str(), *p));
-    let mut samples = ds.load(split).map_err(|e| input(&what, e))?;
-    if let Some(n) = d.limit {
-        samples.truncate(n);
-    }
-    if samples.is_empty() {
+    let selected = ds.select(&d.selection).map_err(|e| input(&what, e))?;
+    if selected.samples.is_empty() {
         return Err(input(
             what,
-            "no sequences in the selection (split, part and limit)",
+            format!(
+                "no sequences in the selection ({})",
+                crate::eval::describe(&d.selection)
+            ),
         ));
     }
     let mut meshes: std::collections::BTreeMap<String, ObjectMesh> = Default::default();
-    let mut items = Vec::with_capacity(samples.len());
-    for s in samples {
+    let mut items = Vec::with_capacity(selected.samples.len());
+    for (k, s) in selected.samples.into_iter().enumerate() {
         let object = match meshes.get(&s.meta.object) {
             Some(m) => m.clone(),
             None => {
@@ -517,6 +523,7 @@ fn dataset_items(opts: &JobOptions, d: &DatasetJob) -> Result<Vec<Item>, Generat
             .map_err(|e| input(&s.meta.id, e))?;
         let (state, _) = state.checked(&s.meta.id)?;
         items.push(Item {
+            position: selected.offset + k,
             stems: vec![s.meta.id.replace('/', "_")],
             text: s.meta.text.clone(),
             object,

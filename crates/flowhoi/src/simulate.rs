@@ -8,7 +8,7 @@
 
 use std::path::Path;
 
-use flowhoi_data::dataset::{Part, Sample};
+use flowhoi_data::dataset::{Sample, Selection};
 use flowhoi_hoi_repr::progress::{Progress, Ticker};
 use flowhoi_mano::HandModels;
 use flowhoi_metrics::report::SimRow;
@@ -28,8 +28,8 @@ pub fn sim_row(r: &SequenceResult) -> SimRow {
     }
 }
 
-/// Simulates the sequences of a dataset split (all for `None`), or the generated sequences in
-/// `generated`, at most `limit`, each named by its dataset id (the name of its report row).
+/// Simulates the sequences `selection` names (a split's part or all, at most a limit, a
+/// shard), or the generated sequences in `generated` for them, each named by its dataset id (the name of its report row).
 ///
 /// # Errors
 /// [`EvalError`] naming the dataset, file or sequence for an unreadable dataset, a hand-model
@@ -38,9 +38,8 @@ pub fn sim_row(r: &SequenceResult) -> SimRow {
 #[allow(clippy::too_many_arguments)]
 pub fn simulate_dataset(
     dataset: &Path,
-    split: Option<(&str, Part)>,
+    selection: &Selection,
     generated: Option<&Path>,
-    limit: Option<usize>,
     hands: &HandModels,
     allow_hand_mismatch: bool,
     config: &SimConfig,
@@ -55,7 +54,7 @@ pub fn simulate_dataset(
         }
     };
     config.validate().map_err(|e| at(dataset)(&e))?;
-    let (ds, samples) = open_checked(dataset, split, limit, hands, allow_hand_mismatch)?;
+    let (ds, samples) = open_checked(dataset, selection, hands, allow_hand_mismatch)?;
     let retargeters = allegro_retargeters(&sim_retarget_config()).map_err(|e| at(dataset)(&e))?;
     let tg = ds.manifest.grasp_frames.saturating_sub(1);
     let ticker = Ticker::new(progress, "simulated", samples.len());

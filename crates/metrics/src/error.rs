@@ -64,6 +64,14 @@ pub enum Error {
         /// Why.
         reason: String,
     },
+    /// A report file that cannot be read back, or reports that cannot be merged.
+    #[error("report {what}: {reason}")]
+    Report {
+        /// The file, or which reports.
+        what: String,
+        /// What is wrong.
+        reason: String,
+    },
     /// An action classifier file (`flowhoi classifier`'s JSON) cannot be read or written.
     #[error("classifier {path}: {reason}")]
     ClassifierFile {

@@ -69,7 +69,7 @@ pub struct FramePhysical {
 }
 
 /// Sequence-level physical metrics of one hand (or the average of two).
-#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct SequencePhysical {
     /// IV, cm³.
     pub iv_cm3: f64,

@@ -3,14 +3,14 @@
 use std::io::Write;
 use std::path::Path;
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
 use crate::physical::SequencePhysical;
 
 /// The metrics of one generated sequence. Metrics a run does not compute are `None` and are
 /// left out of the aggregate (never reported as NaN).
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct SequenceRow {
     /// A name for the sequence (data id, file name).
     pub name: String,
@@ -37,10 +37,13 @@ pub struct SequenceRow {
     pub acc_local_rad_s2: Option<f64>,
     /// Physics simulation of the sequence (`flowhoi-sim`), when run.
     pub sim: Option<SimRow>,
+    /// Whether the action classifier behind AR recognised the sequence's action, when run.
+    #[serde(default)]
+    pub action_correct: Option<bool>,
 }
 
 /// The physics-simulation result of one sequence: SR and HT over its trials.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct SimRow {
     /// Trials run.
     pub trials: usize,
@@ -73,12 +76,13 @@ impl SequenceRow {
             acc_global_rad_s2: None,
             acc_local_rad_s2: None,
             sim: None,
+            action_correct: None,
         }
     }
 }
 
 /// Means over the rows that have each metric, plus the set-level metrics.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Aggregate {
     /// Number of rows.
     pub sequences: usize,
@@ -112,7 +116,9 @@ pub struct Aggregate {
     pub sd: Option<f64>,
     /// Overall diversity (set-level).
     pub od: Option<f64>,
-    /// Action-recognition accuracy (set-level).
+    /// Action-recognition accuracy: the fraction of the rows with
+    /// [`SequenceRow::action_correct`] whose action was recognised (set it directly for a
+    /// classifier judged elsewhere).
     pub ar: Option<f64>,
     /// Simulation success rate in `[0, 1]` over all trials of the simulated rows.
     pub sr: Option<f64>,
@@ -138,7 +144,7 @@ pub struct Aggregate {
 /// assert!(report.to_json()?.contains("\"seq_b\""));
 /// # Ok::<(), flowhoi_metrics::Error>(())
 /// ```
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct EvalReport {
     /// Per-sequence rows.
     pub rows: Vec<SequenceRow>,
@@ -170,7 +176,7 @@ fn pooled(rows: &[SequenceRow]) -> (Option<f64>, Option<f64>) {
 }
 
 impl EvalReport {
-    /// Aggregates `rows` (set-level SD, OD and AR start empty; set them on `aggregate`).
+    /// Aggregates `rows` (set-level SD and OD start empty; set them on `aggregate`).
     pub fn new(rows: Vec<SequenceRow>) -> Self {
         let phys = |g: fn(&SequencePhysical) -> f64| {
             mean(rows.iter().filter_map(|r| r.physical.as_ref().map(g)))
@@ -196,7 +202,7 @@ impl EvalReport {
             acc_local_rad_s2: opt(|r| r.acc_local_rad_s2),
             sd: None,
             od: None,
-            ar: None,
+            ar: mean(rows.iter().filter_map(|r| r.action_correct.map(f64::from))),
             sr: None,
             ht_s: None,
         };
@@ -217,6 +223,87 @@ impl EvalReport {
         }
         (self.aggregate.sr, self.aggregate.ht_s) = pooled(&self.rows);
         unmatched
+    }
+
+    /// Records which rows' actions the classifier recognised, by row name, and updates AR.
+    /// Returns the names that matched no row.
+    pub fn attach_actions(
+        &mut self,
+        judged: impl IntoIterator<Item = (String, bool)>,
+    ) -> Vec<String> {
+        let mut unmatched = Vec::new();
+        for (name, correct) in judged {
+            match self.rows.iter_mut().find(|r| r.name == name) {
+                Some(r) => r.action_correct = Some(correct),
+                None => unmatched.push(name),
+            }
+        }
+        self.aggregate.ar = mean(
+            self.rows
+                .iter()
+                .filter_map(|r| r.action_correct.map(f64::from)),
+        );
+        unmatched
+    }
+
+    /// The report of the union of `parts` (the reports of the shards of one evaluation, in
+    /// shard order): their rows concatenated and the aggregate computed from them as
+    /// [`EvalReport::new`] does, so that the shards `0/N .. N-1/N` of an evaluation merge to
+    /// the unsharded report, to the bit.
+    ///
+    /// # Errors
+    /// [`Error::Report`] for no parts, a row name in two parts, or a part with set-level SD
+    /// or OD (those are not a function of the rows: compute them over the whole set).
+    pub fn merge(parts: Vec<EvalReport>) -> Result<Self> {
+        let bad = |reason: String| Error::Report {
+            what: "merge".into(),
+            reason,
+        };
+        if parts.is_empty() {
+            return Err(bad("no reports to merge".into()));
+        }
+        let mut seen = std::collections::HashSet::new();
+        let mut rows = Vec::new();
+        for (k, part) in parts.into_iter().enumerate() {
+            if part.aggregate.sd.is_some() || part.aggregate.od.is_some() {
+                return Err(bad(format!(
+                    "report {k} has the set-level SD or OD, which cannot be merged from parts"
+                )));
+            }
+            for row in part.rows {
+                if !seen.insert(row.name.clone()) {
+                    return Err(bad(format!(
+                        "sequence {:?} is in more than one report (report {k} repeats it): \
+                         are these shards of one evaluation?",
+                        row.name
+                    )));
+                }
+                rows.push(row);
+            }
+        }
+        Ok(EvalReport::new(rows))
+    }
+
+    /// Reads a report [`EvalReport::write`] wrote as JSON.
+    ///
+    /// # Errors
+    /// [`Error::Report`] for a file that cannot be read, a CSV report (it leaves out what a
+    /// merge needs: trial counts, contact frames), or JSON that is not a report.
+    pub fn read(path: impl AsRef<Path>) -> Result<Self> {
+        let path = path.as_ref();
+        let bad = |reason: String| Error::Report {
+            what: path.display().to_string(),
+            reason,
+        };
+        if path.extension().is_some_and(|e| e == "csv") {
+            return Err(bad(
+                "a CSV report cannot be read back (it leaves out trial counts and contact \
+                 frames); write the reports as .json"
+                    .into(),
+            ));
+        }
+        let text = std::fs::read_to_string(path).map_err(|e| bad(e.to_string()))?;
+        serde_json::from_str(&text).map_err(|e| bad(format!("not an evaluation report: {e}")))
     }
 
     /// Pretty JSON of rows and aggregate.
@@ -330,6 +417,97 @@ mod tests {
         assert!(csv.lines().next().unwrap().ends_with(",sr,ht_s"));
         assert!(csv.lines().nth(1).unwrap().ends_with(",0.8,2"), "{csv}");
         assert!(csv.lines().nth(3).unwrap().ends_with(",,"), "{csv}");
+    }
+
+    fn row(k: usize) -> SequenceRow {
+        let x = (k as f64 + 1.0) * 0.1 + 1.0 / 3.0;
+        let mut r = SequenceRow::new(format!("seq_{k}"));
+        r.physical = Some(SequencePhysical {
+            iv_cm3: x.powi(3),
+            id_cm: x.sqrt(),
+            cr: x / 7.0,
+            ivu_cm: x.ln(),
+            contact_frames: k,
+        });
+        r.phy = Some(k.is_multiple_of(3));
+        r.fde_m = Some(x * std::f64::consts::PI);
+        r.jerk_m_s3 = k.is_multiple_of(2).then_some(x.exp());
+        r.sim = Some(SimRow {
+            trials: 10,
+            successes: k % 4,
+            holding_time_s: (!k.is_multiple_of(4)).then_some(x / 9.0),
+        });
+        r.action_correct = Some(k % 5 != 1);
+        r
+    }
+
+    #[test]
+    fn shards_merge_to_the_whole_report_through_json() {
+        let whole = EvalReport::new((0..11).map(row).collect());
+        assert!(whole.aggregate.ar.is_some() && whole.aggregate.ht_s.is_some());
+        let dir = tempfile::tempdir().unwrap();
+        let mut parts = Vec::new();
+        for (k, range) in [0..4, 4..7, 7..11].into_iter().enumerate() {
+            let part = EvalReport::new(whole.rows[range].to_vec());
+            let path = dir.path().join(format!("shard_{k}.json"));
+            part.write(&path).unwrap();
+            parts.push(EvalReport::read(&path).unwrap());
+        }
+        let merged = EvalReport::merge(parts).unwrap();
+        assert_eq!(merged, whole);
+        assert_eq!(merged.to_json().unwrap(), whole.to_json().unwrap());
+        // The parts' own aggregates differ from the whole's: the merge recomputes it.
+        let first = EvalReport::new(whole.rows[0..4].to_vec());
+        assert_ne!(first.aggregate.fde_m, whole.aggregate.fde_m);
+    }
+
+    #[test]
+    fn merge_and_read_refuse_what_they_cannot_do() {
+        let a = EvalReport::new(vec![row(0), row(1)]);
+        let b = EvalReport::new(vec![row(1)]);
+        let e = EvalReport::merge(vec![a.clone(), b])
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("\"seq_1\"") && e.contains("more than one"),
+            "{e}"
+        );
+        assert!(EvalReport::merge(Vec::new()).is_err());
+        let mut c = EvalReport::new(vec![row(2)]);
+        c.aggregate.sd = Some(1.0);
+        let e = EvalReport::merge(vec![a.clone(), c])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("SD or OD"), "{e}");
+        let dir = tempfile::tempdir().unwrap();
+        let csv = dir.path().join("r.csv");
+        a.write(&csv).unwrap();
+        let e = EvalReport::read(&csv).unwrap_err().to_string();
+        assert!(e.contains("CSV") && e.contains("r.csv"), "{e}");
+        let junk = dir.path().join("j.json");
+        std::fs::write(&junk, "{\"rows\": 3}").unwrap();
+        let e = EvalReport::read(&junk).unwrap_err().to_string();
+        assert!(e.contains("not an evaluation report"), "{e}");
+        let e = EvalReport::read(dir.path().join("missing.json")).unwrap_err();
+        assert!(e.to_string().contains("missing.json"), "{e}");
+    }
+
+    #[test]
+    fn ar_is_the_mean_of_the_judged_rows() {
+        let mut r = EvalReport::new(vec![
+            SequenceRow::new("a"),
+            SequenceRow::new("b"),
+            SequenceRow::new("c"),
+        ]);
+        assert_eq!(r.aggregate.ar, None);
+        let unmatched = r.attach_actions([
+            ("a".to_string(), true),
+            ("c".to_string(), false),
+            ("q".to_string(), true),
+        ]);
+        assert_eq!(unmatched, vec!["q".to_string()]);
+        assert_eq!(r.aggregate.ar, Some(0.5));
+        assert_eq!(EvalReport::new(r.rows.clone()).aggregate.ar, Some(0.5));
     }
 
     #[test]

@@ -29,6 +29,7 @@ use flowhoi_mano::hands::{HandModels, HandModelsRecord};
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
+use crate::shard::Shard;
 
 mod write;
 
@@ -261,6 +262,21 @@ pub struct Manifest {
     /// models' bases). `None` only in manifests written before flowhoi recorded it.
     #[serde(default)]
     pub hands: Option<HandModelsRecord>,
+    /// For the dataset of one shard of a conversion (`preprocess-grab --shard`): which shard,
+    /// of how many source files. Its statistics are over all its sequences (it has none when it
+    /// holds no sequence: every file of the shard failed); merging the shards
+    /// ([`crate::preprocess::merge_grab_shards`]) gives the whole conversion.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub shard: Option<ShardRecord>,
+}
+
+/// What a shard's dataset records of its conversion.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ShardRecord {
+    /// The shard.
+    pub shard: Shard,
+    /// The source files of the whole conversion (all shards).
+    pub files: usize,
 }
 
 /// A dataset directory opened for reading.
@@ -269,6 +285,52 @@ pub struct Dataset {
     dir: PathBuf,
     /// The manifest.
     pub manifest: Manifest,
+}
+
+/// Which sequences of a dataset a job takes ([`Dataset::select`]): `part` of split `split`
+/// (all sequences for `None`), the first `limit` of those, and of those shard `shard`.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Selection {
+    /// A split and its part; all sequences for `None`.
+    pub split: Option<(String, Part)>,
+    /// At most this many sequences (before sharding).
+    pub limit: Option<usize>,
+    /// The shard of the limited selection ([`Shard::WHOLE`] for all of it).
+    pub shard: Shard,
+}
+
+impl Selection {
+    /// All sequences of `part` of `split` (all sequences for `None`).
+    pub fn split(split: Option<(&str, Part)>) -> Self {
+        Selection {
+            split: split.map(|(s, p)| (s.to_string(), p)),
+            limit: None,
+            shard: Shard::WHOLE,
+        }
+    }
+
+    /// The same, at most `limit` sequences.
+    pub fn with_limit(mut self, limit: Option<usize>) -> Self {
+        self.limit = limit;
+        self
+    }
+
+    /// The same, only shard `shard`.
+    pub fn with_shard(mut self, shard: Shard) -> Self {
+        self.shard = shard;
+        self
+    }
+}
+
+/// What [`Dataset::select`] read.
+#[derive(Debug, Clone)]
+pub struct Selected {
+    /// The shard's sequences, in manifest order.
+    pub samples: Vec<Sample>,
+    /// The position of the first of them in the unsharded selection.
+    pub offset: usize,
+    /// The number of sequences of the unsharded selection.
+    pub total: usize,
 }
 
 /// One sequence read back.
@@ -402,6 +464,32 @@ impl Dataset {
     /// [`Error::Dataset`] for an unknown split or a shard whose shape disagrees with the
     /// manifest.
     pub fn load(&self, split: Option<(&str, Part)>) -> Result<Vec<Sample>> {
+        let want = self.metas(split)?;
+        self.read_samples(want)
+    }
+
+    /// The sequences a [`Selection`] names: its split's part, the first `limit` of them, and
+    /// of those its shard, with the position of the shard's first sequence among the
+    /// selection before sharding (see [`crate::shard`]). Only the shard's sequences are read.
+    ///
+    /// # Errors
+    /// As [`Dataset::load`].
+    pub fn select(&self, selection: &Selection) -> Result<Selected> {
+        let mut want = self.metas(selection.split.as_ref().map(|(s, p)| (s.as_str(), *p)))?;
+        if let Some(n) = selection.limit {
+            want.truncate(n);
+        }
+        let total = want.len();
+        let (offset, want) = selection.shard.take(want);
+        Ok(Selected {
+            samples: self.read_samples(want)?,
+            offset,
+            total,
+        })
+    }
+
+    /// The records of `part` of split `split` (all for `None`), in manifest order.
+    fn metas(&self, split: Option<(&str, Part)>) -> Result<Vec<&SequenceMeta>> {
         let parts = match split {
             Some((name, _)) => {
                 Some(
@@ -430,6 +518,11 @@ impl Dataset {
             })
             .map(|(_, m)| m)
             .collect();
+        Ok(want)
+    }
+
+    /// The windows of `want`, read shard file by shard file.
+    fn read_samples(&self, want: Vec<&SequenceMeta>) -> Result<Vec<Sample>> {
         let mut out = Vec::with_capacity(want.len());
         let mut cache: Option<(usize, Vec<f32>)> = None;
         let layout = self.layout()?;

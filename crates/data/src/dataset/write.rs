@@ -14,7 +14,9 @@ use flowhoi_hoi_repr::{Field, FrameLayout, HoiSequence};
 use flowhoi_mano::hands::HandModelsRecord;
 use flowhoi_scene_tokens::ply::{GaussianSplats, write_splats_ply};
 
-use super::{FORMAT, Manifest, ObjectEntry, Part, SequenceMeta, SplitRule, StdMode, VERSION};
+use super::{
+    FORMAT, Manifest, ObjectEntry, Part, SequenceMeta, ShardRecord, SplitRule, StdMode, VERSION,
+};
 use crate::error::{Error, Result};
 
 /// The file a [`DatasetWriter`] keeps in its directory until [`DatasetWriter::finish`]: it
@@ -48,6 +50,7 @@ pub struct DatasetWriter {
     finished: bool,
     /// Per-sequence sums for the statistics, kept so that a split can be chosen at the end.
     sums: Vec<Moments>,
+    shard: Option<ShardRecord>,
 }
 
 #[derive(Debug, Clone)]
@@ -168,6 +171,7 @@ impl DatasetWriter {
             staged,
             finished: false,
             sums: Vec::new(),
+            shard: None,
         })
     }
 
@@ -186,6 +190,12 @@ impl DatasetWriter {
         }
         self.layout = layout;
         Ok(self)
+    }
+
+    /// Marks the dataset as one shard of a conversion (recorded in the manifest).
+    pub fn with_shard(mut self, shard: Option<ShardRecord>) -> Self {
+        self.shard = shard;
+        self
     }
 
     /// Whether an object has been added.
@@ -236,6 +246,11 @@ impl DatasetWriter {
     pub fn add_failure(&mut self, path: &Path, error: &Error) {
         self.failures
             .push((path.display().to_string(), error.to_string()));
+    }
+
+    /// Records a failure as another manifest has it (`path`, the error's text).
+    pub fn add_failure_record(&mut self, path: &str, error: &str) {
+        self.failures.push((path.into(), error.into()));
     }
 
     /// Adds one window. Its object must have been added.
@@ -384,13 +399,20 @@ impl DatasetWriter {
             .zip(&in_stats)
             .filter_map(|(m, &keep)| keep.then_some(m))
             .collect();
-        if picked.is_empty() {
+        // A shard of a conversion may hold no training sequence (or none at all); its
+        // statistics are the merge's to compute, so it is written without them.
+        if picked.is_empty() && self.shard.is_none() {
             return Err(self.bad("no training sequences for the statistics".into()));
         }
-        for (suffix, layout, grasp) in [
-            ("full", self.layout, false),
-            ("grasp", self.layout.grasp_part(), true),
-        ] {
+        let stats: &[_] = if picked.is_empty() {
+            &[]
+        } else {
+            &[
+                ("full", self.layout, false),
+                ("grasp", self.layout.grasp_part(), true),
+            ]
+        };
+        for &(suffix, layout, grasp) in stats {
             let (mean, std) = statistics(&picked, layout, grasp, std_mode);
             for (kind, v) in [("Mean", mean), ("Std", std)] {
                 let arr =
@@ -419,6 +441,7 @@ impl DatasetWriter {
             scenes: self.scenes.clone(),
             failures: self.failures.clone(),
             hands: Some(self.hands.clone()),
+            shard: self.shard,
         };
         let json = serde_json::to_vec_pretty(&manifest).map_err(|e| self.failed("manifest", e))?;
         let path = self.dir.join("manifest.json");

@@ -5,12 +5,16 @@
 //! flowhoi generate --text "lift the mug" --object mug.obj --init state.json --seed 3
 //! flowhoi synth --out target/synth --sequences 2000
 //! flowhoi preprocess-grab --grab <grab_root> --mano <mano_dir> --out <dataset> [--mirror]
+//! flowhoi preprocess-grab --grab <grab_root> --mano <mano_dir> --shard 0/4 --out part_0   # .. 3/4
+//! flowhoi preprocess-grab --merge part_0 part_1 part_2 part_3 --out <dataset>
 //! flowhoi eval --dataset <dataset> --mano <mano_dir> --out report.json   # data made with MANO
 //! flowhoi render --dataset target/synth --index 0 --out target/render
 //! flowhoi render --motion seq.npy --object mug.obj --out target/render
 //! flowhoi eval --dataset target/synth --split random --part test --out report.json
 //! flowhoi classifier --dataset target/synth --split random --out target/classifier.json
 //! flowhoi eval --dataset target/synth --split random --generated gen/ --classifier target/classifier.json --out report.json
+//! flowhoi eval --dataset target/synth --split random --shard 0/3 --out shard_0.json   # and 1/3, 2/3
+//! flowhoi eval --merge shard_0.json shard_1.json shard_2.json --out report.json
 //! flowhoi train --config configs/demo_interaction.toml --out target/runs/interaction
 //! flowhoi train --resume --out target/runs/interaction
 //! flowhoi train --resume-from target/runs/interaction/checkpoints/step-00000400 --out target/runs/interaction
@@ -23,12 +27,14 @@ use std::sync::Mutex;
 
 use anyhow::{Context, bail};
 use clap::{Args, Parser, Subcommand};
+use flowhoi::data::dataset::Selection;
 use flowhoi::data::dataset::{Dataset, Part};
 use flowhoi::data::preprocess::{
-    PreprocessConfig, preprocess_dir_with_progress, write_grab_dataset,
+    PreprocessConfig, preprocess_shard_with_progress, write_grab_dataset,
 };
+use flowhoi::data::shard::Shard;
 use flowhoi::data::synth::{SynthConfig, synthesize_with_progress};
-use flowhoi::eval::{action_recognition, evaluate_dataset_with_progress, plot_distributions};
+use flowhoi::eval::{action_judgements, evaluate_dataset_with_progress, plot_distributions};
 use flowhoi::export::sheet::SheetConfig;
 use flowhoi::export::write_all;
 use flowhoi::hoi_repr::progress::Progress;
@@ -137,6 +143,11 @@ enum Command {
         /// With --dataset: at most this many sequences.
         #[arg(long, requires = "dataset")]
         limit: Option<usize>,
+        /// With --dataset: only shard I of N of the (limited) selection, 0-based (e.g.
+        /// --shard $SLURM_ARRAY_TASK_ID/8); the N shards together write the unsharded job's
+        /// files (each sequence's seed is --seed + its position in the whole selection).
+        #[arg(long, requires = "dataset", value_name = "I/N")]
+        shard: Option<Shard>,
         /// A flan-t5 directory (config.json, tokenizer.json, weights).
         #[arg(long)]
         text_encoder: Option<PathBuf>,
@@ -199,8 +210,8 @@ enum Command {
     /// Converts a GRAB download (grab/ and tools/) into a dataset directory.
     PreprocessGrab {
         /// The GRAB root (holds grab/s1.. and tools/).
-        #[arg(long)]
-        grab: PathBuf,
+        #[arg(long, required_unless_present = "merge")]
+        grab: Option<PathBuf>,
         /// The MANO models GRAB is posed with (--mano DIR or $FLOWHOI_MANO_DIR; required).
         #[command(flatten)]
         hands: HandArgs,
@@ -213,12 +224,22 @@ enum Command {
         /// Keep wrists in world coordinates.
         #[arg(long)]
         no_canonicalize: bool,
+        /// Convert only shard I of N of the sorted GRAB files, 0-based (e.g. --shard
+        /// $SLURM_ARRAY_TASK_ID/8), into a shard dataset; merge the shards with --merge.
+        #[arg(long, value_name = "I/N")]
+        shard: Option<Shard>,
+        /// Merge these shard datasets of one conversion (any order, every shard once) into
+        /// the dataset of the whole at --out: the unsharded conversion's sequences, splits and
+        /// statistics.
+        #[arg(long, num_args = 1.., value_name = "SHARD_DIR", conflicts_with_all = ["grab", "shard", "mirror", "no_canonicalize"])]
+        merge: Vec<PathBuf>,
     },
-    /// Runs the metrics over a dataset split, or generated sequences against it.
+    /// Runs the metrics over a dataset split, or generated sequences against it; or merges
+    /// the JSON reports of its shards (--merge).
     Eval {
         /// The dataset directory.
-        #[arg(long)]
-        dataset: PathBuf,
+        #[arg(long, required_unless_present = "merge")]
+        dataset: Option<PathBuf>,
         /// Split name (e.g. random, objects_unseen); all sequences if absent.
         #[arg(long)]
         split: Option<String>,
@@ -231,6 +252,19 @@ enum Command {
         /// Evaluate at most this many sequences.
         #[arg(long)]
         limit: Option<usize>,
+        /// Only shard I of N of the (limited) selection, 0-based (e.g. --shard
+        /// $SLURM_ARRAY_TASK_ID/8); merge the shards' JSON reports with --merge.
+        #[arg(long, value_name = "I/N")]
+        shard: Option<Shard>,
+        /// Merge these JSON reports of the shards of one evaluation (in shard order) into the
+        /// report of the whole, written to --out: the same report as the unsharded run.
+        #[arg(
+            long,
+            num_args = 1..,
+            value_name = "REPORT",
+            conflicts_with_all = ["dataset", "split", "generated", "limit", "shard", "classifier", "sim"]
+        )]
+        merge: Vec<PathBuf>,
         /// An action classifier (`flowhoi classifier`) for the set-level AR.
         #[arg(long)]
         classifier: Option<PathBuf>,
@@ -472,13 +506,43 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             out,
             mirror,
             no_canonicalize,
-        } => preprocess(grab, &hands, out, mirror, !no_canonicalize),
+            shard,
+            merge,
+        } => match grab {
+            Some(grab) => preprocess(
+                grab,
+                &hands,
+                out,
+                mirror,
+                !no_canonicalize,
+                shard.unwrap_or_default(),
+            ),
+            None => {
+                for p in &merge {
+                    if out == *p {
+                        bail!("--out {} is one of the --merge inputs", out.display());
+                    }
+                }
+                let t = std::time::Instant::now();
+                let m = flowhoi::data::preprocess::merge_grab_shards(&out, &merge)?;
+                println!(
+                    "{} shards merged: {} sequences written to {} in {:.1} s",
+                    merge.len(),
+                    m.sequences.len(),
+                    out.display(),
+                    t.elapsed().as_secs_f64()
+                );
+                Ok(ExitCode::SUCCESS)
+            }
+        },
         Command::Eval {
             dataset,
             split,
             part,
             generated,
             limit,
+            shard,
+            merge,
             classifier,
             out,
             force,
@@ -486,10 +550,21 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             sim_args,
             hands,
         } => {
-            let part = parse_part(&part)?;
-            let split = split.as_deref().map(|s| (s, part));
-            let sim_config = if sim { Some(sim_args.config()?) } else { None };
             let plot = out.with_extension("png");
+            let Some(dataset) = dataset else {
+                return merge_reports(&merge, &out, &plot, force);
+            };
+            let part = parse_part(&part)?;
+            let selection = Selection::split(split.as_deref().map(|s| (s, part)))
+                .with_limit(limit)
+                .with_shard(shard.unwrap_or_default());
+            if !selection.shard.is_whole() && out.extension().is_some_and(|e| e == "csv") {
+                bail!(
+                    "--shard with a .csv --out: a shard's report is merged from JSON (the CSV \
+                     leaves out trial counts); write it as .json"
+                );
+            }
+            let sim_config = if sim { Some(sim_args.config()?) } else { None };
             let mut inputs = vec![dataset.as_path()];
             inputs.extend(generated.as_deref());
             inputs.extend(classifier.as_deref());
@@ -497,12 +572,11 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             // evaluate_dataset checks them against the dataset (once, before any file).
             let models = hands.load()?;
             // AR first: it is quick, so a bad classifier fails before the evaluation runs.
-            let ar = match classifier {
-                Some(p) => Some(action_recognition(
+            let judged = match classifier {
+                Some(p) => Some(action_judgements(
                     &dataset,
-                    split,
+                    &selection,
                     generated.as_deref(),
-                    limit,
                     &LogisticActionClassifier::load(&p)?,
                 )?),
                 None => None,
@@ -510,23 +584,26 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             let bars = Bars::new();
             let report = evaluate_dataset_with_progress(
                 &dataset,
-                split,
+                &selection,
                 generated.as_deref(),
-                limit,
                 &models,
                 hands.allow_hand_mismatch,
                 &bars,
             );
             bars.finish();
             let mut report = report?;
-            report.aggregate.ar = ar;
+            if let Some(judged) = judged {
+                let unmatched = report.attach_actions(judged);
+                if !unmatched.is_empty() {
+                    bail!("classified sequences without a report row: {unmatched:?}");
+                }
+            }
             if let Some((config, options)) = &sim_config {
                 let bars = Bars::new();
                 let sims = flowhoi::simulate::simulate_dataset(
                     &dataset,
-                    split,
+                    &selection,
                     generated.as_deref(),
-                    limit,
                     &models,
                     hands.allow_hand_mismatch,
                     config,
@@ -619,6 +696,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             split,
             part,
             limit,
+            shard,
             text_encoder,
             mode,
             steps,
@@ -639,8 +717,9 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             let part = parse_part(&part)?;
             let dataset = dataset.map(|dir| DatasetJob {
                 dir,
-                split: split.map(|s| (s, part)),
-                limit,
+                selection: Selection::split(split.as_deref().map(|s| (s, part)))
+                    .with_limit(limit)
+                    .with_shard(shard.unwrap_or_default()),
             });
             let stages = grasp_checkpoint.zip(interaction_checkpoint);
             use flowhoi::preset::{SamplerMode, SamplerSettings};
@@ -835,6 +914,7 @@ fn preprocess(
     out: PathBuf,
     mirror: bool,
     canon: bool,
+    shard: Shard,
 ) -> anyhow::Result<ExitCode> {
     let config = PreprocessConfig {
         canonicalize: canon,
@@ -849,12 +929,17 @@ fn preprocess(
     let hands = hand_args.load()?;
     eprintln!("hand models: {}", hands.record().describe());
     let bars = Bars::new();
-    let report = preprocess_dir_with_progress(&grab, &hands, &config, &bars);
+    let report = preprocess_shard_with_progress(&grab, &hands, &config, shard, &bars);
     bars.finish();
     let report = report?;
     let manifest = write_grab_dataset(&out, &grab, &report, &hands, &config, mirror)?;
+    let what = if shard.is_whole() {
+        String::new()
+    } else {
+        format!(" (shard {shard} of the GRAB files)")
+    };
     println!(
-        "{} sequences written to {}",
+        "{} sequences written to {}{what}",
         manifest.sequences.len(),
         out.display()
     );
@@ -917,6 +1002,37 @@ impl Progress for Bars {
 }
 
 /// `--part`'s value.
+/// `flowhoi eval --merge`: the shards' JSON reports, in the order given, as one report (and
+/// its distributions plot).
+fn merge_reports(
+    parts: &[PathBuf],
+    out: &std::path::Path,
+    plot: &std::path::Path,
+    force: bool,
+) -> anyhow::Result<ExitCode> {
+    let inputs: Vec<&std::path::Path> = parts.iter().map(PathBuf::as_path).collect();
+    check_outputs(&[out.to_path_buf(), plot.to_path_buf()], &inputs, force)?;
+    let reports = parts
+        .iter()
+        .map(flowhoi::metrics::report::EvalReport::read)
+        .collect::<Result<Vec<_>, _>>()?;
+    let report = flowhoi::metrics::report::EvalReport::merge(reports)?;
+    if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    }
+    report.write(out)?;
+    flowhoi::export::sheet::write_png(plot, &plot_distributions(&report)?)?;
+    eprintln!(
+        "{} reports, {} sequences: {}; distributions: {}",
+        parts.len(),
+        report.rows.len(),
+        out.display(),
+        plot.display()
+    );
+    println!("{}", report.to_json()?);
+    Ok(ExitCode::SUCCESS)
+}
+
 fn parse_part(part: &str) -> anyhow::Result<Part> {
     Ok(match part {
         "train" => Part::Train,
