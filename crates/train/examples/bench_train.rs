@@ -1,4 +1,6 @@
-//! Times training steps on a synthetic dataset and prints JSON.
+//! Times training steps on a synthetic dataset and prints JSON: seconds per step and where
+//! they go (`breakdown_s`: batch assembly, the weights' upload, forward, backward, the
+//! gradients' download with norm and clipping, the optimizer).
 //!
 //! `cargo run --release -p flowhoi-train --example bench_train -- <dataset> [stage] [d] [ff] [layers] [batch] [steps]`
 #![allow(clippy::unwrap_used, clippy::expect_used)]
@@ -45,8 +47,21 @@ fn main() -> anyhow::Result<()> {
     let start = std::time::Instant::now();
     let n: usize = steps.parse()?;
     let mut loss = 0.0;
+    let mut parts = [0.0f64; 6];
     for _ in 0..n {
-        loss = t.step()?.loss;
+        let st = t.step()?;
+        loss = st.loss;
+        let p = st.times;
+        for (acc, v) in parts.iter_mut().zip([
+            p.data,
+            p.upload,
+            p.forward,
+            p.backward,
+            p.gradients,
+            p.optimizer,
+        ]) {
+            *acc += v / n as f64;
+        }
     }
     let s = start.elapsed().as_secs_f64() / n as f64;
     let params: usize = t
@@ -61,6 +76,11 @@ fn main() -> anyhow::Result<()> {
             "stage": stage, "latent_dim": d, "ff_size": ff, "layers": layers, "batch": batch,
             "parameters": params, "seconds_per_step": s, "sequences_per_second": c.batch as f64 / s,
             "last_loss": loss,
+            // Mean seconds per step of each part (StepTimes), in order.
+            "breakdown_s": {
+                "data": parts[0], "upload": parts[1], "forward": parts[2],
+                "backward": parts[3], "gradients": parts[4], "optimizer": parts[5],
+            },
         })
     );
     Ok(())

@@ -29,4 +29,4 @@ pub mod trainer;
 pub use card::{ModelCard, TrainedModel, new_card, write_card};
 pub use config::{Stage, TrainConfig};
 pub use error::{Error, Result};
-pub use trainer::{StepStats, Trainer, train, train_resume_from};
+pub use trainer::{StepStats, StepTimes, Trainer, train, train_resume_from};

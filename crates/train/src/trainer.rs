@@ -52,6 +52,28 @@ pub struct StepStats {
     pub temperature: f64,
     /// Wall seconds of the step.
     pub seconds: f64,
+    /// Where the step's time went (not in the CSV log; JSONL has it).
+    #[serde(default)]
+    pub times: StepTimes,
+}
+
+/// Wall seconds of the parts of one step, in order: what `bench_train` prints, and the
+/// baseline of the device-resident trainer (the host round trips are `upload` and
+/// `gradients`).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct StepTimes {
+    /// Drawing the batch and assembling its host arrays (noise, times, masks, text, BPS).
+    pub data: f64,
+    /// Building the model on the device from the host weights (every parameter uploaded).
+    pub upload: f64,
+    /// The forward pass and the loss, up to the loss's value on the host.
+    pub forward: f64,
+    /// Backpropagation.
+    pub backward: f64,
+    /// Collecting the gradients by state-dict key on the host, their norm and clipping.
+    pub gradients: f64,
+    /// The AdamW update of the host weights.
+    pub optimizer: f64,
 }
 
 /// Replaces every parameter by its gradient (zeros where it has none).
@@ -228,10 +250,19 @@ impl Trainer {
             bps.extend_from_slice(&set.bps[set.object_of[i]]);
         }
 
+        let mut times = StepTimes::default();
+        let mut lap = start;
+        let mut split = |slot: &mut f64| {
+            let now = Instant::now();
+            *slot = (now - lap).as_secs_f64();
+            lap = now;
+        };
+        split(&mut times.data);
         let mut w = self.weights.clone();
         let tmr = self.tmr(&mut w, dev);
         let model =
             HoiDit::from_weights(&self.dit_config, w, dev)?.with_prediction(cfg.prediction());
+        split(&mut times.upload);
         let t3 = |v: Vec<f32>, s: [usize; 3]| Tensor::<3>::from_data(TensorData::new(v, s), dev);
         let x1_t = t3(x1, [b, t, f]);
         let text_t = t3(feats, [b, tokens, e]);
@@ -274,7 +305,9 @@ impl Trainer {
             Some(a) => scalar(a)?,
             None => 0.0,
         };
+        split(&mut times.forward);
         let grads = loss.backward();
+        split(&mut times.backward);
         let gm = model.map(&mut GradMapper { grads: &grads });
         let mut g = gm.to_weights("gradients")?;
         for k in g
@@ -312,9 +345,11 @@ impl Trainer {
                 }
             }
         }
+        split(&mut times.gradients);
         let lr = cfg.lr_at(self.step);
         let optim_cfg = cfg.optim.clone();
         self.optim.update(&mut self.weights, &g, lr, &optim_cfg);
+        split(&mut times.optimizer);
         self.step += 1;
         Ok(StepStats {
             step: self.step,
@@ -325,6 +360,7 @@ impl Trainer {
             grad_norm: norm,
             temperature: temp,
             seconds: start.elapsed().as_secs_f64(),
+            times,
         })
     }
 
