@@ -15,25 +15,6 @@ fn err(o: &Output) -> String {
     common::stderr(o)
 }
 
-/// Every file under `dir` with its bytes, sorted: a snapshot to compare after a refusal.
-fn snapshot(dir: &Path) -> Vec<(PathBuf, Vec<u8>)> {
-    let mut out = Vec::new();
-    let mut stack = vec![dir.to_path_buf()];
-    while let Some(d) = stack.pop() {
-        for e in std::fs::read_dir(&d).unwrap() {
-            let p = e.unwrap().path();
-            if p.is_dir() {
-                stack.push(p);
-            } else {
-                let bytes = std::fs::read(&p).unwrap();
-                out.push((p, bytes));
-            }
-        }
-    }
-    out.sort();
-    out
-}
-
 /// The GRAB fixtures preprocessed (MANO-format test models) into `dir/ds`.
 fn dataset(dir: &Path) -> PathBuf {
     let data = dir.join("ds");
@@ -147,7 +128,7 @@ fn resume_refuses_checkpoints_without_a_state_and_touches_nothing() {
     }
     std::fs::write(run.join("metrics.csv"), b"step,loss\n400,0.1\n").unwrap();
     let cfg = tiny_config(dir.path(), &dir.path().join("nowhere"), "interaction", 10);
-    let before = snapshot(&run);
+    let before = common::files(&run);
     for args in [
         vec!["train", "--resume", "--config", s(&cfg), "--out", s(&run)],
         vec!["train", "--config", s(&cfg), "--out", s(&run)],
@@ -159,7 +140,7 @@ fn resume_refuses_checkpoints_without_a_state_and_touches_nothing() {
             e.contains("no state.json") && e.contains("step-00000400"),
             "{e}"
         );
-        assert_eq!(snapshot(&run), before, "{args:?} changed the run");
+        assert_eq!(common::files(&run), before, "{args:?} changed the run");
     }
     // A run that never checkpointed is kept too unless --resume says to restart it.
     let fresh = dir.path().join("fresh");
@@ -202,14 +183,14 @@ fn resume_from_continues_a_run_whose_state_is_gone() {
     assert_eq!(o.status.code(), Some(1));
     assert!(err(&o).contains("--resume-from"), "{}", err(&o));
     // Another run's checkpoint, and (below) an older one of this run, are refused untouched.
-    let before = snapshot(&cut);
+    let before = common::files(&cut);
     let o = train(
         &cut,
         &["--resume-from", s(&whole.join("checkpoints/step-00000010"))],
     );
     assert_eq!(o.status.code(), Some(1));
     assert!(err(&o).contains("is not one of"), "{}", err(&o));
-    assert_eq!(snapshot(&cut), before);
+    assert_eq!(common::files(&cut), before);
     let five = cut.join("checkpoints/step-00000005");
     let o = train(&cut, &["--resume-from", s(&five)]);
     assert!(o.status.success(), "{}", err(&o));
@@ -250,7 +231,7 @@ fn outputs_never_overwrite_inputs_and_existing_files_need_force() {
     let generated = dir.path().join("gen");
     std::fs::create_dir_all(&generated).unwrap();
     std::fs::write(generated.join("x.npy"), b"not touched").unwrap();
-    let before = snapshot(&data);
+    let before = common::files(&data);
     let manifest = data.join("manifest.json");
     let report_png = dir.path().join("rep.png");
     let generated_x = generated.join("x.npy");
@@ -291,7 +272,7 @@ fn outputs_never_overwrite_inputs_and_existing_files_need_force() {
             assert!(err(&o).contains(needle), "{a:?}: {}", err(&o));
         }
     }
-    assert_eq!(snapshot(&data), before, "the dataset changed");
+    assert_eq!(common::files(&data), before, "the dataset changed");
     assert_eq!(
         std::fs::read(generated.join("x.npy")).unwrap(),
         b"not touched"
@@ -620,11 +601,11 @@ fn datasets_fail_early_leave_nothing_and_are_never_written_over() {
 
     // A dataset is never written over another.
     let data = dataset(dir.path());
-    let before = snapshot(&data);
+    let before = common::files(&data);
     let o = flowhoi(&["synth", "--sequences", "1", "--out", s(&data)]);
     assert_eq!(o.status.code(), Some(1));
     assert!(err(&o).contains("not empty"), "{}", err(&o));
-    assert_eq!(snapshot(&data), before);
+    assert_eq!(common::files(&data), before);
 }
 
 /// SIGINT or SIGTERM during a run removed nothing (a dataset directory without a manifest,
@@ -681,7 +662,7 @@ fn interrupted_runs_leave_nothing_and_killed_ones_are_swept_next_time() {
     let mut child = start(&out);
     signal(&child, "-KILL");
     child.wait().unwrap();
-    let before = snapshot(&out);
+    let before = common::files(&out);
     let o = flowhoi(&["synth", "--sequences", "1", "--out", s(&out)]);
     assert_eq!(o.status.code(), Some(1));
     assert!(
@@ -689,7 +670,7 @@ fn interrupted_runs_leave_nothing_and_killed_ones_are_swept_next_time() {
         "{}",
         err(&o)
     );
-    assert_eq!(snapshot(&out), before);
+    assert_eq!(common::files(&out), before);
 
     // Stale temporary files of a dead process are swept by the next write into their
     // directory; a live process's, and a user's files that look alike, are kept.

@@ -7,25 +7,7 @@ use std::path::Path;
 
 mod common;
 
-use common::{flowhoi, grab_dataset, grab_fixtures, mano, s, stderr};
-
-/// Every file under `dir`, relative path → bytes.
-fn tree(dir: &Path) -> BTreeMap<String, Vec<u8>> {
-    let mut out = BTreeMap::new();
-    let mut stack = vec![dir.to_path_buf()];
-    while let Some(d) = stack.pop() {
-        for e in std::fs::read_dir(&d).unwrap() {
-            let p = e.unwrap().path();
-            if p.is_dir() {
-                stack.push(p);
-            } else {
-                let rel = p.strip_prefix(dir).unwrap().display().to_string();
-                out.insert(rel, std::fs::read(&p).unwrap());
-            }
-        }
-    }
-    out
-}
+use common::{files, flowhoi, grab_dataset, grab_fixtures, mano, s, stderr};
 
 fn assert_same_files(a: &BTreeMap<String, Vec<u8>>, b: &BTreeMap<String, Vec<u8>>) {
     assert_eq!(a.keys().collect::<Vec<_>>(), b.keys().collect::<Vec<_>>());
@@ -64,7 +46,7 @@ fn generate_and_eval_shards_equal_the_unsharded_run() {
         }
         let o = flowhoi(&args);
         assert!(o.status.success(), "{}", stderr(&o));
-        tree(out)
+        files(out)
     };
     let whole = dir.path().join("gen");
     let all = generate(&whole, None);
@@ -233,7 +215,7 @@ fn preprocess_shards_merge_to_the_unsharded_dataset() {
         s(&merged),
     ]);
     assert!(o.status.success(), "{}", stderr(&o));
-    assert_same_files(&tree(&whole), &tree(&merged));
+    assert_same_files(&files(&whole), &files(&merged));
     let o = flowhoi(&[
         "preprocess-grab",
         "--merge",

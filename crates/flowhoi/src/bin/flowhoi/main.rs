@@ -27,11 +27,7 @@ use std::sync::Mutex;
 
 use anyhow::{Context, bail};
 use clap::{Args, Parser, Subcommand};
-use flowhoi::data::dataset::Selection;
-use flowhoi::data::dataset::{Dataset, Part};
-use flowhoi::data::preprocess::{
-    PreprocessConfig, preprocess_shard_with_progress, write_grab_dataset,
-};
+use flowhoi::data::dataset::{Dataset, Part, Selection};
 use flowhoi::data::shard::Shard;
 use flowhoi::data::synth::{SynthConfig, synthesize_with_progress};
 use flowhoi::eval::{action_judgements, evaluate_dataset_with_progress, plot_distributions};
@@ -368,6 +364,7 @@ enum Command {
     },
 }
 
+mod datasets;
 mod sequence;
 mod sim;
 
@@ -509,7 +506,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             shard,
             merge,
         } => match grab {
-            Some(grab) => preprocess(
+            Some(grab) => datasets::preprocess(
                 grab,
                 &hands,
                 out,
@@ -517,23 +514,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 !no_canonicalize,
                 shard.unwrap_or_default(),
             ),
-            None => {
-                for p in &merge {
-                    if out == *p {
-                        bail!("--out {} is one of the --merge inputs", out.display());
-                    }
-                }
-                let t = std::time::Instant::now();
-                let m = flowhoi::data::preprocess::merge_grab_shards(&out, &merge)?;
-                println!(
-                    "{} shards merged: {} sequences written to {} in {:.1} s",
-                    merge.len(),
-                    m.sequences.len(),
-                    out.display(),
-                    t.elapsed().as_secs_f64()
-                );
-                Ok(ExitCode::SUCCESS)
-            }
+            None => datasets::merge_datasets(&merge, &out),
         },
         Command::Eval {
             dataset,
@@ -552,7 +533,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         } => {
             let plot = out.with_extension("png");
             let Some(dataset) = dataset else {
-                return merge_reports(&merge, &out, &plot, force);
+                return datasets::merge_reports(&merge, &out, &plot, force);
             };
             let part = parse_part(&part)?;
             let selection = Selection::split(split.as_deref().map(|s| (s, part)))
@@ -908,54 +889,6 @@ fn train(
     Ok(ExitCode::SUCCESS)
 }
 
-fn preprocess(
-    grab: PathBuf,
-    hand_args: &HandArgs,
-    out: PathBuf,
-    mirror: bool,
-    canon: bool,
-    shard: Shard,
-) -> anyhow::Result<ExitCode> {
-    let config = PreprocessConfig {
-        canonicalize: canon,
-        ..PreprocessConfig::default()
-    };
-    if flowhoi::hands::mano_dir(hand_args.mano.as_deref()).is_none() {
-        bail!(
-            "preprocess-grab needs the MANO models GRAB is posed with: --mano DIR (holding \
-             MANO_RIGHT.pkl and MANO_LEFT.pkl) or FLOWHOI_MANO_DIR"
-        );
-    }
-    let hands = hand_args.load()?;
-    eprintln!("hand models: {}", hands.record().describe());
-    let bars = Bars::new();
-    let report = preprocess_shard_with_progress(&grab, &hands, &config, shard, &bars);
-    bars.finish();
-    let report = report?;
-    let manifest = write_grab_dataset(&out, &grab, &report, &hands, &config, mirror)?;
-    let what = if shard.is_whole() {
-        String::new()
-    } else {
-        format!(" (shard {shard} of the GRAB files)")
-    };
-    println!(
-        "{} sequences written to {}{what}",
-        manifest.sequences.len(),
-        out.display()
-    );
-    if report.failures.is_empty() {
-        return Ok(ExitCode::SUCCESS);
-    }
-    eprintln!(
-        "{} files failed (listed in manifest.json too):",
-        report.failures.len()
-    );
-    for (p, e) in &report.failures {
-        eprintln!("  {}: {e}", p.display());
-    }
-    Ok(ExitCode::from(2))
-}
-
 /// Progress bars on stderr, one per stage of a job, drawn only when stderr is a terminal
 /// (indicatif hides them otherwise, so logs and pipes get the final lines only).
 struct Bars {
@@ -1002,37 +935,6 @@ impl Progress for Bars {
 }
 
 /// `--part`'s value.
-/// `flowhoi eval --merge`: the shards' JSON reports, in the order given, as one report (and
-/// its distributions plot).
-fn merge_reports(
-    parts: &[PathBuf],
-    out: &std::path::Path,
-    plot: &std::path::Path,
-    force: bool,
-) -> anyhow::Result<ExitCode> {
-    let inputs: Vec<&std::path::Path> = parts.iter().map(PathBuf::as_path).collect();
-    check_outputs(&[out.to_path_buf(), plot.to_path_buf()], &inputs, force)?;
-    let reports = parts
-        .iter()
-        .map(flowhoi::metrics::report::EvalReport::read)
-        .collect::<Result<Vec<_>, _>>()?;
-    let report = flowhoi::metrics::report::EvalReport::merge(reports)?;
-    if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-    }
-    report.write(out)?;
-    flowhoi::export::sheet::write_png(plot, &plot_distributions(&report)?)?;
-    eprintln!(
-        "{} reports, {} sequences: {}; distributions: {}",
-        parts.len(),
-        report.rows.len(),
-        out.display(),
-        plot.display()
-    );
-    println!("{}", report.to_json()?);
-    Ok(ExitCode::SUCCESS)
-}
-
 fn parse_part(part: &str) -> anyhow::Result<Part> {
     Ok(match part {
         "train" => Part::Train,
