@@ -170,6 +170,15 @@ impl Trainer {
         })
     }
 
+    /// The current weights in the released key layout, with the alignment heads' under their
+    /// own prefixes (what a checkpoint's `model.safetensors` holds).
+    ///
+    /// # Errors
+    /// Download errors.
+    pub fn weights(&self) -> Result<WeightMap> {
+        Ok(self.weights.clone())
+    }
+
     /// The model with the current weights on `device` (for sampling).
     ///
     /// # Errors
