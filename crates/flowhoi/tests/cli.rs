@@ -274,7 +274,7 @@ fn training_killed_and_resumed_matches_the_uninterrupted_run() {
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
 
     let last = format!("checkpoints/step-{steps:08}");
-    for f in ["model.safetensors", "optim.safetensors", "model.json"] {
+    for f in ["model.safetensors", "optim.bpk", "model.json"] {
         let (x, y) = (
             std::fs::read(a.join(&last).join(f)).unwrap(),
             std::fs::read(b.join(&last).join(f)).unwrap(),

@@ -1,6 +1,6 @@
 //! Times training steps on a synthetic dataset and prints JSON: seconds per step and where
-//! they go (`breakdown_s`: batch assembly, the weights' upload, forward, backward, the
-//! gradients' download with norm and clipping, the optimizer).
+//! they go (`breakdown_s`: batch assembly, the batch's upload, forward, backward, the
+//! gradients' norm and clipping, the optimizer).
 //!
 //! `cargo run --release -p flowhoi-train --example bench_train -- <dataset> [stage] [d] [ff] [layers] [batch] [steps]`
 #![allow(clippy::unwrap_used, clippy::expect_used)]
@@ -65,7 +65,7 @@ fn main() -> anyhow::Result<()> {
     }
     let s = start.elapsed().as_secs_f64() / n as f64;
     let params: usize = t
-        .weights
+        .weights()?
         .iter()
         .filter(|(k, _)| !k.ends_with(".pe"))
         .map(|(_, v)| v.data.len())

@@ -5,8 +5,9 @@
 //! logit-normal or uniform flow times, classifier-free-guidance text dropout (0.1), the
 //! x₁-prediction loss (masked to the manipulation frames for the interaction model, whose grasp
 //! prefix is inpainted with the clean data), and the optional TMR-style contrastive alignment
-//! (`λ = 0.1`). Runs are configured in TOML ([`TrainConfig`]), checkpoint atomically with their
-//! optimizer state, and resume exactly ([`Trainer::resume`]).
+//! (`λ = 0.1`). The model lives on the training device for the whole run and is updated by
+//! burn's AdamW ([`optim`]). Runs are configured in TOML ([`TrainConfig`]), checkpoint
+//! atomically with their optimizer state, and resume exactly ([`Trainer::resume`]).
 //!
 //! Checkpoints keep the released state-dict keys, so a trained model loads with
 //! [`HoiDit::from_weights`](flowhoi_flow::dit::HoiDit::from_weights) like the authors' ones;
@@ -22,6 +23,7 @@ pub mod classifier;
 pub mod config;
 pub mod data;
 mod error;
+pub mod model;
 pub mod optim;
 pub mod tmr;
 pub mod trainer;

@@ -1,9 +1,12 @@
-//! The training loop: one step = a batch from `(seed, step)`, the forward on burn's autodiff
-//! device, backward, gradients collected by state-dict key, AdamW on the host copy.
+//! The training loop: one step = a batch from `(seed, step)`, the forward and backward on
+//! burn's autodiff device, the global gradient norm and clipping on the device, and burn's
+//! AdamW on the module. The model stays on the training device for the whole run; what comes
+//! back to the host each step is the loss terms and the gradient norm (for the log), and the
+//! weights only when a checkpoint is written.
 //!
 //! A run directory holds `config.toml`, `metrics.csv` (or `.jsonl`), `checkpoints/step-N/`
-//! (`model.safetensors` in the released key layout plus the alignment heads, `optim.safetensors`,
-//! `model.json`) and `state.json`, which names the last complete checkpoint and is written
+//! (`model.safetensors` in the released key layout plus the alignment heads, `optim.bpk` (burn's
+//! optimizer record), `model.json`) and `state.json`, which names the last complete checkpoint and is written
 //! (atomically) only after that checkpoint's files are. A run killed at any moment therefore
 //! resumes from the previous complete checkpoint and, because every random draw of a step is
 //! derived from `(seed, step)`, continues exactly as the uninterrupted run would have.
@@ -12,8 +15,8 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use burn::module::{Module, ModuleMapper, Param};
-use burn::tensor::{Device, Gradients, Tensor, TensorData};
+use burn::optim::{GradientsParams, ModuleOptimizer};
+use burn::tensor::{Device, Tensor, TensorData};
 use flowhoi_flow::dit::{DitConfig, DitInput, HoiDit};
 use flowhoi_flow::weights::WeightMap;
 use flowhoi_hoi_repr::npy::atomic_write;
@@ -25,7 +28,8 @@ use crate::card::{new_card, write_card};
 use crate::config::{LogFormat, Stage, TrainConfig};
 use crate::data::{GRASP_FRAMES, TrainSet, draw};
 use crate::error::{Error, Result, ckpt_err};
-use crate::optim::AdamW;
+use crate::model::{Geometry, TrainModel, grad_norm, scale_grads};
+use crate::optim::{LEGACY_STATE_FILE, LegacyState, STATE_FILE, adamw, load_state, save_state};
 use crate::tmr::Tmr;
 
 /// The transition frame `t_g`.
@@ -57,42 +61,24 @@ pub struct StepStats {
     pub times: StepTimes,
 }
 
-/// Wall seconds of the parts of one step, in order: what `bench_train` prints, and the
-/// baseline of the device-resident trainer (the host round trips are `upload` and
-/// `gradients`).
+/// Wall seconds of the parts of one step, in order: what `bench_train` prints.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 pub struct StepTimes {
     /// Drawing the batch and assembling its host arrays (noise, times, masks, text, BPS).
     pub data: f64,
-    /// Building the model on the device from the host weights (every parameter uploaded).
+    /// Uploading the batch's arrays to the device.
     pub upload: f64,
     /// The forward pass and the loss, up to the loss's value on the host.
     pub forward: f64,
     /// Backpropagation.
     pub backward: f64,
-    /// Collecting the gradients by state-dict key on the host, their norm and clipping.
+    /// Gathering the gradients by parameter, their global norm (one download) and clipping.
     pub gradients: f64,
-    /// The AdamW update of the host weights.
+    /// burn's AdamW update of the module.
     pub optimizer: f64,
 }
 
-/// Replaces every parameter by its gradient (zeros where it has none).
-struct GradMapper<'a> {
-    grads: &'a Gradients,
-}
-
-impl ModuleMapper for GradMapper<'_> {
-    fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
-        let grads = self.grads;
-        param.map(|t| match t.grad(grads) {
-            Some(g) => g,
-            None => t.zeros_like().inner(),
-        })
-    }
-}
-
 /// A training run in progress.
-#[derive(Debug)]
 pub struct Trainer {
     /// The configuration.
     pub config: TrainConfig,
@@ -100,13 +86,25 @@ pub struct Trainer {
     pub set: TrainSet,
     /// The model's configuration.
     pub dit_config: DitConfig,
-    /// The master weights (released keys, plus the alignment heads).
-    pub weights: WeightMap,
-    /// The optimizer.
-    pub optim: AdamW,
     /// Updates applied.
     pub step: usize,
+    /// The trained module, on the training (autodiff) device.
+    model: TrainModel,
+    /// burn's AdamW and its state.
+    optim: ModuleOptimizer,
     device: Device,
+}
+
+impl std::fmt::Debug for Trainer {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Trainer")
+            .field("config", &self.config)
+            .field("dit_config", &self.dit_config)
+            .field("step", &self.step)
+            .field("parameters", &self.model.parameters().len())
+            .field("device", &self.device)
+            .finish_non_exhaustive()
+    }
 }
 
 /// Zeroes what upstream zero-initialises (adaLN-Zero): every block's and the final layer's
@@ -124,10 +122,6 @@ fn zero_init(w: &mut WeightMap) {
             t.data.iter_mut().for_each(|v| *v = 0.0);
         }
     }
-}
-
-fn is_buffer(key: &str) -> bool {
-    key.ends_with(".pe")
 }
 
 impl Trainer {
@@ -159,14 +153,17 @@ impl Trainer {
                 weights.insert(k, t.clone());
             }
         }
+        let device = device.clone().autodiff();
+        let geometry = geometry(&set);
+        let model = TrainModel::from_weights(&config, &dit_config, geometry, weights, &device)?;
         Ok(Trainer {
+            optim: adamw(&config.optim),
             config,
             set,
             dit_config,
-            weights,
-            optim: AdamW::new(),
             step: 0,
-            device: device.clone().autodiff(),
+            model,
+            device,
         })
     }
 
@@ -176,7 +173,17 @@ impl Trainer {
     /// # Errors
     /// Download errors.
     pub fn weights(&self) -> Result<WeightMap> {
-        Ok(self.weights.clone())
+        self.model.to_weights()
+    }
+
+    /// The trained module on the training device.
+    pub fn module(&self) -> &TrainModel {
+        &self.model
+    }
+
+    /// burn's AdamW with the run's state.
+    pub fn optimizer(&self) -> &ModuleOptimizer {
+        &self.optim
     }
 
     /// The model with the current weights on `device` (for sampling).
@@ -185,23 +192,9 @@ impl Trainer {
     /// Model construction errors.
     pub fn model(&self, device: &Device) -> Result<HoiDit> {
         Ok(
-            HoiDit::from_weights(&self.dit_config, self.weights.clone(), device)?
+            HoiDit::from_weights(&self.dit_config, self.weights()?, device)?
                 .with_prediction(self.config.prediction()),
         )
-    }
-
-    fn tmr(&self, w: &mut WeightMap, device: &Device) -> Option<Tmr> {
-        self.config.tmr.as_ref().map(|tc| {
-            Tmr::load(
-                w,
-                tc,
-                tc.width.unwrap_or(self.config.model.latent_dim),
-                self.set.width,
-                self.set.frames,
-                self.set.text_shape.1,
-                device,
-            )
-        })
     }
 
     /// Runs one step and applies the update.
@@ -267,34 +260,38 @@ impl Trainer {
             lap = now;
         };
         split(&mut times.data);
-        let mut w = self.weights.clone();
-        let tmr = self.tmr(&mut w, dev);
-        let model =
-            HoiDit::from_weights(&self.dit_config, w, dev)?.with_prediction(cfg.prediction());
-        split(&mut times.upload);
+        let model = &self.model.dit;
         let t3 = |v: Vec<f32>, s: [usize; 3]| Tensor::<3>::from_data(TensorData::new(v, s), dev);
+        let count: f32 = mask.iter().sum::<f32>().max(1.0);
         let x1_t = t3(x1, [b, t, f]);
         let text_t = t3(feats, [b, tokens, e]);
         let tmask_t = Tensor::<2>::from_data(TensorData::new(tmask, [b, tokens]), dev);
+        let xt_t = t3(xt, [b, t, f]);
+        let mask_t = t3(mask, [b, t, f]);
+        let bps_t = self
+            .dit_config
+            .use_bps
+            .then(|| Tensor::<2>::from_data(TensorData::new(bps, [b, set.bps_dim()]), dev));
+        let pooled_t = self
+            .model
+            .tmr
+            .is_some()
+            .then(|| t3(pooled_feats, [b, tokens, e]));
+        split(&mut times.upload);
         let encoded = model.encode_text(text_t, Some(tmask_t.clone()), false)?;
-        let mut input = DitInput::new(t3(xt, [b, t, f]), d.t.clone()).text(&encoded);
-        if self.dit_config.use_bps {
-            input = input.bps(Tensor::from_data(
-                TensorData::new(bps, [b, set.bps_dim()]),
-                dev,
-            ));
+        let mut input = DitInput::new(xt_t, d.t.clone()).text(&encoded);
+        if let Some(bps) = bps_t {
+            input = input.bps(bps);
         }
         if self.dit_config.use_pose_cond {
             input = input.x_start(x1_t.clone());
         }
         let x_hat = model.forward(&input)?;
-        let count: f32 = mask.iter().sum::<f32>().max(1.0);
-        let mask_t = t3(mask, [b, t, f]);
         let flow = ((x_hat.clone() - x1_t).powi_scalar(2) * mask_t).sum() / count;
-        let (loss, align, temp) = match (&tmr, &cfg.tmr) {
-            (Some(h), Some(tc)) => {
+        let (loss, align, temp) = match (&self.model.tmr, &cfg.tmr, pooled_t) {
+            (Some(h), Some(tc), Some(pooled)) => {
                 let motion = h.embed_motion(x_hat);
-                let text = h.embed_text(t3(pooled_feats, [b, tokens, e]), tmask_t);
+                let text = h.embed_text(pooled, tmask_t);
                 let a = h.loss(motion, text);
                 let temp = scalar(&h.temperature())?;
                 (flow.clone() + a.clone() * tc.weight as f32, Some(a), temp)
@@ -317,25 +314,8 @@ impl Trainer {
         split(&mut times.forward);
         let grads = loss.backward();
         split(&mut times.backward);
-        let gm = model.map(&mut GradMapper { grads: &grads });
-        let mut g = gm.to_weights("gradients")?;
-        for k in g
-            .keys()
-            .filter(|k| is_buffer(k))
-            .map(String::from)
-            .collect::<Vec<_>>()
-        {
-            g.remove(&k);
-        }
-        if let Some(h) = tmr {
-            h.map(&mut GradMapper { grads: &grads }).save(&mut g)?;
-        }
-        let norm = g
-            .iter()
-            .flat_map(|(_, t)| t.data.iter())
-            .map(|&v| f64::from(v) * f64::from(v))
-            .sum::<f64>()
-            .sqrt();
+        let mut grads = GradientsParams::from_grads(grads, &self.model);
+        let norm = grad_norm(&self.model, &grads)?;
         if !norm.is_finite() {
             return Err(Error::NonFinite {
                 step: self.step,
@@ -346,18 +326,11 @@ impl Trainer {
         if let Some(c) = cfg.optim.grad_clip
             && norm > c
         {
-            let s = (c / norm) as f32;
-            let keys: Vec<String> = g.keys().map(String::from).collect();
-            for k in keys {
-                if let Some(t) = g.get_mut(&k) {
-                    t.data.iter_mut().for_each(|v| *v *= s);
-                }
-            }
+            scale_grads(&self.model, &mut grads, (c / norm) as f32);
         }
         split(&mut times.gradients);
         let lr = cfg.lr_at(self.step);
-        let optim_cfg = cfg.optim.clone();
-        self.optim.update(&mut self.weights, &g, lr, &optim_cfg);
+        self.model = self.optim.step(lr, self.model.clone(), grads);
         split(&mut times.optimizer);
         self.step += 1;
         Ok(StepStats {
@@ -382,11 +355,10 @@ impl Trainer {
         let rel = format!("checkpoints/step-{:08}", self.step);
         let dir = run_dir.join(&rel);
         std::fs::create_dir_all(&dir).map_err(|e| ckpt_err(&dir, e))?;
-        self.weights
+        self.weights()?
             .write_safetensors(dir.join("model.safetensors"))
             .map_err(|e| ckpt_err(dir.join("model.safetensors"), e))?;
-        self.optim
-            .save(&dir.join("optim.safetensors"), &self.weights)?;
+        save_state(&self.optim, &dir.join(STATE_FILE))?;
         let card = new_card(&self.config, &self.dit_config, self.step);
         write_card(&card, &dir, &self.set)?;
         let state = RunState {
@@ -420,9 +392,8 @@ impl Trainer {
         let model_path = dir.join("model.safetensors");
         let weights =
             WeightMap::from_safetensors(&model_path).map_err(|e| ckpt_err(&model_path, e))?;
-        let optim = AdamW::load(&dir.join("optim.safetensors"))?;
         let mut t = Trainer::new(config, set, device)?;
-        let expected: Vec<String> = t.weights.keys().map(String::from).collect();
+        let expected: Vec<String> = t.weights()?.keys().map(String::from).collect();
         let got: Vec<String> = weights.keys().map(String::from).collect();
         if expected != got {
             return Err(ckpt_err(
@@ -430,8 +401,22 @@ impl Trainer {
                 "its tensors do not match the configured model",
             ));
         }
-        t.weights = weights;
-        t.optim = optim;
+        let geometry = geometry(&t.set);
+        t.model = TrainModel::from_weights(&t.config, &t.dit_config, geometry, weights, &t.device)?;
+        let (state_path, legacy) = (dir.join(STATE_FILE), dir.join(LEGACY_STATE_FILE));
+        t.optim = if state_path.exists() || !legacy.exists() {
+            load_state(&state_path, &t.model, &t.config.optim)?
+        } else {
+            // A checkpoint of an earlier version's host optimizer: the same moments, as burn's
+            // record.
+            LegacyState::load(&legacy)?.to_optimizer(
+                &legacy,
+                &t.config,
+                &t.dit_config,
+                geometry,
+                &t.model,
+            )?
+        };
         t.step = state.step;
         Ok(t)
     }
@@ -463,6 +448,14 @@ impl Trainer {
             }
         }
         Ok(())
+    }
+}
+
+fn geometry(set: &TrainSet) -> Geometry {
+    Geometry {
+        width: set.width,
+        frames: set.frames,
+        text_dim: set.text_shape.1,
     }
 }
 

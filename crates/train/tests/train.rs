@@ -134,3 +134,106 @@ fn the_action_classifier_fits_saves_and_loads() {
             .contains("classifier.json")
     );
 }
+
+fn copy_dir(from: &std::path::Path, to: &std::path::Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for e in std::fs::read_dir(from).unwrap() {
+        let e = e.unwrap();
+        let p = to.join(e.file_name());
+        if e.file_type().unwrap().is_dir() {
+            copy_dir(&e.path(), &p);
+        } else {
+            std::fs::copy(e.path(), p).unwrap();
+        }
+    }
+}
+
+/// A copy of the finished run `whole` cut back to its step-3 checkpoint, as a run killed
+/// after that checkpoint leaves it.
+fn cut_at_3(whole: &std::path::Path, to: &std::path::Path) {
+    copy_dir(whole, to);
+    std::fs::remove_dir_all(to.join("checkpoints/step-00000006")).unwrap();
+    std::fs::write(
+        to.join("state.json"),
+        r#"{"step": 3, "checkpoint": "checkpoints/step-00000003"}"#,
+    )
+    .unwrap();
+}
+
+/// The device-resident trainer resumes exactly from burn's optimizer record, and from the
+/// host optimizer's `optim.safetensors` of earlier versions (the same moments by state-dict
+/// key): both resumed runs write the uninterrupted run's last checkpoint byte for byte. A
+/// record that is not this model's is refused, naming the file.
+#[test]
+fn runs_resume_exactly_from_burns_record_and_from_the_legacy_state_file() {
+    use flowhoi_train::optim::{LEGACY_STATE_FILE, LegacyState, STATE_FILE};
+    use flowhoi_train::train;
+    let mut c = tiny("interaction", 6);
+    c.tmr = Some(TmrConfig {
+        dim: 16,
+        width: None,
+        layers: 1,
+        heads: 4,
+        temperature: 0.7,
+        weight: 0.1,
+    });
+    c.optim.grad_clip = Some(0.5);
+    let dir = tempfile::tempdir().unwrap();
+    let whole = dir.path().join("whole");
+    train(Some(c.clone()), &whole, false, |_| {}).unwrap();
+    let last = |run: &std::path::Path, f: &str| {
+        std::fs::read(run.join("checkpoints/step-00000006").join(f)).unwrap()
+    };
+
+    let cut = dir.path().join("cut");
+    cut_at_3(&whole, &cut);
+    let t = train(None, &cut, true, |_| {}).unwrap();
+    assert_eq!(t.step, 6);
+    for f in ["model.safetensors", STATE_FILE, "model.json"] {
+        assert!(
+            last(&whole, f) == last(&cut, f),
+            "{f} differs after resuming"
+        );
+    }
+
+    // The same checkpoint as an earlier version wrote it.
+    let legacy = dir.path().join("legacy");
+    cut_at_3(&whole, &legacy);
+    let three = legacy.join("checkpoints/step-00000003");
+    let at3 = flowhoi_train::Trainer::resume(&legacy, set(&c), &Device::default()).unwrap();
+    let old = LegacyState::from_optimizer(at3.module(), at3.optimizer(), 3).unwrap();
+    assert!(
+        old.m
+            .keys()
+            .any(|k| k == "seqTransEncoder.layers.0.self_attn.in_proj_weight")
+    );
+    assert!(old.m.keys().any(|k| k == "tmr_loss.log_temperature"));
+    old.save(&three.join(LEGACY_STATE_FILE)).unwrap();
+    std::fs::remove_file(three.join(STATE_FILE)).unwrap();
+    train(None, &legacy, true, |_| {}).unwrap();
+    assert!(last(&whole, "model.safetensors") == last(&legacy, "model.safetensors"));
+    assert!(last(&whole, STATE_FILE) == last(&legacy, STATE_FILE));
+
+    // Another model's record (without the alignment heads) is refused.
+    let other = dir.path().join("other");
+    let mut plain = c.clone();
+    plain.tmr = None;
+    train(Some(plain), &other, false, |_| {}).unwrap();
+    let foreign = dir.path().join("foreign");
+    cut_at_3(&whole, &foreign);
+    std::fs::copy(
+        other.join("checkpoints/step-00000003").join(STATE_FILE),
+        foreign.join("checkpoints/step-00000003").join(STATE_FILE),
+    )
+    .unwrap();
+    let e = train(None, &foreign, true, |_| {}).unwrap_err().to_string();
+    assert!(e.contains(STATE_FILE) && e.contains("another model"), "{e}");
+    // And so is a file that is not a record.
+    std::fs::write(
+        foreign.join("checkpoints/step-00000003").join(STATE_FILE),
+        b"nope",
+    )
+    .unwrap();
+    let e = train(None, &foreign, true, |_| {}).unwrap_err().to_string();
+    assert!(e.contains(STATE_FILE), "{e}");
+}
