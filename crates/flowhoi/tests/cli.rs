@@ -399,3 +399,27 @@ fn generate_rejects_bad_inputs_before_writing_anything() {
         assert!(!out.exists(), "{args:?} wrote {}", out.display());
     }
 }
+
+/// `train --device` names the backends; one this build lacks is refused before anything is
+/// read or written, saying which feature builds it.
+#[test]
+fn train_refuses_a_device_this_build_lacks() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("run");
+    let o = flowhoi(&["train", "--device", "tpu", "--out", out.to_str().unwrap()]);
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("cpu, wgpu or cuda"));
+    for d in ["wgpu", "cuda"] {
+        if cfg!(feature = "wgpu") && d == "wgpu" || cfg!(feature = "cuda") && d == "cuda" {
+            continue;
+        }
+        let o = flowhoi(&["train", "--device", d, "--out", out.to_str().unwrap()]);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success());
+        assert!(
+            err.contains("--device") && err.contains(&format!("`{d}` feature")),
+            "{err}"
+        );
+        assert!(!out.exists(), "{} was created", out.display());
+    }
+}

@@ -176,7 +176,7 @@ impl TrainSet {
 
 /// Encodes each distinct prompt once (on the host CPU).
 fn encode_all(texts: &[String], encoder: &dyn TextEncoder) -> Result<Vec<(Vec<f32>, Vec<f32>)>> {
-    let device = burn::tensor::Device::default();
+    let device = crate::device::host();
     let mut cache: BTreeMap<&str, (Vec<f32>, Vec<f32>)> = BTreeMap::new();
     let distinct: Vec<&str> = {
         let mut d: Vec<&str> = texts.iter().map(String::as_str).collect();

@@ -22,6 +22,7 @@ pub mod card;
 pub mod classifier;
 pub mod config;
 pub mod data;
+pub mod device;
 mod error;
 pub mod model;
 pub mod optim;
@@ -30,5 +31,6 @@ pub mod trainer;
 
 pub use card::{ModelCard, TrainedModel, new_card, write_card};
 pub use config::{Stage, TrainConfig};
+pub use device::TrainDevice;
 pub use error::{Error, Result};
 pub use trainer::{StepStats, StepTimes, Trainer, train, train_resume_from};

@@ -20,7 +20,7 @@ use std::path::Path;
 
 use burn::module::{Module, ModuleVisitor, Param};
 use burn::optim::{AdamWConfig, ModuleOptimizer};
-use burn::tensor::{Bytes, Device, Tensor};
+use burn::tensor::{Bytes, Tensor};
 use flowhoi_flow::dit::DitConfig;
 use flowhoi_flow::weights::{RawTensor, WeightMap, raw};
 use flowhoi_hoi_repr::npy::atomic_write;
@@ -202,7 +202,7 @@ impl LegacyState {
         geometry: Geometry,
         model: &TrainModel,
     ) -> Result<ModuleOptimizer> {
-        let host = Device::default();
+        let host = crate::device::host();
         let bad = |e: &dyn std::fmt::Display| {
             ckpt_err(path, format!("its moments do not fit the model: {e}"))
         };
@@ -382,7 +382,7 @@ mod tests {
     use crate::model::{grad_norm, scale_grads};
     use burn::module::ParamId;
     use burn::optim::GradientsParams;
-    use burn::tensor::TensorData;
+    use burn::tensor::{Device, TensorData};
     use flowhoi_hoi_repr::npy::read_npz_array;
 
     #[derive(Module, Debug)]

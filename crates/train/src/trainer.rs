@@ -132,7 +132,7 @@ impl Trainer {
     /// [`Error::Config`] for a model that cannot be built on this data.
     pub fn new(config: TrainConfig, set: TrainSet, device: &Device) -> Result<Self> {
         let dit_config = config.dit_config(set.text_shape.1, set.bps_dim());
-        let host = Device::default();
+        let host = crate::device::host();
         let model = HoiDit::from_weights(&dit_config, WeightMap::random(config.seed), &host)?;
         let mut weights = model.to_weights("training")?;
         zero_init(&mut weights);
@@ -639,6 +639,7 @@ impl MetricsLog {
 ///     None,
 ///     run,
 ///     &run.join("checkpoints/step-00000400"),
+///     &flowhoi_train::device::host(),
 ///     |_| {},
 /// )?;
 /// assert!(t.step >= 400);
@@ -648,6 +649,7 @@ pub fn train_resume_from(
     config: Option<TrainConfig>,
     run_dir: &Path,
     checkpoint: &Path,
+    device: &Device,
     on_step: impl FnMut(&StepStats),
 ) -> Result<Trainer> {
     let refuse = |path: &Path, reason: String| Error::Config {
@@ -699,7 +701,7 @@ pub fn train_resume_from(
             ),
         ));
     }
-    let host = Device::default();
+    let host = crate::device::host();
     let c = run_config(run_dir)?;
     if let Some(given) = config.map(TrainConfig::with_absolute_paths)
         && given != c
@@ -715,13 +717,15 @@ pub fn train_resume_from(
     };
     let enc = c.text.encoder(&host)?;
     let set = TrainSet::load(&c, flowhoi_data::dataset::Part::Train, enc.as_ref())?;
-    let mut trainer = Trainer::resume_state(run_dir, &state, set, &host)?;
+    let mut trainer = Trainer::resume_state(run_dir, &state, set, device)?;
     trainer.run(run_dir, on_step)?;
     Ok(trainer)
 }
 
 /// Trains `config` into `run_dir` (a new run), or, with `resume`, continues the run already
-/// there (with its own `config.toml`; a `config` given too must match it).
+/// there (with its own `config.toml`; a `config` given too must match it), on `device`
+/// ([`TrainDevice::device`](crate::TrainDevice::device); a run may resume on another device
+/// than it started on).
 ///
 /// # Errors
 /// [`Error::Config`] for a new run in a directory that already holds one, or a `config` that
@@ -730,9 +734,10 @@ pub fn train(
     config: Option<TrainConfig>,
     run_dir: &Path,
     resume: bool,
+    device: &Device,
     on_step: impl FnMut(&StepStats),
 ) -> Result<Trainer> {
-    let host = Device::default();
+    let host = crate::device::host();
     let config = config.map(TrainConfig::with_absolute_paths);
     let existing = run_dir.join("state.json").exists();
     let mut trainer = if resume && existing {
@@ -747,7 +752,7 @@ pub fn train(
         }
         let enc = c.text.encoder(&host)?;
         let set = TrainSet::load(&c, flowhoi_data::dataset::Part::Train, enc.as_ref())?;
-        Trainer::resume(run_dir, set, &host)?
+        Trainer::resume(run_dir, set, device)?
     } else {
         let Some(c) = config.or_else(|| run_config(run_dir).ok()) else {
             return Err(Error::Config {
@@ -764,7 +769,7 @@ pub fn train(
         refuse_leftovers(run_dir, resume)?;
         let enc = c.text.encoder(&host)?;
         let set = TrainSet::load(&c, flowhoi_data::dataset::Part::Train, enc.as_ref())?;
-        Trainer::new(c, set, &host)?
+        Trainer::new(c, set, device)?
     };
     trainer.run(run_dir, on_step)?;
     Ok(trainer)

@@ -180,14 +180,21 @@ fn runs_resume_exactly_from_burns_record_and_from_the_legacy_state_file() {
     c.optim.grad_clip = Some(0.5);
     let dir = tempfile::tempdir().unwrap();
     let whole = dir.path().join("whole");
-    train(Some(c.clone()), &whole, false, |_| {}).unwrap();
+    train(
+        Some(c.clone()),
+        &whole,
+        false,
+        &flowhoi_train::device::host(),
+        |_| {},
+    )
+    .unwrap();
     let last = |run: &std::path::Path, f: &str| {
         std::fs::read(run.join("checkpoints/step-00000006").join(f)).unwrap()
     };
 
     let cut = dir.path().join("cut");
     cut_at_3(&whole, &cut);
-    let t = train(None, &cut, true, |_| {}).unwrap();
+    let t = train(None, &cut, true, &flowhoi_train::device::host(), |_| {}).unwrap();
     assert_eq!(t.step, 6);
     for f in ["model.safetensors", STATE_FILE, "model.json"] {
         assert!(
@@ -210,7 +217,7 @@ fn runs_resume_exactly_from_burns_record_and_from_the_legacy_state_file() {
     assert!(old.m.keys().any(|k| k == "tmr_loss.log_temperature"));
     old.save(&three.join(LEGACY_STATE_FILE)).unwrap();
     std::fs::remove_file(three.join(STATE_FILE)).unwrap();
-    train(None, &legacy, true, |_| {}).unwrap();
+    train(None, &legacy, true, &flowhoi_train::device::host(), |_| {}).unwrap();
     assert!(last(&whole, "model.safetensors") == last(&legacy, "model.safetensors"));
     assert!(last(&whole, STATE_FILE) == last(&legacy, STATE_FILE));
 
@@ -218,7 +225,14 @@ fn runs_resume_exactly_from_burns_record_and_from_the_legacy_state_file() {
     let other = dir.path().join("other");
     let mut plain = c.clone();
     plain.tmr = None;
-    train(Some(plain), &other, false, |_| {}).unwrap();
+    train(
+        Some(plain),
+        &other,
+        false,
+        &flowhoi_train::device::host(),
+        |_| {},
+    )
+    .unwrap();
     let foreign = dir.path().join("foreign");
     cut_at_3(&whole, &foreign);
     std::fs::copy(
@@ -226,7 +240,9 @@ fn runs_resume_exactly_from_burns_record_and_from_the_legacy_state_file() {
         foreign.join("checkpoints/step-00000003").join(STATE_FILE),
     )
     .unwrap();
-    let e = train(None, &foreign, true, |_| {}).unwrap_err().to_string();
+    let e = train(None, &foreign, true, &flowhoi_train::device::host(), |_| {})
+        .unwrap_err()
+        .to_string();
     assert!(e.contains(STATE_FILE) && e.contains("another model"), "{e}");
     // And so is a file that is not a record.
     std::fs::write(
@@ -234,6 +250,8 @@ fn runs_resume_exactly_from_burns_record_and_from_the_legacy_state_file() {
         b"nope",
     )
     .unwrap();
-    let e = train(None, &foreign, true, |_| {}).unwrap_err().to_string();
+    let e = train(None, &foreign, true, &flowhoi_train::device::host(), |_| {})
+        .unwrap_err()
+        .to_string();
     assert!(e.contains(STATE_FILE), "{e}");
 }

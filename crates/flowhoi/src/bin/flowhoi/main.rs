@@ -342,6 +342,10 @@ enum Command {
         /// No progress bar (one line per logged step on stderr instead).
         #[arg(long)]
         quiet: bool,
+        /// Where to train: cpu, wgpu (a build with the `wgpu` feature) or cuda (the `cuda`
+        /// feature). A run may resume on another device than it started on.
+        #[arg(long, default_value = "cpu", value_name = "DEVICE")]
+        device: flowhoi::train::TrainDevice,
         /// Hand models to check the dataset against (the model cards record the dataset's).
         #[command(flatten)]
         hands: HandArgs,
@@ -662,8 +666,9 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             resume,
             resume_from,
             quiet,
+            device,
             hands,
-        } => train(config, out, resume, resume_from, quiet, &hands),
+        } => train(config, out, resume, resume_from, quiet, device, &hands),
         Command::Generate {
             text,
             object,
@@ -835,8 +840,10 @@ fn train(
     resume: bool,
     resume_from: Option<PathBuf>,
     quiet: bool,
+    device: flowhoi::train::TrainDevice,
     hands: &HandArgs,
 ) -> anyhow::Result<ExitCode> {
+    let burn_device = device.device().context("--device")?;
     let config = config
         .map(flowhoi::train::TrainConfig::from_file)
         .transpose()?;
@@ -875,9 +882,11 @@ fn train(
         }
     };
     let trainer = match resume_from {
-        Some(checkpoint) => flowhoi::train::train_resume_from(config, &out, &checkpoint, on_step)
-            .with_context(|| format!("--resume-from {}", checkpoint.display()))?,
-        None => flowhoi::train::train(config, &out, resume, on_step)?,
+        Some(checkpoint) => {
+            flowhoi::train::train_resume_from(config, &out, &checkpoint, &burn_device, on_step)
+                .with_context(|| format!("--resume-from {}", checkpoint.display()))?
+        }
+        None => flowhoi::train::train(config, &out, resume, &burn_device, on_step)?,
     };
     bar.finish();
     println!(
