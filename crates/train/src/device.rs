@@ -2,7 +2,8 @@
 //!
 //! The CPU is burn-flex (always built). wgpu (Vulkan, Metal, DX12; any GPU wgpu finds, or
 //! lavapipe's CPU Vulkan for a smoke test) needs this crate's `wgpu` feature, CUDA its `cuda`
-//! feature (burn's cubecl CUDA runtime, which loads the driver at run time). A device whose
+//! feature (burn's cubecl CUDA runtime; building it downloads an LLVM bundle, so it needs a
+//! network at build time). A device whose
 //! feature is not built is an [`Error::Config`] naming `device`, never a panic.
 //!
 //! The host copies that every run makes (random initial weights, checkpoints, the batches'

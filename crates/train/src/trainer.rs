@@ -13,6 +13,7 @@
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 use std::time::Instant;
 
 use burn::optim::{GradientsParams, ModuleOptimizer};
@@ -34,6 +35,8 @@ use crate::tmr::Tmr;
 
 /// The transition frame `t_g`.
 const TG: usize = GRASP_FRAMES - 1;
+/// Batches the loader thread of [`Trainer::run`] prepares ahead of the step.
+const PREFETCH: usize = 2;
 /// Checkpoints kept besides the newest.
 const KEEP_OLD: usize = 1;
 
@@ -64,7 +67,8 @@ pub struct StepStats {
 /// Wall seconds of the parts of one step, in order: what `bench_train` prints.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 pub struct StepTimes {
-    /// Drawing the batch and assembling its host arrays (noise, times, masks, text, BPS).
+    /// Drawing the batch and assembling its host arrays (noise, times, masks, text, BPS); in
+    /// [`Trainer::run`], which prepares batches on a loader thread, the wait for the batch.
     pub data: f64,
     /// Uploading the batch's arrays to the device.
     pub upload: f64,
@@ -78,12 +82,94 @@ pub struct StepTimes {
     pub optimizer: f64,
 }
 
+/// The host arrays of one step's batch, a pure function of `(config, data, step)`: what the
+/// loader thread prepares while the previous step runs.
+struct HostBatch {
+    step: usize,
+    /// Flow times, `[batch]`.
+    t: Vec<f32>,
+    /// Targets, `[batch, frames, F]`.
+    x1: Vec<f32>,
+    /// The noisy inputs (the grasp prefix clean for the interaction stage).
+    xt: Vec<f32>,
+    /// The loss mask.
+    mask: Vec<f32>,
+    /// Text features with the CFG-dropped samples zeroed, `[batch, tokens, E]`.
+    feats: Vec<f32>,
+    /// Token mask, `[batch, tokens]`.
+    tmask: Vec<f32>,
+    /// Text features before dropout (TMR's text side).
+    pooled_feats: Vec<f32>,
+    /// BPS of each sample's object.
+    bps: Vec<f32>,
+}
+
+impl HostBatch {
+    fn assemble(cfg: &TrainConfig, set: &TrainSet, step: usize) -> Self {
+        let d = draw(cfg, set, step);
+        let (b, t, f) = (cfg.batch, set.frames, set.width);
+        let sigma = cfg.sigma_min as f32;
+        let mut x1 = Vec::with_capacity(b * t * f);
+        for &i in &d.index {
+            x1.extend_from_slice(set.window(i));
+        }
+        let mut xt: Vec<f32> = x1
+            .iter()
+            .zip(&d.noise)
+            .enumerate()
+            .map(|(k, (&a, &z))| {
+                let tau = d.t[k / (t * f)];
+                (1.0 - (1.0 - sigma) * tau) * z + tau * a
+            })
+            .collect();
+        let mut mask = vec![1.0f32; b * t * f];
+        if cfg.stage == Stage::Interaction {
+            // The grasp prefix is known (clean-target inpainting, paper Eq. 11) and carries no
+            // loss (Eq. 13).
+            for s in 0..b {
+                let r = s * t * f..(s * t + TG + 1) * f;
+                xt[r.clone()].copy_from_slice(&x1[r.clone()]);
+                mask[r].iter_mut().for_each(|m| *m = 0.0);
+            }
+        }
+        let (tokens, e) = set.text_shape;
+        let mut feats = Vec::with_capacity(b * tokens * e);
+        let mut tmask = Vec::with_capacity(b * tokens);
+        let mut pooled_feats = Vec::with_capacity(b * tokens * e);
+        for (s, &i) in d.index.iter().enumerate() {
+            let (fe, m) = &set.text_features[i];
+            pooled_feats.extend_from_slice(fe);
+            if d.drop_text[s] {
+                feats.extend(std::iter::repeat_n(0.0, fe.len()));
+            } else {
+                feats.extend_from_slice(fe);
+            }
+            tmask.extend_from_slice(m);
+        }
+        let mut bps = Vec::with_capacity(b * set.bps_dim());
+        for &i in &d.index {
+            bps.extend_from_slice(&set.bps[set.object_of[i]]);
+        }
+        HostBatch {
+            step,
+            t: d.t,
+            x1,
+            xt,
+            mask,
+            feats,
+            tmask,
+            pooled_feats,
+            bps,
+        }
+    }
+}
+
 /// A training run in progress.
 pub struct Trainer {
     /// The configuration.
     pub config: TrainConfig,
-    /// The data.
-    pub set: TrainSet,
+    /// The data (shared with the loader thread of [`Trainer::run`]).
+    pub set: Arc<TrainSet>,
     /// The model's configuration.
     pub dit_config: DitConfig,
     /// Updates applied.
@@ -159,7 +245,7 @@ impl Trainer {
         Ok(Trainer {
             optim: adamw(&config.optim),
             config,
-            set,
+            set: Arc::new(set),
             dit_config,
             step: 0,
             model,
@@ -204,54 +290,38 @@ impl Trainer {
     /// left as they were); model errors.
     pub fn step(&mut self) -> Result<StepStats> {
         let start = Instant::now();
+        let batch = HostBatch::assemble(&self.config, &self.set, self.step);
+        self.apply(batch, start)
+    }
+
+    /// One step on `batch` (which must be the batch of the current step), timed from
+    /// `start`.
+    fn apply(&mut self, batch: HostBatch, start: Instant) -> Result<StepStats> {
+        if batch.step != self.step {
+            return Err(Error::Config {
+                path: "<trainer>".into(),
+                reason: format!(
+                    "the batch of step {} was given at step {}",
+                    batch.step, self.step
+                ),
+            });
+        }
         let cfg = &self.config;
         let set = &self.set;
         let dev = &self.device;
-        let d = draw(cfg, set, self.step);
         let (b, t, f) = (cfg.batch, set.frames, set.width);
-        let sigma = cfg.sigma_min as f32;
-        let mut x1 = Vec::with_capacity(b * t * f);
-        for &i in &d.index {
-            x1.extend_from_slice(set.window(i));
-        }
-        let mut xt: Vec<f32> = x1
-            .iter()
-            .zip(&d.noise)
-            .enumerate()
-            .map(|(k, (&a, &z))| {
-                let tau = d.t[k / (t * f)];
-                (1.0 - (1.0 - sigma) * tau) * z + tau * a
-            })
-            .collect();
-        let mut mask = vec![1.0f32; b * t * f];
-        if cfg.stage == Stage::Interaction {
-            // The grasp prefix is known (clean-target inpainting, paper Eq. 11) and carries no
-            // loss (Eq. 13).
-            for s in 0..b {
-                let r = s * t * f..(s * t + TG + 1) * f;
-                xt[r.clone()].copy_from_slice(&x1[r.clone()]);
-                mask[r].iter_mut().for_each(|m| *m = 0.0);
-            }
-        }
         let (tokens, e) = set.text_shape;
-        let mut feats = Vec::with_capacity(b * tokens * e);
-        let mut tmask = Vec::with_capacity(b * tokens);
-        let mut pooled_feats = Vec::with_capacity(b * tokens * e);
-        for (s, &i) in d.index.iter().enumerate() {
-            let (fe, m) = &set.text_features[i];
-            pooled_feats.extend_from_slice(fe);
-            if d.drop_text[s] {
-                feats.extend(std::iter::repeat_n(0.0, fe.len()));
-            } else {
-                feats.extend_from_slice(fe);
-            }
-            tmask.extend_from_slice(m);
-        }
-        let mut bps = Vec::with_capacity(b * set.bps_dim());
-        for &i in &d.index {
-            bps.extend_from_slice(&set.bps[set.object_of[i]]);
-        }
-
+        let HostBatch {
+            t: times_t,
+            x1,
+            xt,
+            mask,
+            feats,
+            tmask,
+            pooled_feats,
+            bps,
+            ..
+        } = batch;
         let mut times = StepTimes::default();
         let mut lap = start;
         let mut split = |slot: &mut f64| {
@@ -279,7 +349,7 @@ impl Trainer {
             .then(|| t3(pooled_feats, [b, tokens, e]));
         split(&mut times.upload);
         let encoded = model.encode_text(text_t, Some(tmask_t.clone()), false)?;
-        let mut input = DitInput::new(xt_t, d.t.clone()).text(&encoded);
+        let mut input = DitInput::new(xt_t, times_t).text(&encoded);
         if let Some(bps) = bps_t {
             input = input.bps(bps);
         }
@@ -423,7 +493,9 @@ impl Trainer {
 
     /// Trains to `config.steps`, checkpointing every `checkpoint_every` steps and at the end,
     /// and logging every `log_every` steps to the run directory's metrics file. `on_step` sees
-    /// every step (a progress bar).
+    /// every step (a progress bar). A loader thread assembles the next batches while a step
+    /// runs ([`StepTimes::data`] is then the time the step waited for its batch); the result is
+    /// the same as calling [`Trainer::step`] in a loop.
     ///
     /// # Errors
     /// Step and checkpoint errors; [`Error::Checkpoint`] if the metrics file cannot be
@@ -437,17 +509,36 @@ impl Trainer {
                 .map_err(|e| ckpt_err(&cfg_path, e))?;
         }
         let mut log = MetricsLog::open(run_dir, self.config.log, self.step)?;
-        while self.step < self.config.steps {
-            let s = self.step()?;
-            if s.step % self.config.log_every == 0 || s.step == self.config.steps {
-                log.write(&s)?;
+        let (first, last) = (self.step, self.config.steps);
+        let (cfg, set) = (self.config.clone(), Arc::clone(&self.set));
+        std::thread::scope(|scope| {
+            // The loader: the next PREFETCH batches are assembled while a step runs. Each is a
+            // pure function of (config, data, step), so the run is the same as step() in a loop.
+            let (tx, rx) = std::sync::mpsc::sync_channel::<HostBatch>(PREFETCH);
+            scope.spawn(move || {
+                for k in first..last {
+                    if tx.send(HostBatch::assemble(&cfg, &set, k)).is_err() {
+                        break;
+                    }
+                }
+            });
+            while self.step < last {
+                let start = Instant::now();
+                let batch = rx.recv().map_err(|_| Error::Config {
+                    path: "<trainer>".into(),
+                    reason: format!("the batch loader stopped before step {}", self.step),
+                })?;
+                let s = self.apply(batch, start)?;
+                if s.step % self.config.log_every == 0 || s.step == self.config.steps {
+                    log.write(&s)?;
+                }
+                on_step(&s);
+                if s.step % self.config.checkpoint_every == 0 || s.step == self.config.steps {
+                    self.save(run_dir)?;
+                }
             }
-            on_step(&s);
-            if s.step % self.config.checkpoint_every == 0 || s.step == self.config.steps {
-                self.save(run_dir)?;
-            }
-        }
-        Ok(())
+            Ok(())
+        })
     }
 }
 

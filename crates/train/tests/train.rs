@@ -192,6 +192,16 @@ fn runs_resume_exactly_from_burns_record_and_from_the_legacy_state_file() {
         std::fs::read(run.join("checkpoints/step-00000006").join(f)).unwrap()
     };
 
+    // run() prepares batches on a loader thread; step() in a loop gives the same model.
+    let mut by_step = flowhoi_train::Trainer::new(c.clone(), set(&c), &Device::default()).unwrap();
+    for _ in 0..6 {
+        by_step.step().unwrap();
+    }
+    let dir6 = tempfile::tempdir().unwrap();
+    let p = dir6.path().join("w.safetensors");
+    by_step.weights().unwrap().write_safetensors(&p).unwrap();
+    assert!(std::fs::read(&p).unwrap() == last(&whole, "model.safetensors"));
+
     let cut = dir.path().join("cut");
     cut_at_3(&whole, &cut);
     let t = train(None, &cut, true, &flowhoi_train::device::host(), |_| {}).unwrap();
