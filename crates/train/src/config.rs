@@ -574,4 +574,41 @@ mod tests {
             run.join("d")
         );
     }
+
+    /// Every shipped config reads and validates; the paper's have the paper's sizes and
+    /// schedule (supplementary Sec. A).
+    #[test]
+    fn the_shipped_configs_read_and_the_paper_ones_have_the_papers_settings() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs");
+        let mut n = 0;
+        for e in std::fs::read_dir(&dir).unwrap() {
+            let p = e.unwrap().path();
+            if p.extension().is_some_and(|x| x == "toml") {
+                TrainConfig::from_file(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
+                n += 1;
+            }
+        }
+        assert!(n >= 6, "{n} configs");
+        for (name, stage, steps, d, ff) in [
+            ("paper_grasp.toml", Stage::Grasp, 500_000, 256, 512),
+            (
+                "paper_interaction.toml",
+                Stage::Interaction,
+                200_000,
+                512,
+                1024,
+            ),
+        ] {
+            let c = TrainConfig::from_file(dir.join(name)).unwrap();
+            assert_eq!((c.stage, c.steps, c.batch), (stage, steps, 64), "{name}");
+            assert_eq!((c.model.latent_dim, c.model.ff_size), (d, ff), "{name}");
+            assert_eq!((c.model.layers, c.model.heads), (8, 8), "{name}");
+            assert_eq!((c.optim.lr, c.optim.weight_decay), (1e-4, 0.01), "{name}");
+            assert!(c.optim.anneal && c.tmr.is_some() && c.cond_drop_prob == 0.1);
+            assert!(
+                matches!(c.text, TextConfig::T5 { tokens: 77, .. }),
+                "{name}"
+            );
+        }
+    }
 }
