@@ -11,7 +11,8 @@
 #   4. runs flowhoi-flow's fixture tests (dit, sampler, pipeline, scene, checkpoint) with the
 #      wgpu feature, where burn's default device is the GPU, so the burn path of every fixture
 #      test runs there.
-# Data-parallel training over several devices (--devices) is not in this build; step 5 says so.
+#   5. with two or more GPUs (nvidia-smi -L), the one-vs-two-GPU training test
+#      (two_wgpu_devices_train_what_one_does: weights within 1e-5 relative after 5 steps).
 # Results go to OUT (default target/gpu_check) and one JSON line per measurement to stdout.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -62,4 +63,13 @@ if cargo test --release -p flowhoi-flow --features wgpu --test lib > "$out/flow_
 else
   echo "{\"check\": \"flow_fixtures_wgpu\", \"passed\": false, \"log\": \"$out/flow_wgpu_tests.log\"}"
 fi
-echo '{"check": "data_parallel", "ran": false, "why": "--devices (data parallel over GPUs) is not implemented in this build"}'
+gpus=$( (nvidia-smi -L 2>/dev/null || true) | grep -c '^GPU' || true)
+if [ "${gpus:-0}" -ge 2 ]; then
+  if FLOWHOI_TEST_WGPU=gpus cargo test --release -p flowhoi-train --features wgpu --test lib two_wgpu -- --nocapture > "$out/two_gpus.log" 2>&1; then
+    echo "{\"check\": \"data_parallel\", \"gpus\": $gpus, \"passed\": true, \"measured\": \"$(grep -o 'one vs two devices[^(]*' "$out/two_gpus.log" | head -1)\"}"
+  else
+    echo "{\"check\": \"data_parallel\", \"gpus\": $gpus, \"passed\": false, \"log\": \"$out/two_gpus.log\"}"
+  fi
+else
+  echo "{\"check\": \"data_parallel\", \"ran\": false, \"why\": \"fewer than two GPUs ($gpus)\"}"
+fi

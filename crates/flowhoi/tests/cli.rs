@@ -409,6 +409,10 @@ fn train_refuses_a_device_this_build_lacks() {
     let o = flowhoi(&["train", "--device", "tpu", "--out", out.to_str().unwrap()]);
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("cpu, wgpu or cuda"));
+    // Data parallel needs several GPUs; the CPU backend is one device.
+    let o = flowhoi(&["train", "--devices", "0,1", "--out", out.to_str().unwrap()]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && err.contains("one device"), "{err}");
     for d in ["wgpu", "cuda"] {
         if cfg!(feature = "wgpu") && d == "wgpu" || cfg!(feature = "cuda") && d == "cuda" {
             continue;

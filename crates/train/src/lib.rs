@@ -26,6 +26,7 @@ pub mod device;
 mod error;
 pub mod model;
 pub mod optim;
+pub mod replica;
 pub mod tmr;
 pub mod trainer;
 

@@ -16,9 +16,9 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::Instant;
 
-use burn::optim::{GradientsParams, ModuleOptimizer};
-use burn::tensor::{Device, Tensor, TensorData};
-use flowhoi_flow::dit::{DitConfig, DitInput, HoiDit};
+use burn::optim::ModuleOptimizer;
+use burn::tensor::Device;
+use flowhoi_flow::dit::{DitConfig, HoiDit};
 use flowhoi_flow::weights::WeightMap;
 use flowhoi_hoi_repr::npy::atomic_write;
 use serde::{Deserialize, Serialize};
@@ -29,8 +29,9 @@ use crate::card::{new_card, write_card};
 use crate::config::{LogFormat, Stage, TrainConfig};
 use crate::data::{GRASP_FRAMES, TrainSet, draw};
 use crate::error::{Error, Result, ckpt_err};
-use crate::model::{Geometry, TrainModel, grad_norm, scale_grads};
+use crate::model::{Geometry, TrainModel};
 use crate::optim::{LEGACY_STATE_FILE, LegacyState, STATE_FILE, adamw, load_state, save_state};
+use crate::replica::{Group, Replica, ReplicaOut, StepContext};
 use crate::tmr::Tmr;
 
 /// The transition frame `t_g`.
@@ -84,27 +85,47 @@ pub struct StepTimes {
 
 /// The host arrays of one step's batch, a pure function of `(config, data, step)`: what the
 /// loader thread prepares while the previous step runs.
-struct HostBatch {
-    step: usize,
+pub(crate) struct HostBatch {
+    pub(crate) step: usize,
     /// Flow times, `[batch]`.
-    t: Vec<f32>,
+    pub(crate) t: Vec<f32>,
     /// Targets, `[batch, frames, F]`.
-    x1: Vec<f32>,
+    pub(crate) x1: Vec<f32>,
     /// The noisy inputs (the grasp prefix clean for the interaction stage).
-    xt: Vec<f32>,
+    pub(crate) xt: Vec<f32>,
     /// The loss mask.
-    mask: Vec<f32>,
+    pub(crate) mask: Vec<f32>,
     /// Text features with the CFG-dropped samples zeroed, `[batch, tokens, E]`.
-    feats: Vec<f32>,
+    pub(crate) feats: Vec<f32>,
     /// Token mask, `[batch, tokens]`.
-    tmask: Vec<f32>,
+    pub(crate) tmask: Vec<f32>,
     /// Text features before dropout (TMR's text side).
-    pooled_feats: Vec<f32>,
+    pub(crate) pooled_feats: Vec<f32>,
     /// BPS of each sample's object.
-    bps: Vec<f32>,
+    pub(crate) bps: Vec<f32>,
 }
 
 impl HostBatch {
+    /// Samples `lo..hi` of the batch (a replica's share).
+    fn share(&self, lo: usize, hi: usize) -> HostBatch {
+        let b = self.t.len().max(1);
+        let cut = |v: &[f32]| {
+            let per = v.len() / b;
+            v[lo * per..hi * per].to_vec()
+        };
+        HostBatch {
+            step: self.step,
+            t: self.t[lo..hi].to_vec(),
+            x1: cut(&self.x1),
+            xt: cut(&self.xt),
+            mask: cut(&self.mask),
+            feats: cut(&self.feats),
+            tmask: cut(&self.tmask),
+            pooled_feats: cut(&self.pooled_feats),
+            bps: cut(&self.bps),
+        }
+    }
+
     fn assemble(cfg: &TrainConfig, set: &TrainSet, step: usize) -> Self {
         let d = draw(cfg, set, step);
         let (b, t, f) = (cfg.batch, set.frames, set.width);
@@ -174,11 +195,11 @@ pub struct Trainer {
     pub dit_config: DitConfig,
     /// Updates applied.
     pub step: usize,
-    /// The trained module, on the training (autodiff) device.
-    model: TrainModel,
-    /// burn's AdamW and its state.
-    optim: ModuleOptimizer,
-    device: Device,
+    /// The trained module, its optimizer and its device, one per training device (the first
+    /// is the one checkpoints are written from; the others hold the same weights).
+    replicas: Vec<Replica>,
+    /// With several devices: what the replicas share during a step.
+    group: Option<Group>,
 }
 
 impl std::fmt::Debug for Trainer {
@@ -187,8 +208,11 @@ impl std::fmt::Debug for Trainer {
             .field("config", &self.config)
             .field("dit_config", &self.dit_config)
             .field("step", &self.step)
-            .field("parameters", &self.model.parameters().len())
-            .field("device", &self.device)
+            .field("parameters", &self.replicas[0].model.parameters().len())
+            .field(
+                "devices",
+                &self.replicas.iter().map(|r| &r.device).collect::<Vec<_>>(),
+            )
             .finish_non_exhaustive()
     }
 }
@@ -217,6 +241,18 @@ impl Trainer {
     /// # Errors
     /// [`Error::Config`] for a model that cannot be built on this data.
     pub fn new(config: TrainConfig, set: TrainSet, device: &Device) -> Result<Self> {
+        Self::new_on(config, set, std::slice::from_ref(device))
+    }
+
+    /// [`Trainer::new`] data-parallel over `devices` (one replica each, the global batch
+    /// split evenly, gradients all-reduced; see [`crate::replica`]'s rules). One device is
+    /// [`Trainer::new`].
+    ///
+    /// # Errors
+    /// [`Error::Config`] for no device, a repeated one, or a batch that the devices do not
+    /// divide; model errors.
+    pub fn new_on(config: TrainConfig, set: TrainSet, devices: &[Device]) -> Result<Self> {
+        check_devices(&config, devices)?;
         let dit_config = config.dit_config(set.text_shape.1, set.bps_dim());
         let host = crate::device::host();
         let model = HoiDit::from_weights(&dit_config, WeightMap::random(config.seed), &host)?;
@@ -239,17 +275,30 @@ impl Trainer {
                 weights.insert(k, t.clone());
             }
         }
-        let device = device.clone().autodiff();
         let geometry = geometry(&set);
-        let model = TrainModel::from_weights(&config, &dit_config, geometry, weights, &device)?;
+        let mut replicas = Vec::with_capacity(devices.len());
+        for d in devices {
+            let device = d.clone().autodiff();
+            replicas.push(Replica {
+                model: TrainModel::from_weights(
+                    &config,
+                    &dit_config,
+                    geometry,
+                    weights.clone(),
+                    &device,
+                )?,
+                optim: adamw(&config.optim),
+                device,
+            });
+        }
+        let group = (devices.len() > 1).then(|| Group::new(devices.len()));
         Ok(Trainer {
-            optim: adamw(&config.optim),
             config,
             set: Arc::new(set),
             dit_config,
             step: 0,
-            model,
-            device,
+            replicas,
+            group,
         })
     }
 
@@ -259,17 +308,22 @@ impl Trainer {
     /// # Errors
     /// Download errors.
     pub fn weights(&self) -> Result<WeightMap> {
-        self.model.to_weights()
+        self.replicas[0].model.to_weights()
     }
 
-    /// The trained module on the training device.
+    /// The trained module on the (first) training device.
     pub fn module(&self) -> &TrainModel {
-        &self.model
+        &self.replicas[0].model
     }
 
-    /// burn's AdamW with the run's state.
+    /// burn's AdamW with the run's state (the first device's).
     pub fn optimizer(&self) -> &ModuleOptimizer {
-        &self.optim
+        &self.replicas[0].optim
+    }
+
+    /// The training devices (autodiff), one per replica.
+    pub fn devices(&self) -> Vec<Device> {
+        self.replicas.iter().map(|r| r.device.clone()).collect()
     }
 
     /// The model with the current weights on `device` (for sampling).
@@ -306,113 +360,59 @@ impl Trainer {
                 ),
             });
         }
-        let cfg = &self.config;
-        let set = &self.set;
-        let dev = &self.device;
-        let (b, t, f) = (cfg.batch, set.frames, set.width);
-        let (tokens, e) = set.text_shape;
-        let HostBatch {
-            t: times_t,
-            x1,
-            xt,
-            mask,
-            feats,
-            tmask,
-            pooled_feats,
-            bps,
-            ..
-        } = batch;
-        let mut times = StepTimes::default();
-        let mut lap = start;
-        let mut split = |slot: &mut f64| {
-            let now = Instant::now();
-            *slot = (now - lap).as_secs_f64();
-            lap = now;
+        let count: f32 = batch.mask.iter().sum::<f32>().max(1.0);
+        let ctx = StepContext {
+            cfg: &self.config,
+            dit_config: &self.dit_config,
+            set: &self.set,
+            step: self.step,
+            count,
+            batch: batch.t.len(),
+            group: self.group.as_ref(),
         };
-        split(&mut times.data);
-        let model = &self.model.dit;
-        let t3 = |v: Vec<f32>, s: [usize; 3]| Tensor::<3>::from_data(TensorData::new(v, s), dev);
-        let count: f32 = mask.iter().sum::<f32>().max(1.0);
-        let x1_t = t3(x1, [b, t, f]);
-        let text_t = t3(feats, [b, tokens, e]);
-        let tmask_t = Tensor::<2>::from_data(TensorData::new(tmask, [b, tokens]), dev);
-        let xt_t = t3(xt, [b, t, f]);
-        let mask_t = t3(mask, [b, t, f]);
-        let bps_t = self
-            .dit_config
-            .use_bps
-            .then(|| Tensor::<2>::from_data(TensorData::new(bps, [b, set.bps_dim()]), dev));
-        let pooled_t = self
-            .model
-            .tmr
-            .is_some()
-            .then(|| t3(pooled_feats, [b, tokens, e]));
-        split(&mut times.upload);
-        let encoded = model.encode_text(text_t, Some(tmask_t.clone()), false)?;
-        let mut input = DitInput::new(xt_t, times_t).text(&encoded);
-        if let Some(bps) = bps_t {
-            input = input.bps(bps);
-        }
-        if self.dit_config.use_pose_cond {
-            input = input.x_start(x1_t.clone());
-        }
-        let x_hat = model.forward(&input)?;
-        let flow = ((x_hat.clone() - x1_t).powi_scalar(2) * mask_t).sum() / count;
-        let (loss, align, temp) = match (&self.model.tmr, &cfg.tmr, pooled_t) {
-            (Some(h), Some(tc), Some(pooled)) => {
-                let motion = h.embed_motion(x_hat);
-                let text = h.embed_text(pooled, tmask_t);
-                let a = h.loss(motion, text);
-                let temp = scalar(&h.temperature())?;
-                (flow.clone() + a.clone() * tc.weight as f32, Some(a), temp)
-            }
-            _ => (flow.clone(), None, 0.0),
-        };
-        let loss_v = scalar(&loss)?;
-        if !loss_v.is_finite() {
-            return Err(Error::NonFinite {
-                step: self.step,
-                what: "loss".into(),
-                value: loss_v,
+        let outs: Vec<ReplicaOut> = if self.replicas.len() == 1 {
+            vec![self.replicas[0].step(&ctx, batch, 0, start)?]
+        } else {
+            let n = self.replicas.len();
+            let per = batch.t.len() / n;
+            let shares: Vec<HostBatch> = (0..n)
+                .map(|r| batch.share(r * per, (r + 1) * per))
+                .collect();
+            let ctx = &ctx;
+            let results: Vec<Result<ReplicaOut>> = std::thread::scope(|scope| {
+                let handles: Vec<_> = self
+                    .replicas
+                    .iter_mut()
+                    .zip(shares)
+                    .enumerate()
+                    .map(|(r, (rep, share))| scope.spawn(move || rep.step(ctx, share, r, start)))
+                    .collect();
+                handles
+                    .into_iter()
+                    .map(|h| {
+                        h.join().unwrap_or_else(|_| {
+                            Err(Error::Config {
+                                path: "<trainer>".into(),
+                                reason: "a replica's thread panicked".into(),
+                            })
+                        })
+                    })
+                    .collect()
             });
-        }
-        let flow_v = scalar(&flow)?;
-        let align_v = match &align {
-            Some(a) => scalar(a)?,
-            None => 0.0,
+            results.into_iter().collect::<Result<Vec<_>>>()?
         };
-        split(&mut times.forward);
-        let grads = loss.backward();
-        split(&mut times.backward);
-        let mut grads = GradientsParams::from_grads(grads, &self.model);
-        let norm = grad_norm(&self.model, &grads)?;
-        if !norm.is_finite() {
-            return Err(Error::NonFinite {
-                step: self.step,
-                what: "gradient norm".into(),
-                value: norm,
-            });
-        }
-        if let Some(c) = cfg.optim.grad_clip
-            && norm > c
-        {
-            scale_grads(&self.model, &mut grads, (c / norm) as f32);
-        }
-        split(&mut times.gradients);
-        let lr = cfg.lr_at(self.step);
-        self.model = self.optim.step(lr, self.model.clone(), grads);
-        split(&mut times.optimizer);
+        let first = &outs[0];
         self.step += 1;
         Ok(StepStats {
             step: self.step,
-            loss: loss_v,
-            flow_loss: flow_v,
-            align_loss: align_v,
-            lr,
-            grad_norm: norm,
-            temperature: temp,
+            loss: outs.iter().map(|o| o.loss).sum(),
+            flow_loss: outs.iter().map(|o| o.flow).sum(),
+            align_loss: outs.iter().map(|o| o.align).sum(),
+            lr: first.lr,
+            grad_norm: first.norm,
+            temperature: first.temperature,
             seconds: start.elapsed().as_secs_f64(),
-            times,
+            times: first.times,
         })
     }
 
@@ -428,7 +428,7 @@ impl Trainer {
         self.weights()?
             .write_safetensors(dir.join("model.safetensors"))
             .map_err(|e| ckpt_err(dir.join("model.safetensors"), e))?;
-        save_state(&self.optim, &dir.join(STATE_FILE))?;
+        save_state(self.optimizer(), &dir.join(STATE_FILE))?;
         let card = new_card(&self.config, &self.dit_config, self.step);
         write_card(&card, &dir, &self.set)?;
         let state = RunState {
@@ -446,8 +446,17 @@ impl Trainer {
     /// [`Error::Checkpoint`] if the state, configuration or checkpoint files are missing or
     /// unreadable (the message names the file); data errors.
     pub fn resume(run_dir: &Path, set: TrainSet, device: &Device) -> Result<Self> {
+        Self::resume_on(run_dir, set, std::slice::from_ref(device))
+    }
+
+    /// [`Trainer::resume`] data-parallel over `devices` (as [`Trainer::new_on`]; a run may
+    /// resume on other devices, or another number of them, than it started on).
+    ///
+    /// # Errors
+    /// As [`Trainer::resume`] and [`Trainer::new_on`].
+    pub fn resume_on(run_dir: &Path, set: TrainSet, devices: &[Device]) -> Result<Self> {
         let state = read_state(run_dir)?;
-        Self::resume_state(run_dir, &state, set, device)
+        Self::resume_state(run_dir, &state, set, devices)
     }
 
     /// [`Trainer::resume`] from `state` instead of the run's `state.json`.
@@ -455,14 +464,14 @@ impl Trainer {
         run_dir: &Path,
         state: &RunState,
         set: TrainSet,
-        device: &Device,
+        devices: &[Device],
     ) -> Result<Self> {
         let config = run_config(run_dir)?;
         let dir = run_dir.join(&state.checkpoint);
         let model_path = dir.join("model.safetensors");
         let weights =
             WeightMap::from_safetensors(&model_path).map_err(|e| ckpt_err(&model_path, e))?;
-        let mut t = Trainer::new(config, set, device)?;
+        let mut t = Trainer::new_on(config, set, devices)?;
         let expected: Vec<String> = t.weights()?.keys().map(String::from).collect();
         let got: Vec<String> = weights.keys().map(String::from).collect();
         if expected != got {
@@ -472,21 +481,29 @@ impl Trainer {
             ));
         }
         let geometry = geometry(&t.set);
-        t.model = TrainModel::from_weights(&t.config, &t.dit_config, geometry, weights, &t.device)?;
         let (state_path, legacy) = (dir.join(STATE_FILE), dir.join(LEGACY_STATE_FILE));
-        t.optim = if state_path.exists() || !legacy.exists() {
-            load_state(&state_path, &t.model, &t.config.optim)?
-        } else {
-            // A checkpoint of an earlier version's host optimizer: the same moments, as burn's
-            // record.
-            LegacyState::load(&legacy)?.to_optimizer(
-                &legacy,
+        for r in &mut t.replicas {
+            r.model = TrainModel::from_weights(
                 &t.config,
                 &t.dit_config,
                 geometry,
-                &t.model,
-            )?
-        };
+                weights.clone(),
+                &r.device,
+            )?;
+            r.optim = if state_path.exists() || !legacy.exists() {
+                load_state(&state_path, &r.model, &t.config.optim)?
+            } else {
+                // A checkpoint of an earlier version's host optimizer: the same moments, as
+                // burn's record.
+                LegacyState::load(&legacy)?.to_optimizer(
+                    &legacy,
+                    &t.config,
+                    &t.dit_config,
+                    geometry,
+                    &r.model,
+                )?
+            };
+        }
         t.step = state.step;
         Ok(t)
     }
@@ -542,17 +559,39 @@ impl Trainer {
     }
 }
 
+/// The rules of [`Trainer::new_on`]'s devices.
+fn check_devices(config: &TrainConfig, devices: &[Device]) -> Result<()> {
+    let bad = |reason: String| Error::Config {
+        path: "<devices>".into(),
+        reason,
+    };
+    if devices.is_empty() {
+        return Err(bad("no training device given".into()));
+    }
+    if devices.len() == 1 {
+        return Ok(());
+    }
+    for (i, d) in devices.iter().enumerate() {
+        if devices[..i].contains(d) {
+            return Err(bad(format!("`devices`: {d:?} is given twice")));
+        }
+    }
+    if !config.batch.is_multiple_of(devices.len()) {
+        return Err(bad(format!(
+            "`batch` {} does not split evenly over {} devices",
+            config.batch,
+            devices.len()
+        )));
+    }
+    Ok(())
+}
+
 fn geometry(set: &TrainSet) -> Geometry {
     Geometry {
         width: set.width,
         frames: set.frames,
         text_dim: set.text_shape.1,
     }
-}
-
-fn scalar(t: &Tensor<1>) -> Result<f64> {
-    let v = flowhoi_flow::weights::raw(&t.clone().inner())?;
-    Ok(v.data.first().copied().map_or(f64::NAN, f64::from))
 }
 
 fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<()> {
@@ -730,7 +769,7 @@ impl MetricsLog {
 ///     None,
 ///     run,
 ///     &run.join("checkpoints/step-00000400"),
-///     &flowhoi_train::device::host(),
+///     &[flowhoi_train::device::host()],
 ///     |_| {},
 /// )?;
 /// assert!(t.step >= 400);
@@ -740,7 +779,7 @@ pub fn train_resume_from(
     config: Option<TrainConfig>,
     run_dir: &Path,
     checkpoint: &Path,
-    device: &Device,
+    devices: &[Device],
     on_step: impl FnMut(&StepStats),
 ) -> Result<Trainer> {
     let refuse = |path: &Path, reason: String| Error::Config {
@@ -808,15 +847,15 @@ pub fn train_resume_from(
     };
     let enc = c.text.encoder(&host)?;
     let set = TrainSet::load(&c, flowhoi_data::dataset::Part::Train, enc.as_ref())?;
-    let mut trainer = Trainer::resume_state(run_dir, &state, set, device)?;
+    let mut trainer = Trainer::resume_state(run_dir, &state, set, devices)?;
     trainer.run(run_dir, on_step)?;
     Ok(trainer)
 }
 
 /// Trains `config` into `run_dir` (a new run), or, with `resume`, continues the run already
-/// there (with its own `config.toml`; a `config` given too must match it), on `device`
-/// ([`TrainDevice::device`](crate::TrainDevice::device); a run may resume on another device
-/// than it started on).
+/// there (with its own `config.toml`; a `config` given too must match it), on `devices`
+/// (one: [`TrainDevice::device`](crate::TrainDevice::device); several: data parallel, see
+/// [`Trainer::new_on`]; a run may resume on other devices than it started on).
 ///
 /// # Errors
 /// [`Error::Config`] for a new run in a directory that already holds one, or a `config` that
@@ -825,7 +864,7 @@ pub fn train(
     config: Option<TrainConfig>,
     run_dir: &Path,
     resume: bool,
-    device: &Device,
+    devices: &[Device],
     on_step: impl FnMut(&StepStats),
 ) -> Result<Trainer> {
     let host = crate::device::host();
@@ -843,7 +882,7 @@ pub fn train(
         }
         let enc = c.text.encoder(&host)?;
         let set = TrainSet::load(&c, flowhoi_data::dataset::Part::Train, enc.as_ref())?;
-        Trainer::resume(run_dir, set, device)?
+        Trainer::resume_on(run_dir, set, devices)?
     } else {
         let Some(c) = config.or_else(|| run_config(run_dir).ok()) else {
             return Err(Error::Config {
@@ -860,7 +899,7 @@ pub fn train(
         refuse_leftovers(run_dir, resume)?;
         let enc = c.text.encoder(&host)?;
         let set = TrainSet::load(&c, flowhoi_data::dataset::Part::Train, enc.as_ref())?;
-        Trainer::new(c, set, device)?
+        Trainer::new_on(c, set, devices)?
     };
     trainer.run(run_dir, on_step)?;
     Ok(trainer)

@@ -24,7 +24,7 @@ fn both_stages_learn_on_a_fixed_batch_stream() {
             weight: 0.1,
         });
         let s = set(&c);
-        let mut t = Trainer::new(c, s, &Device::default()).unwrap();
+        let mut t = Trainer::new(c, s, &flowhoi_train::device::host()).unwrap();
         let mut first = Vec::new();
         let mut last = Vec::new();
         for k in 0..30 {
@@ -184,7 +184,7 @@ fn runs_resume_exactly_from_burns_record_and_from_the_legacy_state_file() {
         Some(c.clone()),
         &whole,
         false,
-        &flowhoi_train::device::host(),
+        &[flowhoi_train::device::host()],
         |_| {},
     )
     .unwrap();
@@ -193,7 +193,8 @@ fn runs_resume_exactly_from_burns_record_and_from_the_legacy_state_file() {
     };
 
     // run() prepares batches on a loader thread; step() in a loop gives the same model.
-    let mut by_step = flowhoi_train::Trainer::new(c.clone(), set(&c), &Device::default()).unwrap();
+    let mut by_step =
+        flowhoi_train::Trainer::new(c.clone(), set(&c), &flowhoi_train::device::host()).unwrap();
     for _ in 0..6 {
         by_step.step().unwrap();
     }
@@ -204,7 +205,7 @@ fn runs_resume_exactly_from_burns_record_and_from_the_legacy_state_file() {
 
     let cut = dir.path().join("cut");
     cut_at_3(&whole, &cut);
-    let t = train(None, &cut, true, &flowhoi_train::device::host(), |_| {}).unwrap();
+    let t = train(None, &cut, true, &[flowhoi_train::device::host()], |_| {}).unwrap();
     assert_eq!(t.step, 6);
     for f in ["model.safetensors", STATE_FILE, "model.json"] {
         assert!(
@@ -217,7 +218,8 @@ fn runs_resume_exactly_from_burns_record_and_from_the_legacy_state_file() {
     let legacy = dir.path().join("legacy");
     cut_at_3(&whole, &legacy);
     let three = legacy.join("checkpoints/step-00000003");
-    let at3 = flowhoi_train::Trainer::resume(&legacy, set(&c), &Device::default()).unwrap();
+    let at3 =
+        flowhoi_train::Trainer::resume(&legacy, set(&c), &flowhoi_train::device::host()).unwrap();
     let old = LegacyState::from_optimizer(at3.module(), at3.optimizer(), 3).unwrap();
     assert!(
         old.m
@@ -227,7 +229,14 @@ fn runs_resume_exactly_from_burns_record_and_from_the_legacy_state_file() {
     assert!(old.m.keys().any(|k| k == "tmr_loss.log_temperature"));
     old.save(&three.join(LEGACY_STATE_FILE)).unwrap();
     std::fs::remove_file(three.join(STATE_FILE)).unwrap();
-    train(None, &legacy, true, &flowhoi_train::device::host(), |_| {}).unwrap();
+    train(
+        None,
+        &legacy,
+        true,
+        &[flowhoi_train::device::host()],
+        |_| {},
+    )
+    .unwrap();
     assert!(last(&whole, "model.safetensors") == last(&legacy, "model.safetensors"));
     assert!(last(&whole, STATE_FILE) == last(&legacy, STATE_FILE));
 
@@ -239,7 +248,7 @@ fn runs_resume_exactly_from_burns_record_and_from_the_legacy_state_file() {
         Some(plain),
         &other,
         false,
-        &flowhoi_train::device::host(),
+        &[flowhoi_train::device::host()],
         |_| {},
     )
     .unwrap();
@@ -250,9 +259,15 @@ fn runs_resume_exactly_from_burns_record_and_from_the_legacy_state_file() {
         foreign.join("checkpoints/step-00000003").join(STATE_FILE),
     )
     .unwrap();
-    let e = train(None, &foreign, true, &flowhoi_train::device::host(), |_| {})
-        .unwrap_err()
-        .to_string();
+    let e = train(
+        None,
+        &foreign,
+        true,
+        &[flowhoi_train::device::host()],
+        |_| {},
+    )
+    .unwrap_err()
+    .to_string();
     assert!(e.contains(STATE_FILE) && e.contains("another model"), "{e}");
     // And so is a file that is not a record.
     std::fs::write(
@@ -260,8 +275,106 @@ fn runs_resume_exactly_from_burns_record_and_from_the_legacy_state_file() {
         b"nope",
     )
     .unwrap();
-    let e = train(None, &foreign, true, &flowhoi_train::device::host(), |_| {})
-        .unwrap_err()
-        .to_string();
+    let e = train(
+        None,
+        &foreign,
+        true,
+        &[flowhoi_train::device::host()],
+        |_| {},
+    )
+    .unwrap_err()
+    .to_string();
     assert!(e.contains(STATE_FILE), "{e}");
+}
+
+/// Several devices are data parallel; the rules are checked before anything is built: no
+/// device, a repeated one, a batch the devices do not divide.
+#[test]
+fn data_parallel_devices_are_checked() {
+    let mut c = tiny("grasp", 2);
+    let host = flowhoi_train::device::host();
+    let err = |devices: &[Device], c: &flowhoi_train::TrainConfig| {
+        flowhoi_train::Trainer::new_on(c.clone(), set(c), devices)
+            .unwrap_err()
+            .to_string()
+    };
+    assert!(err(&[], &c).contains("no training device"));
+    assert!(err(&[host.clone(), host.clone()], &c).contains("twice"));
+    #[cfg(feature = "ndarray")]
+    {
+        c.batch = 7;
+        #[allow(deprecated)]
+        let e = err(&[host.clone(), Device::ndarray()], &c);
+        assert!(e.contains("does not split evenly"), "{e}");
+    }
+    let _ = &mut c;
+}
+
+/// `devices` (two) train what `devices[0]` alone does, up to float reassociation and the two
+/// devices' kernels; 5 steps of the interaction stage without TMR (its contrastive loss
+/// sees each device's share only, by design), weights within `tol` relative.
+fn two_devices_train_what_one_does(devices: &[Device], tol: f64) {
+    let c = tiny("interaction", 5);
+    let run = |devices: &[Device]| {
+        let mut t = flowhoi_train::Trainer::new_on(c.clone(), set(&c), devices).unwrap();
+        let mut losses = Vec::new();
+        for _ in 0..5 {
+            losses.push(t.step().unwrap().loss);
+        }
+        (t.weights().unwrap(), losses)
+    };
+    let (one, l1) = run(&devices[..1]);
+    let (two, l2) = run(devices);
+    for (a, b) in l1.iter().zip(&l2) {
+        assert!(
+            (a - b).abs() <= tol * a.abs().max(1.0),
+            "losses {l1:?} vs {l2:?}"
+        );
+    }
+    let (mut num, mut den) = (0.0f64, 0.0f64);
+    for (k, a) in one.iter() {
+        let b = two.get(k).unwrap();
+        for (x, y) in a.data.iter().zip(&b.data) {
+            num += (f64::from(*x) - f64::from(*y)).powi(2);
+            den += f64::from(*x).powi(2);
+        }
+    }
+    let rel = (num / den).sqrt();
+    eprintln!("one vs two devices after 5 steps: {rel:.2e} relative ({devices:?})");
+    assert!(rel < tol, "{rel}");
+}
+
+/// Data parallel over two CPU backends, flex and ndarray (a build with the `ndarray`
+/// feature; CI runs it): the replicas, their threads and the all-reduce on the CPU.
+#[cfg(feature = "ndarray")]
+#[test]
+fn two_cpu_backends_train_what_one_does() {
+    #[allow(deprecated)]
+    let nd = Device::ndarray();
+    two_devices_train_what_one_does(&[flowhoi_train::device::host(), nd], 1e-5);
+}
+
+/// Data parallel over two wgpu devices: `FLOWHOI_TEST_WGPU=gpus` (the first two discrete
+/// GPUs; scripts/gpu_check.sh sets it where there are two) or `FLOWHOI_TEST_WGPU=lavapipe`
+/// (Mesa's CPU Vulkan as wgpu's `Cpu` and default adapter: two devices on one machine without
+/// a GPU). Skipped without the variable.
+#[cfg(feature = "wgpu")]
+#[test]
+fn two_wgpu_devices_train_what_one_does() {
+    use burn::tensor::DeviceKind;
+    let devices = match std::env::var("FLOWHOI_TEST_WGPU").as_deref() {
+        Ok("gpus") => vec![
+            Device::wgpu(DeviceKind::DiscreteGpu(0)),
+            Device::wgpu(DeviceKind::DiscreteGpu(1)),
+        ],
+        Ok("lavapipe") => vec![
+            Device::wgpu(DeviceKind::Cpu),
+            Device::wgpu(DeviceKind::DefaultDevice),
+        ],
+        _ => {
+            eprintln!("skipped: set FLOWHOI_TEST_WGPU=gpus (two GPUs) or lavapipe");
+            return;
+        }
+    };
+    two_devices_train_what_one_does(&devices, 1e-5);
 }

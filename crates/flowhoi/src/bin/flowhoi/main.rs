@@ -346,6 +346,10 @@ enum Command {
         /// feature). A run may resume on another device than it started on.
         #[arg(long, default_value = "cpu", value_name = "DEVICE")]
         device: flowhoi::train::TrainDevice,
+        /// Data parallel over these GPUs of --device (e.g. 0,1): one replica each, the batch
+        /// split evenly, gradients all-reduced. Needs wgpu or cuda (the CPU is one device).
+        #[arg(long, value_delimiter = ',', value_name = "I,J,...")]
+        devices: Vec<usize>,
         /// Hand models to check the dataset against (the model cards record the dataset's).
         #[command(flatten)]
         hands: HandArgs,
@@ -667,8 +671,17 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             resume_from,
             quiet,
             device,
+            devices,
             hands,
-        } => train(config, out, resume, resume_from, quiet, device, &hands),
+        } => train(
+            config,
+            out,
+            resume,
+            resume_from,
+            quiet,
+            (device, &devices),
+            &hands,
+        ),
         Command::Generate {
             text,
             object,
@@ -840,10 +853,24 @@ fn train(
     resume: bool,
     resume_from: Option<PathBuf>,
     quiet: bool,
-    device: flowhoi::train::TrainDevice,
+    (device, indices): (flowhoi::train::TrainDevice, &[usize]),
     hands: &HandArgs,
 ) -> anyhow::Result<ExitCode> {
-    let burn_device = device.device().context("--device")?;
+    let burn_devices = if indices.is_empty() {
+        vec![device.device().context("--device")?]
+    } else {
+        if device == flowhoi::train::TrainDevice::Cpu {
+            bail!(
+                "--devices: the CPU backend is one device; data parallelism needs several \
+                 GPUs (--device wgpu or --device cuda)"
+            );
+        }
+        indices
+            .iter()
+            .map(|&i| device.device_at(Some(i)))
+            .collect::<Result<Vec<_>, _>>()
+            .context("--devices")?
+    };
     let config = config
         .map(flowhoi::train::TrainConfig::from_file)
         .transpose()?;
@@ -883,10 +910,10 @@ fn train(
     };
     let trainer = match resume_from {
         Some(checkpoint) => {
-            flowhoi::train::train_resume_from(config, &out, &checkpoint, &burn_device, on_step)
+            flowhoi::train::train_resume_from(config, &out, &checkpoint, &burn_devices, on_step)
                 .with_context(|| format!("--resume-from {}", checkpoint.display()))?
         }
-        None => flowhoi::train::train(config, &out, resume, &burn_device, on_step)?,
+        None => flowhoi::train::train(config, &out, resume, &burn_devices, on_step)?,
     };
     bar.finish();
     println!(
