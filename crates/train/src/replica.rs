@@ -3,7 +3,8 @@
 //! devices, the global norm and clipping, burn's AdamW.
 //!
 //! Data parallelism: the global batch of `B` samples is split into `n` contiguous shares of
-//! `B / n`, one replica per device, each in its own thread. Replica `r`'s flow loss is its share's masked squared error divided by the mask
+//! `B / n`, one replica per device, each in its own thread. (Two replicas may share a device:
+//! the test suite runs two on the CPU.) Replica `r`'s flow loss is its share's masked squared error divided by the mask
 //! count of the whole batch, so the sum of the replicas' gradients (the all-reduce) is the
 //! gradient of the one-device loss; every replica then applies the same update to the same
 //! weights, and the replicas stay equal. The TMR alignment loss is contrastive over a batch:
@@ -13,8 +14,8 @@
 //! The all-reduce goes through the host: every replica downloads its gradients, each sums
 //! the replicas' in rank order (so all get the same bits), and uploads the sum to its device.
 //! burn 0.22.1's device collectives (`burn::tensor::distributed::all_reduce`) are not used:
-//! on wgpu they panic ("Can't use `all_reduce` on wgpu<wgsl>, which has no transport between
-//! its devices", cubecl-runtime 0.11.4), and the CUDA runtime that has them does not build
+//! on wgpu they panic ("Can't use `all_reduce` on `wgpu<wgsl>`, which has no transport
+//! between its devices", cubecl-runtime 0.11.4), and the CUDA runtime that has them does not build
 //! offline. The host reduce works on every backend and costs one gradient round trip a step.
 
 use std::sync::{Barrier, Mutex};
@@ -228,26 +229,39 @@ impl Replica {
                 let motion = h.embed_motion(x_hat);
                 let text = h.embed_text(pooled, tmask_t);
                 let a = h.loss(motion, text);
-                let temp = scalar(&h.temperature())?;
+                let temp = h.temperature();
                 let weighted = if share_w == 1.0 {
                     a.clone()
                 } else {
                     a.clone() * share_w
                 };
-                (flow.clone() + weighted * tc.weight as f32, Some(a), temp)
+                (
+                    flow.clone() + weighted * tc.weight as f32,
+                    Some(a),
+                    Some(temp),
+                )
             }
-            _ => (flow.clone(), None, 0.0),
+            _ => (flow.clone(), None, None),
         };
-        let loss_r = scalar(&loss);
+        // Read back before the barrier, checked after it (a failed read is a NaN there).
+        let read = (|| -> Result<(f64, f64)> {
+            let l = scalar(&loss)?;
+            let t = match &temperature {
+                Some(t) => scalar(t)?,
+                None => 0.0,
+            };
+            Ok((l, t))
+        })();
+        let loss_r = read.as_ref().map(|&(l, _)| l);
         // Every replica learns whether any share's loss is not finite (or could not be read)
         // before a collective starts, so that all of them stop together: none waits in an
         // all-reduce for the others. (The errors before this point are shape checks, the same
         // for every share.)
         let global = match ctx.group {
-            None => loss_r.as_ref().copied().unwrap_or(f64::NAN),
+            None => loss_r.unwrap_or(f64::NAN),
             Some(g) => {
                 if let Ok(mut l) = g.losses.lock() {
-                    l[rank] = loss_r.as_ref().copied().unwrap_or(f64::NAN);
+                    l[rank] = loss_r.unwrap_or(f64::NAN);
                 }
                 g.barrier.wait();
                 let total = g.losses.lock().map_or(f64::NAN, |l| l.iter().sum::<f64>());
@@ -255,7 +269,7 @@ impl Replica {
                 total
             }
         };
-        let loss_v = loss_r?;
+        let (loss_v, temperature) = read?;
         if !global.is_finite() {
             return Err(Error::NonFinite {
                 step: ctx.step,

@@ -249,8 +249,9 @@ impl Trainer {
     /// [`Trainer::new`].
     ///
     /// # Errors
-    /// [`Error::Config`] for no device, a repeated one, or a batch that the devices do not
-    /// divide; model errors.
+    /// [`Error::Config`] for no device or a batch that the devices do not divide; model
+    /// errors. (A device given twice holds two replicas, which is slower than one and gives
+    /// the same model.)
     pub fn new_on(config: TrainConfig, set: TrainSet, devices: &[Device]) -> Result<Self> {
         check_devices(&config, devices)?;
         let dit_config = config.dit_config(set.text_shape.1, set.bps_dim());
@@ -570,11 +571,6 @@ fn check_devices(config: &TrainConfig, devices: &[Device]) -> Result<()> {
     }
     if devices.len() == 1 {
         return Ok(());
-    }
-    for (i, d) in devices.iter().enumerate() {
-        if devices[..i].contains(d) {
-            return Err(bad(format!("`devices`: {d:?} is given twice")));
-        }
     }
     if !config.batch.is_multiple_of(devices.len()) {
         return Err(bad(format!(

@@ -288,7 +288,7 @@ fn runs_resume_exactly_from_burns_record_and_from_the_legacy_state_file() {
 }
 
 /// Several devices are data parallel; the rules are checked before anything is built: no
-/// device, a repeated one, a batch the devices do not divide.
+/// device, a batch the devices do not divide.
 #[test]
 fn data_parallel_devices_are_checked() {
     let mut c = tiny("grasp", 2);
@@ -299,15 +299,17 @@ fn data_parallel_devices_are_checked() {
             .to_string()
     };
     assert!(err(&[], &c).contains("no training device"));
-    assert!(err(&[host.clone(), host.clone()], &c).contains("twice"));
-    #[cfg(feature = "ndarray")]
-    {
-        c.batch = 7;
-        #[allow(deprecated)]
-        let e = err(&[host.clone(), Device::ndarray()], &c);
-        assert!(e.contains("does not split evenly"), "{e}");
-    }
-    let _ = &mut c;
+    c.batch = 7;
+    let e = err(&[host.clone(), host.clone()], &c);
+    assert!(e.contains("does not split evenly"), "{e}");
+}
+
+/// Two replicas on the CPU (one device, two model copies, two threads): the data-parallel
+/// step, its shares, barrier and all-reduce, in every test run.
+#[test]
+fn two_replicas_on_the_cpu_train_what_one_does() {
+    let host = flowhoi_train::device::host();
+    two_devices_train_what_one_does(&[host.clone(), host], 1e-5);
 }
 
 /// `devices` (two) train what `devices[0]` alone does, up to float reassociation and the two
@@ -345,7 +347,7 @@ fn two_devices_train_what_one_does(devices: &[Device], tol: f64) {
 }
 
 /// Data parallel over two CPU backends, flex and ndarray (a build with the `ndarray`
-/// feature; CI runs it): the replicas, their threads and the all-reduce on the CPU.
+/// feature).
 #[cfg(feature = "ndarray")]
 #[test]
 fn two_cpu_backends_train_what_one_does() {

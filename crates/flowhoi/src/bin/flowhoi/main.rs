@@ -865,6 +865,13 @@ fn train(
                  GPUs (--device wgpu or --device cuda)"
             );
         }
+        if let Some(i) = indices
+            .iter()
+            .enumerate()
+            .find_map(|(k, i)| indices[..k].contains(i).then_some(i))
+        {
+            bail!("--devices: GPU {i} is given twice");
+        }
         indices
             .iter()
             .map(|&i| device.device_at(Some(i)))
