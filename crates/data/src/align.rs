@@ -49,7 +49,6 @@ type AResult<T> = Result<T, AlignError>;
 /// Fingers, in the order of every per-finger array here.
 pub const FINGERS: [&str; 5] = ["thumb", "index", "middle", "ring", "pinky"];
 /// The distal joint of each finger (MANO order).
-const DISTAL: [usize; 5] = [15, 3, 6, 12, 9];
 
 /// Alignment settings.
 ///
@@ -164,18 +163,7 @@ pub struct Alignment {
 /// }
 /// ```
 pub fn fingerpad_vertices(model: &HandModel) -> [Vec<usize>; 5] {
-    let w = model.weights();
-    let mut out: [Vec<usize>; 5] = Default::default();
-    for (v, row) in w.chunks_exact(16).enumerate() {
-        let (j, _) = row
-            .iter()
-            .enumerate()
-            .fold((0, f32::MIN), |b, (j, &x)| if x > b.1 { (j, x) } else { b });
-        if let Some(f) = DISTAL.iter().position(|&d| d == j) {
-            out[f].push(v);
-        }
-    }
-    out
+    model.fingerpad_vertices()
 }
 
 struct Problem<'a> {

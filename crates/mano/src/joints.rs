@@ -78,3 +78,37 @@ mod tests {
         assert_eq!(v.len(), 16);
     }
 }
+
+/// The distal joint of each finger, thumb first (thumb, index, middle, ring, pinky), MANO order.
+pub const DISTAL_JOINTS: [usize; 5] = [15, 3, 6, 12, 9];
+
+impl crate::model::HandModel {
+    /// The fingerpad vertices of each finger (thumb first): the vertices whose largest skinning
+    /// weight is on the finger's distal joint ([`DISTAL_JOINTS`]). Model-independent, so
+    /// official MANO and the embedded hand both work.
+    ///
+    /// # Example
+    /// ```
+    /// use flowhoi_mano::{embedded::embedded_hand, joints::tip_vertices};
+    /// use flowhoi_hoi_repr::Hand;
+    /// let hand = embedded_hand(Hand::Right);
+    /// let pads = hand.fingerpad_vertices();
+    /// let tips = tip_vertices(Hand::Right);
+    /// for f in 0..5 {
+    ///     assert!(pads[f].contains(&tips[f]));
+    /// }
+    /// ```
+    pub fn fingerpad_vertices(&self) -> [Vec<usize>; 5] {
+        let mut out: [Vec<usize>; 5] = Default::default();
+        for (v, row) in self.weights.chunks_exact(SKELETON_JOINTS).enumerate() {
+            let (j, _) = row
+                .iter()
+                .enumerate()
+                .fold((0, f32::MIN), |b, (j, &x)| if x > b.1 { (j, x) } else { b });
+            if let Some(f) = DISTAL_JOINTS.iter().position(|&d| d == j) {
+                out[f].push(v);
+            }
+        }
+        out
+    }
+}

@@ -207,14 +207,14 @@ const TILE: usize = 8;
 
 /// The shaped rest mesh and its joints, which depend on the betas only.
 #[derive(Debug, Clone)]
-struct Shaped {
-    betas: [f32; NUM_BETAS],
-    v_shaped: Vec<f32>,
-    joints: [Vector3<f64>; SKELETON_JOINTS],
+pub(crate) struct Shaped {
+    pub(crate) betas: [f32; NUM_BETAS],
+    pub(crate) v_shaped: Vec<f32>,
+    pub(crate) joints: [Vector3<f64>; SKELETON_JOINTS],
 }
 
 impl HandModel {
-    fn shaped(&self, betas: &[f32; NUM_BETAS]) -> Shaped {
+    pub(crate) fn shaped(&self, betas: &[f32; NUM_BETAS]) -> Shaped {
         let mut v_shaped = self.v_template.clone();
         let n3 = v_shaped.len();
         for (b, &beta) in betas.iter().enumerate() {

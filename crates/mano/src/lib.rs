@@ -9,6 +9,7 @@ pub mod embedded;
 mod error;
 pub mod frame;
 pub mod hands;
+pub mod jacobian;
 pub mod joints;
 pub mod lbs;
 pub mod load;

@@ -6,7 +6,7 @@
 
 /// Lower band of an `n × n` symmetric matrix: `a[i][i − j]` for `0 ≤ i − j ≤ bw`.
 #[derive(Debug, Clone)]
-pub(crate) struct BandedSpd {
+pub struct BandedSpd {
     n: usize,
     bw: usize,
     /// Row `i` holds `(bw + 1)` entries: column `i − bw .. = i` (entries before column 0 unused).
@@ -14,7 +14,8 @@ pub(crate) struct BandedSpd {
 }
 
 impl BandedSpd {
-    pub(crate) fn zeros(n: usize, bw: usize) -> Self {
+    /// An `n × n` zero matrix with `bw` sub-diagonals.
+    pub fn zeros(n: usize, bw: usize) -> Self {
         Self {
             n,
             bw,
@@ -22,7 +23,18 @@ impl BandedSpd {
         }
     }
 
-    pub(crate) fn clear(&mut self) {
+    /// The dimension `n`.
+    pub fn dim(&self) -> usize {
+        self.n
+    }
+
+    /// The number of sub-diagonals kept.
+    pub fn bandwidth(&self) -> usize {
+        self.bw
+    }
+
+    /// Sets every entry to zero (keeps the allocation).
+    pub fn clear(&mut self) {
         self.data.iter_mut().for_each(|v| *v = 0.0);
     }
 
@@ -32,18 +44,25 @@ impl BandedSpd {
         i * (self.bw + 1) + (self.bw - (i - j))
     }
 
-    /// Adds `v` to entry `(i, j)` (and by symmetry `(j, i)`); `|i − j|` must be within the band.
+    /// Adds `v` to entry `(i, j)` (and by symmetry `(j, i)`).
+    ///
+    /// # Panics
+    /// If `|i − j|` exceeds the bandwidth or an index is out of range (a caller's bug: the
+    /// band is fixed by the problem's layout).
     #[inline]
-    pub(crate) fn add(&mut self, i: usize, j: usize, v: f64) {
+    pub fn add(&mut self, i: usize, j: usize, v: f64) {
         let (i, j) = if i >= j { (i, j) } else { (j, i) };
-        debug_assert!(i - j <= self.bw);
+        assert!(
+            i - j <= self.bw && i < self.n,
+            "entry ({i}, {j}) outside the band"
+        );
         let k = self.idx(i, j);
         self.data[k] += v;
     }
 
     /// Entry `(i, j)` with `j ≤ i`.
     #[inline]
-    pub(crate) fn get(&self, i: usize, j: usize) -> f64 {
+    pub fn get(&self, i: usize, j: usize) -> f64 {
         let (i, j) = if i >= j { (i, j) } else { (j, i) };
         if i - j > self.bw {
             0.0
@@ -53,7 +72,7 @@ impl BandedSpd {
     }
 
     /// `xᵀ A x` (before factorisation).
-    pub(crate) fn quad_form(&self, x: &[f64]) -> f64 {
+    pub fn quad_form(&self, x: &[f64]) -> f64 {
         let (n, bw) = (self.n, self.bw);
         let w = bw + 1;
         let mut s = 0.0;
@@ -67,7 +86,7 @@ impl BandedSpd {
     }
 
     /// Replaces row and column `i` by those of the identity (fixes variable `i`).
-    pub(crate) fn fix_variable(&mut self, i: usize) {
+    pub fn fix_variable(&mut self, i: usize) {
         let lo = i.saturating_sub(self.bw);
         for j in lo..i {
             let k = self.idx(i, j);
@@ -87,7 +106,7 @@ impl BandedSpd {
     /// Right-looking: after column `k` is scaled, each later row `i` of the band gets the
     /// update `A[i][k+1..=i] −= L[i][k] · L[k+1..=i][k]`, a contiguous AXPY against a copy of
     /// column `k` (no reduction chain, so it vectorises).
-    pub(crate) fn factorize(&mut self) -> bool {
+    pub fn factorize(&mut self) -> bool {
         let (n, bw) = (self.n, self.bw);
         let w = bw + 1;
         let mut col = vec![0.0f64; bw + 1];
@@ -123,7 +142,7 @@ impl BandedSpd {
     }
 
     /// Solves `L Lᵀ x = b` in place after [`Self::factorize`].
-    pub(crate) fn solve_in_place(&self, b: &mut [f64]) {
+    pub fn solve_in_place(&self, b: &mut [f64]) {
         let (n, bw) = (self.n, self.bw);
         let w = bw + 1;
         for i in 0..n {

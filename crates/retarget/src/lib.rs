@@ -7,10 +7,10 @@
 
 pub mod allegro;
 pub mod arm;
-mod banded;
+pub mod banded;
 pub mod error;
 pub mod hand;
-mod lm;
+pub mod lm;
 pub mod output;
 pub mod so3;
 pub mod synthetic;

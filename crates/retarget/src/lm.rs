@@ -11,7 +11,7 @@
 //! ([`Problem::satisfied`], [`Options`]).
 
 /// The normal-equation matrix of a problem, symmetric positive semi-definite.
-pub(crate) trait NormalMatrix: Clone {
+pub trait NormalMatrix: Clone {
     /// Entry `(i, i)`.
     fn diagonal(&self, i: usize) -> f64;
     /// Adds `v` to entry `(i, i)`.
@@ -28,7 +28,7 @@ pub(crate) trait NormalMatrix: Clone {
 
 /// A box-bounded nonlinear least-squares problem `min ½‖r(x)‖²` as the iteration sees it: a
 /// current point, and a trial point that a step makes and [`Problem::accept`] keeps.
-pub(crate) trait Problem {
+pub trait Problem {
     /// Its normal-equation matrix.
     type Matrix: NormalMatrix;
     /// The number of variables.
@@ -53,7 +53,7 @@ pub(crate) trait Problem {
 
 /// How `λ` changes.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub(crate) enum Damping {
+pub enum Damping {
     /// `λ ÷ 3` (at least 10⁻¹²) after an accepted step, `× 5` after a rejected one, `× 10`
     /// after a failed factorisation.
     Fixed,
@@ -65,7 +65,7 @@ pub(crate) enum Damping {
 
 /// What a held variable's step is.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub(crate) enum HeldStep {
+pub enum HeldStep {
     /// None: it stays where it is.
     Zero,
     /// The diagonally scaled gradient step `−gᵢ / (max(Hᵢᵢ, 10⁻⁹)·(1 + λ))`, which the
@@ -75,23 +75,25 @@ pub(crate) enum HeldStep {
 
 /// The iteration's settings.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub(crate) struct Options {
+pub struct Options {
     /// `λ` at the start.
-    pub(crate) initial_damping: f64,
+    pub initial_damping: f64,
     /// Accepted steps at most.
-    pub(crate) max_iterations: usize,
-    pub(crate) damping: Damping,
-    pub(crate) held: HeldStep,
+    pub max_iterations: usize,
+    /// How `λ` changes.
+    pub damping: Damping,
+    /// What held variables do.
+    pub held: HeldStep,
     /// Stop after an accepted step that lowered the cost by at most this times the new cost
     /// (at least 10⁻³⁰⁰)...
-    pub(crate) relative_tolerance: f64,
+    pub relative_tolerance: f64,
     /// ...or by at most this.
-    pub(crate) absolute_tolerance: f64,
+    pub absolute_tolerance: f64,
 }
 
 /// Why the iteration stopped.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub(crate) enum Stop {
+pub enum Stop {
     /// [`Problem::satisfied`].
     Satisfied,
     /// No damping gave a lower cost.
@@ -104,12 +106,15 @@ pub(crate) enum Stop {
 
 /// What the iteration did.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub(crate) struct Outcome {
+pub struct Outcome {
     /// Accepted steps.
-    pub(crate) iterations: usize,
-    pub(crate) initial_cost: f64,
-    pub(crate) final_cost: f64,
-    pub(crate) stop: Stop,
+    pub iterations: usize,
+    /// `½‖r‖²` at the start.
+    pub initial_cost: f64,
+    /// `½‖r‖²` at the end.
+    pub final_cost: f64,
+    /// Why it stopped.
+    pub stop: Stop,
 }
 
 /// Tries per iteration before giving up on a decrease.
@@ -117,7 +122,7 @@ const TRIES: usize = 12;
 
 /// Runs the projected Levenberg–Marquardt iteration on `problem` from its current point,
 /// which it leaves at the best point found.
-pub(crate) fn minimize<P: Problem>(problem: &mut P, options: &Options) -> Outcome {
+pub fn minimize<P: Problem>(problem: &mut P, options: &Options) -> Outcome {
     let n = problem.dim();
     let mut cost = problem.cost();
     let initial_cost = cost;
@@ -227,13 +232,15 @@ pub(crate) fn minimize<P: Problem>(problem: &mut P, options: &Options) -> Outcom
 
 /// A small dense normal-equation matrix (the arm's), factorised by Cholesky.
 #[derive(Debug, Clone)]
-pub(crate) struct Dense {
-    pub(crate) a: nalgebra::DMatrix<f64>,
+pub struct Dense {
+    /// The matrix.
+    pub a: nalgebra::DMatrix<f64>,
     factor: Option<nalgebra::Cholesky<f64, nalgebra::Dyn>>,
 }
 
 impl Dense {
-    pub(crate) fn zeros(n: usize) -> Self {
+    /// An `n × n` zero matrix.
+    pub fn zeros(n: usize) -> Self {
         Dense {
             a: nalgebra::DMatrix::zeros(n, n),
             factor: None,
