@@ -48,7 +48,6 @@ type AResult<T> = Result<T, AlignError>;
 
 /// Fingers, in the order of every per-finger array here.
 pub const FINGERS: [&str; 5] = ["thumb", "index", "middle", "ring", "pinky"];
-/// The distal joint of each finger (MANO order).
 
 /// Alignment settings.
 ///

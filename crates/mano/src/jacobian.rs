@@ -323,6 +323,7 @@ impl HandModel {
 }
 
 #[cfg(test)]
+#[allow(clippy::needless_range_loop)]
 mod tests {
     use super::*;
     use crate::embedded::embedded_hand;
@@ -334,7 +335,7 @@ mod tests {
         let coeffs: Vec<f32> = (0..24)
             .map(|k| ((k * 7 + side_seed) as f32 * 0.37).sin() * 0.8)
             .collect();
-        let mut s = HandState::new(HandPose::Pca(coeffs), side_seed % 2 == 0);
+        let mut s = HandState::new(HandPose::Pca(coeffs), side_seed.is_multiple_of(2));
         s.wrist = Vector3::new(0.1, -0.2, 0.8);
         s.rotation = rodrigues(&Vector3::new(0.4, -1.1, 0.7));
         s
@@ -386,7 +387,7 @@ mod tests {
                         e[c - 3] = sign * h;
                         t.rotation = rodrigues(&e) * t.rotation;
                     }
-                    positions(&hand, &t)
+                    positions(hand, &t)
                 };
                 let (a, b) = (perturb(1.0), perturb(-1.0));
                 for k in 0..VERTS.len() {
@@ -448,7 +449,7 @@ mod tests {
                         *x += f64::from(m);
                     }
                 }
-                reference_positions(&hand, &t, &theta)
+                reference_positions(hand, &t, &theta)
             };
             let (a, b) = (eval(1.0), eval(-1.0));
             for k in 0..VERTS.len() {

@@ -53,32 +53,6 @@ pub const WRIST_RING: [usize; 16] = [
     78, 121, 214, 215, 279, 239, 234, 92, 38, 122, 118, 117, 119, 120, 108, 79,
 ];
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn openpose_order_is_a_permutation_ending_fingers_at_tips() {
-        let mut seen = [false; JOINTS_WITH_TIPS];
-        for &j in &OPENPOSE_FROM_MANO {
-            assert!(!seen[j]);
-            seen[j] = true;
-        }
-        // Each finger's fourth entry (OpenPose 4, 8, 12, 16, 20) is a tip (MANO index ≥ 16).
-        for finger in 0..5 {
-            assert_eq!(OPENPOSE_FROM_MANO[4 * finger + 4], 16 + finger);
-        }
-    }
-
-    #[test]
-    fn wrist_ring_has_distinct_vertices() {
-        let mut v = WRIST_RING.to_vec();
-        v.sort_unstable();
-        v.dedup();
-        assert_eq!(v.len(), 16);
-    }
-}
-
 /// The distal joint of each finger, thumb first (thumb, index, middle, ring, pinky), MANO order.
 pub const DISTAL_JOINTS: [usize; 5] = [15, 3, 6, 12, 9];
 
@@ -110,5 +84,31 @@ impl crate::model::HandModel {
             }
         }
         out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn openpose_order_is_a_permutation_ending_fingers_at_tips() {
+        let mut seen = [false; JOINTS_WITH_TIPS];
+        for &j in &OPENPOSE_FROM_MANO {
+            assert!(!seen[j]);
+            seen[j] = true;
+        }
+        // Each finger's fourth entry (OpenPose 4, 8, 12, 16, 20) is a tip (MANO index ≥ 16).
+        for finger in 0..5 {
+            assert_eq!(OPENPOSE_FROM_MANO[4 * finger + 4], 16 + finger);
+        }
+    }
+
+    #[test]
+    fn wrist_ring_has_distinct_vertices() {
+        let mut v = WRIST_RING.to_vec();
+        v.sort_unstable();
+        v.dedup();
+        assert_eq!(v.len(), 16);
     }
 }
