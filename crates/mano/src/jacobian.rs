@@ -39,8 +39,10 @@ pub struct HandState {
     pub wrist: Vector3<f64>,
     /// The global orientation, a rotation matrix.
     pub rotation: Matrix3<f64>,
-    /// The finger articulation: PCA coefficients or 45 axis-angle values.
-    pub pose: HandPose,
+    /// The finger articulation: 1 to 45 PCA coefficients, or 45 axis-angle values.
+    pub pose: Vec<f64>,
+    /// Whether [`HandState::pose`] holds PCA coefficients (`true`) or axis-angle values.
+    pub pca: bool,
     /// If `true`, the pose is taken as is (GRAB); if `false`, `hands_mean` is added.
     pub flat_hand_mean: bool,
     /// Shape coefficients (held fixed: no derivative).
@@ -48,23 +50,25 @@ pub struct HandState {
 }
 
 impl HandState {
-    /// The wrist at the origin, identity orientation, zero betas.
+    /// The wrist at the origin, identity orientation, zero betas; `pose` as [`HandPose`] says.
     pub fn new(pose: HandPose, flat_hand_mean: bool) -> Self {
+        let (pose, pca) = match pose {
+            HandPose::AxisAngle(p) => (p.iter().map(|&x| f64::from(x)).collect(), false),
+            HandPose::Pca(c) => (c.iter().map(|&x| f64::from(x)).collect(), true),
+        };
         HandState {
             wrist: Vector3::zeros(),
             rotation: Matrix3::identity(),
             pose,
+            pca,
             flat_hand_mean,
             betas: [0.0; NUM_BETAS],
         }
     }
 
-    /// The number of pose coefficients (PCA count, or 45).
+    /// The number of pose coefficients.
     pub fn pose_len(&self) -> usize {
-        match &self.pose {
-            HandPose::AxisAngle(_) => POSE_DIM,
-            HandPose::Pca(c) => c.len(),
-        }
+        self.pose.len()
     }
 }
 
@@ -137,6 +141,28 @@ impl HandModel {
     /// [`Error::ShapeMismatch`] for a PCA pose with 0 or more than 45 coefficients;
     /// [`Error::InvalidValue`] for a vertex index past the mesh or a non-finite input.
     pub fn vertex_jacobian(&self, state: &HandState, vertices: &[usize]) -> Result<VertexJacobian> {
+        self.evaluate_state(state, vertices, true)
+    }
+
+    /// Posed positions of `vertices` in `f64`, the same values as
+    /// [`HandModel::vertex_jacobian`]'s points, without the derivatives.
+    ///
+    /// # Errors
+    /// As [`HandModel::vertex_jacobian`].
+    pub fn vertex_positions(
+        &self,
+        state: &HandState,
+        vertices: &[usize],
+    ) -> Result<Vec<Point3<f64>>> {
+        Ok(self.evaluate_state(state, vertices, false)?.points)
+    }
+
+    fn evaluate_state(
+        &self,
+        state: &HandState,
+        vertices: &[usize],
+        derivatives: bool,
+    ) -> Result<VertexJacobian> {
         let nv = self.num_vertices();
         if let Some(&bad) = vertices.iter().find(|&&v| v >= nv) {
             return Err(Error::InvalidValue {
@@ -147,10 +173,7 @@ impl HandModel {
         let finite = state.wrist.iter().all(|x| x.is_finite())
             && state.rotation.iter().all(|x| x.is_finite())
             && state.betas.iter().all(|x| x.is_finite())
-            && match &state.pose {
-                HandPose::AxisAngle(p) => p.iter().all(|x| x.is_finite()),
-                HandPose::Pca(c) => c.iter().all(|x| x.is_finite()),
-            };
+            && state.pose.iter().all(|x| x.is_finite());
         if !finite {
             return Err(Error::InvalidValue {
                 what: "hand state".into(),
@@ -158,31 +181,36 @@ impl HandModel {
             });
         }
         let n = state.pose_len();
-        if n == 0 || n > POSE_DIM {
+        if (state.pca && (n == 0 || n > POSE_DIM)) || (!state.pca && n != POSE_DIM) {
             return Err(Error::ShapeMismatch {
-                what: "PCA hand pose".into(),
-                expected: "1 to 45 coefficients".into(),
+                what: if state.pca {
+                    "PCA hand pose".into()
+                } else {
+                    "axis-angle hand pose".into()
+                },
+                expected: if state.pca {
+                    "1 to 45 coefficients".into()
+                } else {
+                    "45 values".into()
+                },
                 got: n.to_string(),
             });
         }
         // The 45-D articulation and its derivative along each coefficient.
         let mut theta = [0.0f64; POSE_DIM];
         let mut dtheta = vec![[0.0f64; POSE_DIM]; n];
-        match &state.pose {
-            HandPose::AxisAngle(p) => {
-                for (i, (t, &x)) in theta.iter_mut().zip(p).enumerate() {
-                    *t = f64::from(x);
-                    dtheta[i][i] = 1.0;
+        if state.pca {
+            for (k, &ck) in state.pose.iter().enumerate() {
+                let row = &self.hands_components[k * POSE_DIM..(k + 1) * POSE_DIM];
+                for (i, &r) in row.iter().enumerate() {
+                    theta[i] += ck * f64::from(r);
+                    dtheta[k][i] = f64::from(r);
                 }
             }
-            HandPose::Pca(c) => {
-                for (k, &ck) in c.iter().enumerate() {
-                    let row = &self.hands_components[k * POSE_DIM..(k + 1) * POSE_DIM];
-                    for (i, &r) in row.iter().enumerate() {
-                        theta[i] += f64::from(ck) * f64::from(r);
-                        dtheta[k][i] = f64::from(r);
-                    }
-                }
+        } else {
+            for (i, (t, &x)) in theta.iter_mut().zip(&state.pose).enumerate() {
+                *t = x;
+                dtheta[i][i] = 1.0;
             }
         }
         if !state.flat_hand_mean {
@@ -192,6 +220,8 @@ impl HandModel {
         }
         let shaped = self.shaped(&state.betas);
         let jr = &shaped.joints;
+        // Directions differentiated along (none for positions only).
+        let nd = if derivatives { n } else { 0 };
 
         // Joint rotations, their axis-angle derivatives, pose features.
         let mut rots = [Matrix3::<f64>::identity(); SKELETON_JOINTS];
@@ -228,9 +258,10 @@ impl HandModel {
         }
         let transl = state.wrist - g_t[0];
         // Per direction: skinning transform derivatives (rotation, translation) and features.
-        let mut da = vec![[(Matrix3::<f64>::zeros(), Vector3::<f64>::zeros()); SKELETON_JOINTS]; n];
-        let mut dfeat = vec![[0.0f64; POSE_FEATURES]; n];
-        for k in 0..n {
+        let mut da =
+            vec![[(Matrix3::<f64>::zeros(), Vector3::<f64>::zeros()); SKELETON_JOINTS]; nd];
+        let mut dfeat = vec![[0.0f64; POSE_FEATURES]; nd];
+        for k in 0..nd {
             let mut dg = [Matrix3::<f64>::zeros(); SKELETON_JOINTS];
             let mut dt = [Vector3::<f64>::zeros(); SKELETON_JOINTS];
             for j in 0..SKELETON_JOINTS {
@@ -260,7 +291,7 @@ impl HandModel {
         let n3 = self.v_template.len();
         let columns = 6 + n;
         let mut points = Vec::with_capacity(vertices.len());
-        let mut d = Vec::with_capacity(vertices.len());
+        let mut d = Vec::with_capacity(if derivatives { vertices.len() } else { 0 });
         for &v in vertices {
             // Posed rest vertex and its derivative along each coefficient.
             let mut vp = Vector3::new(
@@ -268,7 +299,7 @@ impl HandModel {
                 f64::from(shaped.v_shaped[3 * v + 1]),
                 f64::from(shaped.v_shaped[3 * v + 2]),
             );
-            let mut dvp = vec![Vector3::<f64>::zeros(); n];
+            let mut dvp = vec![Vector3::<f64>::zeros(); nd];
             for f in 0..POSE_FEATURES {
                 let base = f * n3 + 3 * v;
                 let dir = Vector3::new(
@@ -289,6 +320,10 @@ impl HandModel {
                 m_t += (g_t[j] - g_rot[j] * jr[j]) * w;
             }
             let p = m_rot * vp + m_t + transl;
+            points.push(Point3::from(p));
+            if !derivatives {
+                continue;
+            }
             let mut block = vec![0.0; 3 * columns];
             let arm = p - state.wrist;
             for r in 0..3 {
@@ -315,7 +350,6 @@ impl HandModel {
                     block[r * columns + 6 + k] = col[r];
                 }
             }
-            points.push(Point3::from(p));
             d.push(block);
         }
         Ok(VertexJacobian { points, d, columns })
@@ -349,11 +383,9 @@ mod tests {
             let hand = embedded_hand(side);
             let s = state(3);
             let j = hand.vertex_jacobian(&s, &VERTS).unwrap();
-            let HandPose::Pca(c) = &s.pose else {
-                unreachable!()
-            };
+            let c: Vec<f32> = s.pose.iter().map(|&x| x as f32).collect();
             let orient = axis_angle_from_rotmat(&s.rotation.cast::<f32>());
-            let params = HandParams::new(HandPose::Pca(c.clone()))
+            let params = HandParams::new(HandPose::Pca(c))
                 .flat_hand_mean(s.flat_hand_mean)
                 .global_orient(orient)
                 .transl(s.wrist.cast::<f32>() - hand.rest_wrist());
@@ -366,7 +398,9 @@ mod tests {
     }
 
     fn positions(hand: &HandModel, s: &HandState) -> Vec<Point3<f64>> {
-        hand.vertex_jacobian(s, &VERTS).unwrap().points
+        let p = hand.vertex_positions(s, &VERTS).unwrap();
+        assert_eq!(p, hand.vertex_jacobian(s, &VERTS).unwrap().points);
+        p
     }
 
     #[test]
@@ -377,11 +411,13 @@ mod tests {
             let j = hand.vertex_jacobian(&s, &VERTS).unwrap();
             let h = 1e-5;
             let mut worst: f64 = 0.0;
-            for c in 0..6 {
+            for c in 0..j.columns() {
                 let perturb = |sign: f64| {
                     let mut t = s.clone();
                     if c < 3 {
                         t.wrist[c] += sign * h;
+                    } else if c >= 6 {
+                        t.pose[c - 6] += sign * h;
                     } else {
                         let mut e = Vector3::zeros();
                         e[c - 3] = sign * h;
@@ -397,7 +433,7 @@ mod tests {
                     }
                 }
             }
-            assert!(worst < 1e-7, "{side:?} rigid columns: {worst}");
+            assert!(worst < 1e-7, "{side:?}: {worst}");
         }
     }
 
@@ -408,17 +444,16 @@ mod tests {
     fn pose_derivatives_match_central_differences() {
         let hand = embedded_hand(Hand::Right);
         let s = state(5);
-        let HandPose::Pca(c) = &s.pose else {
-            unreachable!()
-        };
-        let mut aa = [0.0f32; POSE_DIM];
+        let c = s.pose.clone();
+        let mut aa = [0.0f64; POSE_DIM];
         for (k, &ck) in c.iter().enumerate() {
             for i in 0..POSE_DIM {
-                aa[i] += ck * hand.hands_components[k * POSE_DIM + i];
+                aa[i] += ck * f64::from(hand.hands_components[k * POSE_DIM + i]);
             }
         }
         let mut t = s.clone();
-        t.pose = HandPose::AxisAngle(aa);
+        t.pose = aa.to_vec();
+        t.pca = false;
         let jpca = hand.vertex_jacobian(&s, &VERTS).unwrap();
         let jaa = hand.vertex_jacobian(&t, &VERTS).unwrap();
         // Chain rule: the PCA columns from the axis-angle ones.
@@ -432,7 +467,7 @@ mod tests {
                         })
                         .sum();
                     let got = jpca.get(k, r, 6 + ci);
-                    assert!((want - got).abs() < 1e-6, "{want} {got}");
+                    assert!((want - got).abs() < 1e-10, "{want} {got}");
                 }
             }
         }
@@ -442,7 +477,7 @@ mod tests {
         let mut scale: f64 = 0.0;
         for i in 0..POSE_DIM {
             let eval = |sign: f64| {
-                let mut theta: Vec<f64> = aa.iter().map(|&x| f64::from(x)).collect();
+                let mut theta: Vec<f64> = aa.to_vec();
                 theta[i] += sign * h;
                 if !t.flat_hand_mean {
                     for (x, &m) in theta.iter_mut().zip(&hand.hands_mean) {
@@ -540,7 +575,7 @@ mod tests {
         t.wrist.x = f64::NAN;
         assert!(hand.vertex_jacobian(&t, &[0]).is_err());
         t = s.clone();
-        t.pose = HandPose::Pca(vec![]);
+        t.pose = vec![];
         assert!(hand.vertex_jacobian(&t, &[0]).is_err());
     }
 }

@@ -1,0 +1,176 @@
+//! The objective's weights and windows.
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::{Error, Result};
+
+/// The weight of each term: each residual is multiplied by its weight, so a term's cost is
+/// `weight² · Σ residual²` with residuals in metres (rotations and PCA coefficients are scaled
+/// to metres by [`ContactConfig::hand_scale`], the object's radius and
+/// [`ContactConfig::pca_scale`]).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Weights {
+    /// Depth of hand probe vertices inside the object.
+    pub penetration: f64,
+    /// Signed distance of each contact finger's nearest pad vertex to the surface, in the grasp
+    /// window and while the object is held.
+    pub contact: f64,
+    /// Object anchor points in the holding wrist's frame, against their place at the grasp
+    /// frame, while the object is held.
+    pub carry: f64,
+    /// Acceleration of the object and the holding wrists at the grasp frame (the start jump).
+    pub transition: f64,
+    /// Third differences (jerk) of every optimised channel.
+    pub smoothness: f64,
+    /// Distance of every optimised channel from the sampled motion.
+    pub data: f64,
+}
+
+impl Default for Weights {
+    fn default() -> Self {
+        Weights {
+            penetration: 1.0,
+            contact: 1.0,
+            carry: 1.0,
+            transition: 1.0,
+            smoothness: 0.5,
+            data: 0.1,
+        }
+    }
+}
+
+/// Settings of [`crate::objective`] and [`crate::refine`].
+///
+/// # Example
+/// ```
+/// let cfg = flowhoi_contact::ContactConfig::default();
+/// assert_eq!(cfg.grasp_frame, 49);
+/// cfg.validate()?;
+/// # Ok::<(), flowhoi_contact::Error>(())
+/// ```
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ContactConfig {
+    /// Term weights.
+    pub weights: Weights,
+    /// The transition frame `t_g` (the clamped grasp keyframe of the two-stage sampler: 49).
+    pub grasp_frame: usize,
+    /// Frames before `t_g` in which the contact term pulls the pads to the surface.
+    pub grasp_window: usize,
+    /// A hand holds the object when a fingerpad vertex lies within this distance of the surface
+    /// at `t_g`; a finger is a contact finger when its pad does (metres).
+    pub contact_distance: f64,
+    /// The object is held from `t_g` through the last frame in which it is this far above its
+    /// height at `t_g`, along [`ContactConfig::up`] (metres).
+    pub hold_lift: f64,
+    /// The up axis (the 117-D frames and GRAB are z-up).
+    pub up: [f64; 3],
+    /// Target signed distance of a contact pad (metres; negative presses into the surface).
+    pub pad_target: f64,
+    /// Fingerpad vertices per finger used as contact probes (those nearest the fingertip).
+    pub pad_probes: usize,
+    /// Every `probe_stride`-th other hand vertex is a penetration probe.
+    pub probe_stride: usize,
+    /// Metres per unit of a rotation-matrix entry of the wrist (the hand's size).
+    pub hand_scale: f64,
+    /// Metres per PCA coefficient.
+    pub pca_scale: f64,
+    /// Levenberg–Marquardt iterations of [`crate::refine`] at most.
+    pub iterations: usize,
+    /// Frames held fixed by [`crate::refine`] (the sampler's keyframes: 0 and `t_g`).
+    pub fix_keyframes: bool,
+}
+
+impl Default for ContactConfig {
+    fn default() -> Self {
+        ContactConfig {
+            weights: Weights::default(),
+            grasp_frame: 49,
+            grasp_window: 5,
+            contact_distance: 0.02,
+            hold_lift: 0.01,
+            up: [0.0, 0.0, 1.0],
+            pad_target: 0.0,
+            pad_probes: 12,
+            probe_stride: 4,
+            hand_scale: 0.1,
+            pca_scale: 0.02,
+            iterations: 10,
+            fix_keyframes: true,
+        }
+    }
+}
+
+fn check(field: &'static str, value: f64, ok: bool, reason: &'static str) -> Result<()> {
+    if value.is_finite() && ok {
+        Ok(())
+    } else {
+        Err(Error::Config {
+            field,
+            value,
+            reason,
+        })
+    }
+}
+
+impl ContactConfig {
+    /// Checks every value.
+    ///
+    /// # Errors
+    /// [`Error::Config`] naming the first bad field: a NaN, infinite or negative weight, a
+    /// non-positive distance or scale, a zero-length up axis, a zero probe count or stride.
+    pub fn validate(&self) -> Result<()> {
+        let w = &self.weights;
+        for (f, v) in [
+            ("weights.penetration", w.penetration),
+            ("weights.contact", w.contact),
+            ("weights.carry", w.carry),
+            ("weights.transition", w.transition),
+            ("weights.smoothness", w.smoothness),
+            ("weights.data", w.data),
+        ] {
+            check(f, v, v >= 0.0, "must be finite and at least 0")?;
+        }
+        check(
+            "weights.data",
+            w.data,
+            w.data > 0.0,
+            "must be positive (it keeps the problem well posed)",
+        )?;
+        for (f, v) in [
+            ("contact_distance", self.contact_distance),
+            ("hold_lift", self.hold_lift),
+            ("hand_scale", self.hand_scale),
+            ("pca_scale", self.pca_scale),
+        ] {
+            check(f, v, v > 0.0, "must be finite and positive")?;
+        }
+        check(
+            "pad_target",
+            self.pad_target,
+            self.pad_target.abs() < 0.05,
+            "must be finite and within 5 cm of the surface",
+        )?;
+        let up = nalgebra::Vector3::from(self.up);
+        check(
+            "up",
+            up.norm(),
+            up.norm() > 1e-9,
+            "must be a finite, non-zero vector",
+        )?;
+        check(
+            "pad_probes",
+            self.pad_probes as f64,
+            self.pad_probes > 0,
+            "must be at least 1",
+        )?;
+        check(
+            "probe_stride",
+            self.probe_stride as f64,
+            self.probe_stride > 0,
+            "must be at least 1",
+        )?;
+        Ok(())
+    }
+}

@@ -1,0 +1,191 @@
+//! Refinement after sampling: the projected Levenberg–Marquardt iteration of
+//! `flowhoi-retarget` (shared, not copied) on the whole sequence, banded over time.
+
+use std::time::Instant;
+
+use flowhoi_hoi_repr::HoiSequence;
+use flowhoi_hoi_repr::mesh::ObjectMesh;
+use flowhoi_mano::HandModels;
+use flowhoi_retarget::banded::BandedSpd;
+use flowhoi_retarget::lm::{self, Damping, HeldStep, Options, Stop};
+use serde::Serialize;
+
+use crate::config::ContactConfig;
+use crate::error::{Error, Result};
+use crate::objective::{ContactObjective, FrameVars, Plan, TermCosts};
+
+/// What [`refine`] did.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct RefineReport {
+    /// The plan read from the input.
+    pub plan: Plan,
+    /// Whether anything was optimised (`false`: no hand holds the object at `t_g`, and the
+    /// sequence is returned unchanged: the documented fallback).
+    pub refined: bool,
+    /// Accepted LM steps.
+    pub iterations: usize,
+    /// Why the iteration stopped.
+    pub stop: &'static str,
+    /// The terms before.
+    pub before: TermCosts,
+    /// The terms after.
+    pub after: TermCosts,
+    /// Wall time, seconds.
+    pub seconds: f64,
+}
+
+struct Lm<'o, 'a> {
+    obj: &'o ContactObjective<'a>,
+    cur: Vec<FrameVars>,
+    trial: Vec<FrameVars>,
+    cur_cost: f64,
+    trial_cost: f64,
+    fixed_frames: Vec<bool>,
+    error: Option<Error>,
+}
+
+fn half_sum_sq(r: &[f64]) -> f64 {
+    0.5 * r.iter().map(|x| x * x).sum::<f64>()
+}
+
+impl lm::Problem for Lm<'_, '_> {
+    type Matrix = BandedSpd;
+
+    fn dim(&self) -> usize {
+        self.cur.len() * self.obj.nv
+    }
+
+    fn cost(&self) -> f64 {
+        self.cur_cost
+    }
+
+    fn new_matrix(&self) -> BandedSpd {
+        // Jerk rows couple four consecutive frames.
+        BandedSpd::zeros(
+            self.dim(),
+            (4 * self.obj.nv - 1).min(self.dim().saturating_sub(1)),
+        )
+    }
+
+    fn normal_equations(&mut self, h: &mut BandedSpd, g: &mut [f64]) {
+        h.clear();
+        g.iter_mut().for_each(|x| *x = 0.0);
+        let rows = match self.obj.rows(&self.cur, true, &self.fixed_frames) {
+            Ok(r) => r,
+            Err(e) => {
+                self.error = Some(e);
+                return;
+            }
+        };
+        for (i, &r) in rows.r.iter().enumerate() {
+            let e = rows.row(i);
+            for (a, &(ca, va)) in e.iter().enumerate() {
+                g[ca] += va * r;
+                for &(cb, vb) in &e[..=a] {
+                    h.add(ca, cb, va * vb);
+                }
+            }
+        }
+    }
+
+    fn held(&self, i: usize, _gi: f64) -> bool {
+        self.fixed_frames[i / self.obj.nv]
+    }
+
+    fn satisfied(&self, free_gradient: f64) -> bool {
+        self.error.is_some() || free_gradient < 1e-12
+    }
+
+    fn try_step(&mut self, step: &[f64]) -> f64 {
+        self.obj.retract(&self.cur, step, &mut self.trial);
+        self.trial_cost = match self.obj.rows(&self.trial, false, &self.fixed_frames) {
+            Ok(r) => half_sum_sq(&r.r),
+            Err(_) => f64::INFINITY,
+        };
+        self.trial_cost
+    }
+
+    fn accept(&mut self) {
+        std::mem::swap(&mut self.cur, &mut self.trial);
+        self.cur_cost = self.trial_cost;
+    }
+}
+
+/// Refines `seq` on the contact objective built from it ([`ContactObjective::new`]): every
+/// frame but the keyframes (0 and `t_g`, unless `fix_keyframes` is off) moves; the holding
+/// hands' wrists, orientations and PCA coefficients and the object pose are the variables.
+///
+/// # Errors
+/// As [`ContactObjective::new`]; [`Error::NonFinite`] if a refined channel is not finite (it
+/// never writes one).
+///
+/// # Example
+/// See the crate's front page.
+pub fn refine(
+    seq: &HoiSequence,
+    models: &HandModels,
+    mesh: &ObjectMesh,
+    cfg: &ContactConfig,
+) -> Result<(HoiSequence, RefineReport)> {
+    let start = Instant::now();
+    let obj = ContactObjective::new(seq, models, mesh, cfg)?;
+    let vars = obj.decode(seq)?;
+    let frames = vars.len();
+    let mut fixed = vec![false; frames];
+    if cfg.fix_keyframes {
+        fixed[0] = true;
+        fixed[cfg.grasp_frame] = true;
+    }
+    let before = obj.rows(&vars, false, &vec![false; frames])?.costs();
+    if obj.plan().hands.is_empty() || cfg.iterations == 0 {
+        let report = RefineReport {
+            plan: obj.plan().clone(),
+            refined: false,
+            iterations: 0,
+            stop: "no hand holds the object at the grasp frame",
+            before,
+            after: before,
+            seconds: start.elapsed().as_secs_f64(),
+        };
+        return Ok((seq.clone(), report));
+    }
+    let cost = half_sum_sq(&obj.rows(&vars, false, &fixed)?.r);
+    let mut problem = Lm {
+        obj: &obj,
+        trial: vars.clone(),
+        cur: vars,
+        cur_cost: cost,
+        trial_cost: cost,
+        fixed_frames: fixed,
+        error: None,
+    };
+    let options = Options {
+        initial_damping: 1e-3,
+        max_iterations: cfg.iterations,
+        damping: Damping::GainRatio,
+        held: HeldStep::Zero,
+        relative_tolerance: 1e-4,
+        absolute_tolerance: 1e-14,
+    };
+    let outcome = lm::minimize(&mut problem, &options);
+    if let Some(e) = problem.error {
+        return Err(e);
+    }
+    let out = obj.write(seq, &problem.cur, &problem.fixed_frames)?;
+    let after = obj.rows(&problem.cur, false, &vec![false; frames])?.costs();
+    let report = RefineReport {
+        plan: obj.plan().clone(),
+        refined: true,
+        iterations: outcome.iterations,
+        stop: match outcome.stop {
+            Stop::Satisfied => "gradient below tolerance",
+            Stop::NoDecrease => "no damping lowered the cost",
+            Stop::SmallDecrease => "relative decrease below 1e-4",
+            Stop::MaxIterations => "iteration limit",
+        },
+        before,
+        after,
+        seconds: start.elapsed().as_secs_f64(),
+    };
+    Ok((out, report))
+}

@@ -1,0 +1,301 @@
+//! The contact objective: gradients against central differences, invariance to a rigid motion
+//! of the scene, what refinement changes, and bad input.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
+use flowhoi_contact::{ContactConfig, ContactObjective, Error, refine};
+use flowhoi_hoi_repr::mesh::{ObjectMesh, unit_cube};
+use flowhoi_hoi_repr::object_pose::ObjectPose;
+use flowhoi_hoi_repr::rotation::{rot6d_from_rotmat, rotmat_from_axis_angle};
+use flowhoi_hoi_repr::{Field, FrameLayout, Hand, HoiSequence};
+use flowhoi_mano::{HandModels, HandParams, HandPose};
+use nalgebra::{Matrix3, Vector3};
+
+const T: usize = 40;
+const TG: usize = 20;
+
+struct Lcg(u64);
+impl Lcg {
+    fn next(&mut self) -> f64 {
+        self.0 = self
+            .0
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        ((self.0 >> 11) as f64) / ((1u64 << 53) as f64) * 2.0 - 1.0
+    }
+}
+
+fn cube(side: f32) -> ObjectMesh {
+    let (v, f) = unit_cube();
+    ObjectMesh::new(v.into_iter().map(|p| p * side).collect(), f).unwrap()
+}
+
+fn cfg() -> ContactConfig {
+    ContactConfig {
+        grasp_frame: TG,
+        ..ContactConfig::default()
+    }
+}
+
+/// A right hand whose middle fingertip rests 5 mm inside the top of an 8 cm cube at the grasp
+/// frame; the cube then rises 4 mm per frame while the hand follows it with a 2 mm/frame
+/// drift; noise on every channel. The left hand is half a metre away.
+fn scene(seed: u64) -> HoiSequence {
+    let hands = HandModels::embedded();
+    let right = hands.get(Hand::Right);
+    let pca: Vec<f32> = (0..24).map(|k| 0.3 * ((k as f32) * 0.7).sin()).collect();
+    let rot = rotmat_from_axis_angle(&Vector3::new(0.2, 2.6, 0.1));
+    let params = HandParams::new(HandPose::Pca(pca.clone()))
+        .flat_hand_mean(true)
+        .global_orient(flowhoi_hoi_repr::rotation::axis_angle_from_rotmat(&rot))
+        .transl(-right.rest_wrist());
+    let out = right.forward(&params).unwrap();
+    // Wrist at the origin: move it so the middle tip (OpenPose 12) is at (0, 0, 0.035).
+    let tip = out.joints21[12].coords - out.joints[0].coords;
+    let w0 = Vector3::new(0.0, 0.0, 0.035) - tip;
+    let mut rng = Lcg(seed);
+    let mut seq = HoiSequence::zeros(&FrameLayout::GRAB_117, T).unwrap();
+    for t in 0..T {
+        let lift = if t > TG { 0.004 * (t - TG) as f32 } else { 0.0 };
+        let drift = if t > TG { 0.002 * (t - TG) as f32 } else { 0.0 };
+        let n = |rng: &mut Lcg, s: f32| s * rng.next() as f32;
+        let mut f = seq.frame_mut(t).unwrap();
+        let wrist = w0 + Vector3::new(drift + n(&mut rng, 0.002), n(&mut rng, 0.002), lift);
+        f.set_wrist_position(Hand::Right, wrist);
+        let wobble = rotmat_from_axis_angle(&Vector3::new(
+            n(&mut rng, 0.02),
+            n(&mut rng, 0.02),
+            n(&mut rng, 0.02),
+        ));
+        f.set_orientation_6d(Hand::Right, &rot6d_from_rotmat(&(wobble * rot)));
+        let p: Vec<f32> = pca.iter().map(|&c| c + n(&mut rng, 0.05)).collect();
+        f.set_pose_pca(Hand::Right, &p).unwrap();
+        f.set_wrist_position(Hand::Left, Vector3::new(0.5, 0.5, 0.0));
+        f.set_orientation_6d(Hand::Left, &rot6d_from_rotmat(&Matrix3::identity()));
+        let orot = rotmat_from_axis_angle(&Vector3::new(0.0, 0.0, n(&mut rng, 0.02)));
+        f.set_object_pose(&ObjectPose::from_column_rotation(
+            &orot,
+            Vector3::new(n(&mut rng, 0.001), 0.0, lift),
+        ))
+        .unwrap();
+    }
+    seq
+}
+
+fn channels(seq: &HoiSequence) -> Vec<f64> {
+    seq.as_slice().iter().map(|&x| f64::from(x)).collect()
+}
+
+#[test]
+fn the_plan_finds_the_holding_hand_its_fingers_and_the_held_frames() {
+    let hands = HandModels::embedded();
+    let mesh = cube(0.08);
+    let seq = scene(1);
+    let obj = ContactObjective::new(&seq, &hands, &mesh, &cfg()).unwrap();
+    let plan = obj.plan();
+    assert_eq!(plan.hands, vec![Hand::Right]);
+    assert!(
+        plan.fingers[0].contains(&0),
+        "the thumb: {:?}",
+        plan.fingers
+    );
+    assert!(plan.fingers[0].len() >= 2);
+    assert_eq!(plan.held, TG..=T - 1);
+    assert_eq!(plan.contact, TG - 5..=T - 1);
+}
+
+/// Directional derivatives of the objective along random directions and along each field,
+/// against central differences (f64 channels, h = 1e-6).
+#[test]
+fn the_gradient_matches_central_differences() {
+    let hands = HandModels::embedded();
+    let mesh = cube(0.08);
+    for seed in [1, 2, 3] {
+        let seq = scene(seed);
+        let obj = ContactObjective::new(&seq, &hands, &mesh, &cfg()).unwrap();
+        let x = channels(&seq);
+        let e = obj.evaluate_channels(&x).unwrap();
+        let t = e.terms;
+        assert!(
+            t.penetration > 0.0 && t.contact > 0.0 && t.carry > 0.0,
+            "{t:?}"
+        );
+        assert!(
+            t.transition > 0.0 && t.smoothness > 0.0 && t.data == 0.0,
+            "{t:?}"
+        );
+        let layout = seq.layout();
+        let mut rng = Lcg(seed * 77);
+        let mut dirs: Vec<Vec<f64>> = (0..4)
+            .map(|_| (0..x.len()).map(|_| rng.next()).collect())
+            .collect();
+        for field in [
+            Field::WristPosition(Hand::Right),
+            Field::Orientation(Hand::Right),
+            Field::PosePca(Hand::Right),
+            Field::ObjectTranslation,
+            Field::ObjectRotation,
+        ] {
+            let rg = layout.range(field).unwrap();
+            let mut d = vec![0.0; x.len()];
+            for f in 0..T {
+                for k in rg.clone() {
+                    d[f * 117 + k] = rng.next();
+                }
+            }
+            dirs.push(d);
+        }
+        let h = 1e-6;
+        for (i, d) in dirs.iter().enumerate() {
+            let at = |s: f64| {
+                let y: Vec<f64> = x.iter().zip(d).map(|(a, b)| a + s * h * b).collect();
+                obj.evaluate_channels(&y).unwrap().terms.total()
+            };
+            let fd = (at(1.0) - at(-1.0)) / (2.0 * h);
+            let an: f64 = e.gradient.iter().zip(d).map(|(g, b)| g * b).sum();
+            let rel = (fd - an).abs() / an.abs().max(1e-12);
+            assert!(
+                rel < 1e-4,
+                "seed {seed} direction {i}: fd {fd} analytic {an} ({rel:.1e})"
+            );
+        }
+    }
+}
+
+#[test]
+fn the_objective_is_invariant_to_a_rigid_motion_of_the_scene() {
+    let hands = HandModels::embedded();
+    let mesh = cube(0.08);
+    let seq = scene(4);
+    let g = rotmat_from_axis_angle(&Vector3::new(0.7, -0.4, 1.9));
+    let shift = Vector3::new(0.3, -1.2, 0.8);
+    let mut moved = seq.clone();
+    for t in 0..T {
+        let v = seq.frame(t).unwrap();
+        let mut f = moved.frame_mut(t).unwrap();
+        for h in Hand::BOTH {
+            f.set_wrist_position(h, g * v.wrist_position(h) + shift);
+            f.set_orientation_6d(h, &rot6d_from_rotmat(&(g * v.orientation(h))));
+        }
+        let p = v.object_pose().unwrap();
+        f.set_object_pose(&ObjectPose::from_column_rotation(
+            &(g * p.world_r_obj()),
+            g * p.world_t_obj() + shift,
+        ))
+        .unwrap();
+    }
+    let base = cfg();
+    let up = g.cast::<f64>() * Vector3::new(0.0, 0.0, 1.0);
+    let rotated = ContactConfig {
+        up: [up.x, up.y, up.z],
+        ..base.clone()
+    };
+    let a = ContactObjective::new(&seq, &hands, &mesh, &base).unwrap();
+    let b = ContactObjective::new(&moved, &hands, &mesh, &rotated).unwrap();
+    assert_eq!(a.plan(), b.plan());
+    let (ea, eb) = (
+        a.evaluate(&seq).unwrap().terms,
+        b.evaluate(&moved).unwrap().terms,
+    );
+    // The moved scene is stored in f32: the objective agrees to that rounding.
+    let rel = (ea.total() - eb.total()).abs() / ea.total();
+    assert!(rel < 1e-4, "{ea:?} vs {eb:?}");
+    // Against itself the data term is zero; the other terms are positive.
+    assert!(ea.penetration > 0.0 && ea.carry > 0.0);
+}
+
+#[test]
+fn refinement_lowers_every_contact_term_and_keeps_the_keyframes() {
+    let hands = HandModels::embedded();
+    let mesh = cube(0.08);
+    let seq = scene(5);
+    let (out, report) = refine(&seq, &hands, &mesh, &cfg()).unwrap();
+    assert!(report.refined);
+    let (b, a) = (report.before, report.after);
+    assert!(a.total() < 0.5 * b.total(), "{b:?} → {a:?}");
+    assert!(a.penetration < b.penetration && a.carry < b.carry && a.contact < b.contact);
+    eprintln!("{report:?}");
+    for t in [0, TG] {
+        assert_eq!(
+            seq.frame(t).unwrap().as_slice(),
+            out.frame(t).unwrap().as_slice()
+        );
+    }
+    assert!(out.as_slice().iter().all(|x| x.is_finite()));
+    // Deterministic.
+    let (again, _) = refine(&seq, &hands, &mesh, &cfg()).unwrap();
+    assert_eq!(again.as_slice(), out.as_slice());
+    // The left hand, which holds nothing, is untouched.
+    let l = seq
+        .layout()
+        .range(Field::WristPosition(Hand::Left))
+        .unwrap();
+    for t in 0..T {
+        assert_eq!(
+            seq.frame(t).unwrap().as_slice()[l.clone()],
+            out.frame(t).unwrap().as_slice()[l.clone()]
+        );
+    }
+}
+
+#[test]
+fn bad_input_is_a_typed_error_or_the_documented_fallback() {
+    let hands = HandModels::embedded();
+    let mesh = cube(0.08);
+    let seq = scene(6);
+    // An open mesh: no inside.
+    let (v, f) = unit_cube();
+    let open = ObjectMesh::new(v, f[..10].to_vec()).unwrap();
+    assert!(matches!(
+        ContactObjective::new(&seq, &hands, &open, &cfg()),
+        Err(Error::Mesh(_))
+    ));
+    // NaN and negative weights, a zero up axis.
+    for bad in [f64::NAN, -1.0] {
+        let mut c = cfg();
+        c.weights.carry = bad;
+        match ContactObjective::new(&seq, &hands, &mesh, &c) {
+            Err(Error::Config { field, .. }) => assert_eq!(field, "weights.carry"),
+            other => panic!("{other:?}"),
+        }
+    }
+    let mut c = cfg();
+    c.up = [0.0; 3];
+    assert!(matches!(
+        ContactObjective::new(&seq, &hands, &mesh, &c),
+        Err(Error::Config { field: "up", .. })
+    ));
+    // A sequence shorter than its grasp frame.
+    let short = seq.slice_frames(0..TG).unwrap();
+    assert!(matches!(
+        ContactObjective::new(&short, &hands, &mesh, &cfg()),
+        Err(Error::Sequence(_))
+    ));
+    // NaN channels.
+    let mut nan = seq.clone();
+    nan.as_mut_slice()[7 * 117 + 40] = f32::NAN;
+    assert!(matches!(
+        ContactObjective::new(&nan, &hands, &mesh, &cfg()),
+        Err(Error::NonFinite { frame: 7, .. })
+    ));
+    let obj = ContactObjective::new(&seq, &hands, &mesh, &cfg()).unwrap();
+    assert!(matches!(
+        obj.evaluate(&nan),
+        Err(Error::NonFinite { frame: 7, .. })
+    ));
+    // A grasp-stage (108-D) sequence has no object pose.
+    let grasp = seq.to_grasp();
+    assert!(matches!(
+        ContactObjective::new(&grasp, &hands, &mesh, &cfg()),
+        Err(Error::Sequence(_))
+    ));
+    // No hand holds the object: the sequence comes back unchanged.
+    let mut far = seq.clone();
+    for t in 0..T {
+        far.frame_mut(t)
+            .unwrap()
+            .set_wrist_position(Hand::Right, Vector3::new(-0.5, 0.5, 0.0));
+    }
+    let (out, report) = refine(&far, &hands, &mesh, &cfg()).unwrap();
+    assert!(!report.refined);
+    assert_eq!(out.as_slice(), far.as_slice());
+}
