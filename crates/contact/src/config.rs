@@ -25,6 +25,9 @@ pub struct Weights {
     pub smoothness: f64,
     /// Distance of every optimised channel from the sampled motion.
     pub data: f64,
+    /// Depth of the object's lowest point below where it rests at frame 0 (the table or
+    /// ground it stands on; [`crate::refine`] also lifts any frame still below it).
+    pub support: f64,
 }
 
 impl Default for Weights {
@@ -36,6 +39,7 @@ impl Default for Weights {
             transition: 1.0,
             smoothness: 0.5,
             data: 0.1,
+            support: 10.0,
         }
     }
 }
@@ -129,6 +133,7 @@ impl ContactConfig {
             ("weights.transition", w.transition),
             ("weights.smoothness", w.smoothness),
             ("weights.data", w.data),
+            ("weights.support", w.support),
         ] {
             check(f, v, v >= 0.0, "must be finite and at least 0")?;
         }

@@ -26,6 +26,7 @@ pub(crate) enum Term {
     Transition = 3,
     Smoothness = 4,
     Data = 5,
+    Support = 6,
 }
 
 /// The cost of each term (`weight² · Σ residual²`, metres²).
@@ -43,12 +44,20 @@ pub struct TermCosts {
     pub smoothness: f64,
     /// Distance from the sampled motion.
     pub data: f64,
+    /// The object's lowest point below where it rests at frame 0.
+    pub support: f64,
 }
 
 impl TermCosts {
     /// The sum of the terms.
     pub fn total(&self) -> f64 {
-        self.penetration + self.contact + self.carry + self.transition + self.smoothness + self.data
+        self.penetration
+            + self.contact
+            + self.carry
+            + self.transition
+            + self.smoothness
+            + self.data
+            + self.support
     }
 
     fn add(&mut self, term: u8, v: f64) {
@@ -58,7 +67,8 @@ impl TermCosts {
             2 => self.carry += v,
             3 => self.transition += v,
             4 => self.smoothness += v,
-            _ => self.data += v,
+            5 => self.data += v,
+            _ => self.support += v,
         }
     }
 }
@@ -232,6 +242,13 @@ pub struct ContactObjective<'a> {
     carry_ref: Vec<[Vector3<f64>; 4]>,
     anchors: [Vector3<f64>; 4],
     pub(crate) radius: f64,
+    /// The mesh's vertices, object frame.
+    vertices: Vec<Vector3<f64>>,
+    /// The unit up axis.
+    pub(crate) up: Vector3<f64>,
+    /// Height along `up` of the object's lowest point at frame 0 of the reference (where it
+    /// rests; the ground of Phy's test).
+    pub(crate) floor: f64,
     n_pca: usize,
     flat: bool,
     /// Variables per frame.
@@ -319,6 +336,13 @@ impl<'a> ContactObjective<'a> {
                 Vector3::z() * radius,
             ],
             radius,
+            vertices: mesh
+                .vertices()
+                .iter()
+                .map(|v| v.coords.cast::<f64>())
+                .collect(),
+            up: Vector3::from(cfg.up).normalize(),
+            floor: 0.0,
             n_pca,
             flat,
             nv: 6,
@@ -357,7 +381,8 @@ impl<'a> ContactObjective<'a> {
             hands.push(side);
             fingers.push(touch);
         }
-        let up = Vector3::from(cfg.up).normalize();
+        let up = obj.up;
+        obj.floor = obj.lowest(&both[0]).0;
         let h_g = up.dot(&g.obj_p);
         let t_end = (t_g..frames)
             .rev()
@@ -390,6 +415,20 @@ impl<'a> ContactObjective<'a> {
     /// The plan read from the reference.
     pub fn plan(&self) -> &Plan {
         &self.plan
+    }
+
+    /// Height along `up` of the object's lowest point in frame `v`, and that point relative to
+    /// the object's origin, world frame.
+    pub(crate) fn lowest(&self, v: &FrameVars) -> (f64, Vector3<f64>) {
+        let mut best = (f64::INFINITY, Vector3::zeros());
+        for p in &self.vertices {
+            let a = v.obj_r * p;
+            let h = self.up.dot(&(a + v.obj_p));
+            if h < best.0 {
+                best = (h, a);
+            }
+        }
+        best
     }
 
     fn decode_hands(&self, data: &[f64], hands: &[Hand]) -> Result<Vec<FrameVars>> {
@@ -495,6 +534,19 @@ impl<'a> ContactObjective<'a> {
         let oo = base + self.obj_offset();
         let contact_frame = self.plan.contact.contains(&t);
         let near = self.radius + 0.03;
+        if w.support > 0.0 {
+            let (h, a) = self.lowest(v);
+            if h < self.floor {
+                let d = a.cross(&self.up);
+                let e = (0..3).flat_map(|m| {
+                    [
+                        (oo + m, w.support * self.up[m]),
+                        (oo + 3 + m, w.support * d[m]),
+                    ]
+                });
+                rows.push(Term::Support, w.support * (h - self.floor), e);
+            }
+        }
         for (i, &side) in self.plan.hands.iter().enumerate() {
             let model = self.models.get(side);
             let probes = &self.probes[i];

@@ -171,6 +171,16 @@ pub fn refine(
     if let Some(e) = problem.error {
         return Err(e);
     }
+    // The support term is a penalty: lift any frame still below the floor onto it (1 µm
+    // above, so that rounding to f32 keeps it there).
+    if cfg.weights.support > 0.0 {
+        for (v, &fixed) in problem.cur.iter_mut().zip(&problem.fixed_frames) {
+            let (h, _) = obj.lowest(v);
+            if !fixed && h < obj.floor {
+                v.obj_p += obj.up * (obj.floor - h + 1e-6);
+            }
+        }
+    }
     let out = obj.write(seq, &problem.cur, &problem.fixed_frames)?;
     let after = obj.rows(&problem.cur, false, &vec![false; frames])?.costs();
     let report = RefineReport {

@@ -40,6 +40,12 @@ fn cfg() -> ContactConfig {
 /// frame; the cube then rises 4 mm per frame while the hand follows it with a 2 mm/frame
 /// drift; noise on every channel. The left hand is half a metre away.
 fn scene(seed: u64) -> HoiSequence {
+    scene_with(seed, 0.0, 0.0)
+}
+
+/// [`scene`], the object tilted by `tilt` rad about x (so that its lowest point is one vertex),
+/// and sunk by `sink` metres below where it rests at frame 0 in frames 5..11.
+fn scene_with(seed: u64, tilt: f32, sink: f32) -> HoiSequence {
     let hands = HandModels::embedded();
     let right = hands.get(Hand::Right);
     let pca: Vec<f32> = (0..24).map(|k| 0.3 * ((k as f32) * 0.7).sin()).collect();
@@ -71,10 +77,17 @@ fn scene(seed: u64) -> HoiSequence {
         f.set_pose_pca(Hand::Right, &p).unwrap();
         f.set_wrist_position(Hand::Left, Vector3::new(0.5, 0.5, 0.0));
         f.set_orientation_6d(Hand::Left, &rot6d_from_rotmat(&Matrix3::identity()));
-        let orot = rotmat_from_axis_angle(&Vector3::new(0.0, 0.0, n(&mut rng, 0.02)));
+        let orot = rotmat_from_axis_angle(&Vector3::new(tilt, 0.0, n(&mut rng, 0.02)));
+        // Above where it rests at frame 0 (the support term's floor), except where sunk.
+        let up = if t == 0 {
+            0.0
+        } else {
+            0.0005 + n(&mut rng, 0.0004)
+        };
+        let down = if (5..11).contains(&t) { sink } else { 0.0 };
         f.set_object_pose(&ObjectPose::from_column_rotation(
             &orot,
-            Vector3::new(n(&mut rng, 0.001), 0.0, lift),
+            Vector3::new(n(&mut rng, 0.001), 0.0, lift + up - down),
         ))
         .unwrap();
     }
@@ -104,7 +117,9 @@ fn the_plan_finds_the_holding_hand_its_fingers_and_the_held_frames() {
 }
 
 /// Directional derivatives of the objective along random directions and along each field,
-/// against central differences (f64 channels, h = 1e-6).
+/// against central differences (f64 channels, h = 1e-7: the objective has kinks where a
+/// contact pad's nearest probe or a deep probe's nearest face changes, and a small step keeps
+/// a random case off them).
 #[test]
 fn the_gradient_matches_central_differences() {
     let hands = HandModels::embedded();
@@ -125,8 +140,14 @@ fn the_gradient_matches_central_differences() {
         );
         let layout = seq.layout();
         let mut rng = Lcg(seed * 77);
+        // Frame 0 stays: its object rests exactly on the support term's floor, where the
+        // one-sided penalty is C¹ but not C², so central differences there are O(h) off.
         let mut dirs: Vec<Vec<f64>> = (0..4)
-            .map(|_| (0..x.len()).map(|_| rng.next()).collect())
+            .map(|_| {
+                (0..x.len())
+                    .map(|i| if i < 117 { 0.0 } else { rng.next() })
+                    .collect()
+            })
             .collect();
         for field in [
             Field::WristPosition(Hand::Right),
@@ -137,14 +158,14 @@ fn the_gradient_matches_central_differences() {
         ] {
             let rg = layout.range(field).unwrap();
             let mut d = vec![0.0; x.len()];
-            for f in 0..T {
+            for f in 1..T {
                 for k in rg.clone() {
                     d[f * 117 + k] = rng.next();
                 }
             }
             dirs.push(d);
         }
-        let h = 1e-6;
+        let h = 1e-7;
         for (i, d) in dirs.iter().enumerate() {
             let at = |s: f64| {
                 let y: Vec<f64> = x.iter().zip(d).map(|(a, b)| a + s * h * b).collect();
@@ -159,6 +180,62 @@ fn the_gradient_matches_central_differences() {
             );
         }
     }
+}
+
+/// The support term (a tilted object, so its lowest point is a single vertex, sunk below its
+/// resting height in six frames (5..11)): gradient against central differences, and refinement leaves
+/// no frame below the floor.
+#[test]
+fn the_support_term_has_the_right_gradient_and_refinement_keeps_the_floor() {
+    let hands = HandModels::embedded();
+    let mesh = cube(0.08);
+    let seq = scene_with(9, 0.3, 0.004);
+    let obj = ContactObjective::new(&seq, &hands, &mesh, &cfg()).unwrap();
+    let x = channels(&seq);
+    let e = obj.evaluate_channels(&x).unwrap();
+    assert!(e.terms.support > 0.0);
+    let mut rng = Lcg(99);
+    let rg = seq.layout().range(Field::ObjectTranslation).unwrap();
+    let rr = seq.layout().range(Field::ObjectRotation).unwrap();
+    let mut d = vec![0.0; x.len()];
+    for t in 3..13 {
+        for k in rg.clone().chain(rr.clone()) {
+            d[t * 117 + k] = rng.next();
+        }
+    }
+    let h = 1e-6;
+    let at = |s: f64| {
+        let y: Vec<f64> = x.iter().zip(&d).map(|(a, b)| a + s * h * b).collect();
+        obj.evaluate_channels(&y).unwrap().terms.support
+    };
+    let fd = (at(1.0) - at(-1.0)) / (2.0 * h);
+    let an_full: f64 = e.gradient.iter().zip(&d).map(|(g, b)| g * b).sum();
+    let total = |s: f64| {
+        let y: Vec<f64> = x.iter().zip(&d).map(|(a, b)| a + s * h * b).collect();
+        obj.evaluate_channels(&y).unwrap().terms.total()
+    };
+    let fd_full = (total(1.0) - total(-1.0)) / (2.0 * h);
+    assert!(
+        fd.abs() > 1e-3,
+        "the direction moves the support term: {fd}"
+    );
+    assert!(
+        (fd_full - an_full).abs() < 1e-4 * an_full.abs(),
+        "{fd_full} vs {an_full}"
+    );
+    let (out, _) = refine(&seq, &hands, &mesh, &cfg()).unwrap();
+    let floor = lowest(&mesh, &seq, 0);
+    for t in 0..T {
+        assert!(lowest(&mesh, &out, t) >= floor, "frame {t}");
+    }
+}
+
+fn lowest(mesh: &ObjectMesh, seq: &HoiSequence, t: usize) -> f32 {
+    let p = seq.frame(t).unwrap().object_pose().unwrap();
+    mesh.vertices()
+        .iter()
+        .map(|v| p.transform_point(v).z)
+        .fold(f32::INFINITY, f32::min)
 }
 
 #[test]
