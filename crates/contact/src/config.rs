@@ -23,8 +23,11 @@ pub struct Weights {
     pub transition: f64,
     /// Third differences (jerk) of every optimised channel.
     pub smoothness: f64,
-    /// Distance of every optimised channel from the sampled motion.
+    /// Distance of the holding hands' channels from the sampled motion.
     pub data: f64,
+    /// Distance of the object's pose from the sampled motion (the task: the hand adapts to
+    /// the object's path more than the path to the hand).
+    pub object_data: f64,
     /// Depth of the object's lowest point below where it rests at frame 0 (the table or
     /// ground it stands on; [`crate::refine`] also lifts any frame still below it).
     pub support: f64,
@@ -33,12 +36,13 @@ pub struct Weights {
 impl Default for Weights {
     fn default() -> Self {
         Weights {
-            penetration: 1.0,
+            penetration: 2.0,
             contact: 1.0,
             carry: 1.0,
-            transition: 1.0,
-            smoothness: 0.5,
+            transition: 10.0,
+            smoothness: 5.0,
             data: 0.1,
+            object_data: 1.0,
             support: 10.0,
         }
     }
@@ -63,8 +67,11 @@ pub struct ContactConfig {
     /// Frames before `t_g` in which the contact term pulls the pads to the surface.
     pub grasp_window: usize,
     /// A hand holds the object when a fingerpad vertex lies within this distance of the surface
-    /// at `t_g`; a finger is a contact finger when its pad does (metres).
+    /// at `t_g` (metres).
     pub contact_distance: f64,
+    /// A finger of a holding hand is a contact finger when its pad lies within this distance
+    /// of the surface at `t_g` (metres; the thumb always is).
+    pub finger_distance: f64,
     /// The object is held from `t_g` through the last frame in which it is this far above its
     /// height at `t_g`, along [`ContactConfig::up`] (metres).
     pub hold_lift: f64,
@@ -93,9 +100,10 @@ impl Default for ContactConfig {
             grasp_frame: 49,
             grasp_window: 5,
             contact_distance: 0.02,
+            finger_distance: 0.02,
             hold_lift: 0.01,
             up: [0.0, 0.0, 1.0],
-            pad_target: 0.0,
+            pad_target: -0.001,
             pad_probes: 12,
             probe_stride: 4,
             hand_scale: 0.1,
@@ -133,6 +141,7 @@ impl ContactConfig {
             ("weights.transition", w.transition),
             ("weights.smoothness", w.smoothness),
             ("weights.data", w.data),
+            ("weights.object_data", w.object_data),
             ("weights.support", w.support),
         ] {
             check(f, v, v >= 0.0, "must be finite and at least 0")?;
@@ -145,6 +154,7 @@ impl ContactConfig {
         )?;
         for (f, v) in [
             ("contact_distance", self.contact_distance),
+            ("finger_distance", self.finger_distance),
             ("hold_lift", self.hold_lift),
             ("hand_scale", self.hand_scale),
             ("pca_scale", self.pca_scale),

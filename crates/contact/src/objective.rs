@@ -244,6 +244,8 @@ pub struct ContactObjective<'a> {
     pub(crate) radius: f64,
     /// The mesh's vertices, object frame.
     vertices: Vec<Vector3<f64>>,
+    /// The mesh's bounding box, object frame: a probe outside it cannot penetrate.
+    aabb: (Vector3<f64>, Vector3<f64>),
     /// The unit up axis.
     pub(crate) up: Vector3<f64>,
     /// Height along `up` of the object's lowest point at frame 0 of the reference (where it
@@ -336,6 +338,15 @@ impl<'a> ContactObjective<'a> {
                 Vector3::z() * radius,
             ],
             radius,
+            aabb: {
+                let (mut lo, mut hi) = (Vector3::repeat(f64::MAX), Vector3::repeat(f64::MIN));
+                for v in mesh.vertices() {
+                    let v = v.coords.cast::<f64>();
+                    lo = lo.inf(&v);
+                    hi = hi.sup(&v);
+                }
+                (lo, hi)
+            },
             vertices: mesh
                 .vertices()
                 .iter()
@@ -370,7 +381,7 @@ impl<'a> ContactObjective<'a> {
                 continue;
             }
             let mut touch: Vec<usize> = (0..5)
-                .filter(|&f| f == 0 || dist[f] <= cfg.contact_distance)
+                .filter(|&f| f == 0 || dist[f] <= cfg.finger_distance)
                 .collect();
             if touch.len() < 2 {
                 let nearest = (1..5)
@@ -533,7 +544,12 @@ impl<'a> ContactObjective<'a> {
         let base = t * nv;
         let oo = base + self.obj_offset();
         let contact_frame = self.plan.contact.contains(&t);
-        let near = self.radius + 0.03;
+        let rt_obj = v.obj_r.transpose();
+        let (lo, hi) = self.aabb;
+        let inside_box = |q: &nalgebra::Point3<f64>| {
+            let l = rt_obj * (q.coords - v.obj_p);
+            (0..3).all(|k| l[k] >= lo[k] - 1e-9 && l[k] <= hi[k] + 1e-9)
+        };
         if w.support > 0.0 {
             let (h, a) = self.lowest(v);
             if h < self.floor {
@@ -557,7 +573,7 @@ impl<'a> ContactObjective<'a> {
             for (k, q) in pos.iter().enumerate() {
                 let pad = probes.finger[k]
                     .is_some_and(|f| contact_frame && self.plan.fingers[i].contains(&f));
-                if pad || (q.coords - v.obj_p).norm() < near {
+                if pad || inside_box(q) {
                     sd[k] = Some(signed_distance(self.mesh, &v.obj_r, &v.obj_p, q));
                 }
             }
@@ -709,12 +725,18 @@ impl<'a> ContactObjective<'a> {
                 continue;
             }
             self.quantities(s, &mut sq);
+            let hand_quantities = q[t].len() - 12;
             for (k, (x, d)) in q[t].iter().enumerate() {
+                let wd = if k < hand_quantities {
+                    w.data
+                } else {
+                    w.object_data
+                };
                 let e = d
                     .iter()
                     .filter(|e| e.0 != usize::MAX)
-                    .map(|&(c, g)| (t * nv + c, w.data * g));
-                rows.push(Term::Data, w.data * (x - sq[k].0), e);
+                    .map(|&(c, g)| (t * nv + c, wd * g));
+                rows.push(Term::Data, wd * (x - sq[k].0), e);
             }
         }
         let stencil = |rows: &mut Rows, term: Term, weight: f64, t0: usize, c: &[f64], k: usize| {
