@@ -131,6 +131,7 @@ fn main() -> anyhow::Result<()> {
             grasp_text: (&g_text.0, &g_text.1),
             interaction_text: (&i_text.0, &i_text.1),
             bps: bps.clone(),
+            interaction_guidance: None,
         };
         let out = match &compiled {
             Some((g, i)) => generate(g, i, &grasp_t, &inter_t, &config, &request, &noise)?,

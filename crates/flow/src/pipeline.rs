@@ -144,6 +144,9 @@ pub struct GenerationRequest<'a> {
     pub interaction_text: (&'a EncodedText, &'a EncodedText),
     /// Object BPS, `[batch, bps_dim]`.
     pub bps: Tensor<2>,
+    /// A guidance term on stage 2's `x̂₁` ([`crate::sampler::SampleGuidance`]; the facade's
+    /// contact guidance), or none.
+    pub interaction_guidance: Option<&'a dyn crate::sampler::SampleGuidance>,
 }
 
 /// The random inputs of a run: the initial noises, and the fixed inpainting noises that only
@@ -646,6 +649,7 @@ pub fn generate_recorded<'g, 'm>(
         guidance: guidance1.as_ref(),
         inpainting: inpaint1.as_ref(),
         clamp: None,
+        sample: None,
     };
     recorder.constraints(Stage::Grasp, &constraints1, None);
     let mut k = 0;
@@ -742,6 +746,7 @@ pub fn generate_recorded<'g, 'm>(
         guidance: guidance2.as_ref(),
         inpainting: inpaint2.as_ref(),
         clamp: clamp.as_ref(),
+        sample: request.interaction_guidance,
     };
     recorder.constraints(Stage::Interaction, &constraints2, p2.x_start.as_ref());
     let mut k = 0;

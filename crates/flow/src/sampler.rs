@@ -99,6 +99,22 @@ impl KeyframeGuidance {
     }
 }
 
+/// A guidance term on the model's clean-sample prediction `x̂₁`, applied where the step reads
+/// the prediction: `x̂₁ ← x̂₁ + clamp(δ, −1, 1)` before the velocity `(x̂₁ − (1 − σ) x) / (1 −
+/// (1 − σ) t)` is formed, so a correction of the predicted motion carries into the sample
+/// whatever the step (the keyframe guidance's additive velocity term, scaled by `1 − i/N`,
+/// fades away at the late steps where a clean-sample objective means something). What it
+/// pulls toward is the caller's (the facade's contact objective, through the normalisation's
+/// stored inverse).
+pub trait SampleGuidance: std::fmt::Debug + Sync {
+    /// The correction `δ = −λ ∂E/∂x̂₁` in the model's (normalised) space, the shape of `x1`,
+    /// at flow time `t`; `None` where the term is off (outside its time window).
+    ///
+    /// # Errors
+    /// Whatever the term reports (a shape mismatch, an objective that cannot be evaluated).
+    fn gradient(&self, x1: &Tensor<3>, t: f32) -> Result<Option<Tensor<3>>>;
+}
+
 /// One inpainting phase: after each step whose `t_n = (i+1)/N` lies in the phase,
 /// `x ← x ⊙ ¬M + y ⊙ M` with `y = x_t(target, ε, t_n)` (the released code, `noise` given) or
 /// `y = target` (the paper's Eq. 11, `noise = None`).
@@ -161,6 +177,8 @@ pub struct Constraints<'a> {
     pub inpainting: Option<&'a Inpainting>,
     /// Hard frame clamp (paper Eq. 12).
     pub clamp: Option<&'a FrameClamp>,
+    /// A guidance term on `x̂₁` ([`SampleGuidance`]).
+    pub sample: Option<&'a dyn SampleGuidance>,
 }
 
 /// What one Euler step saw and produced (for parity checks and debugging).
@@ -255,6 +273,7 @@ impl EulerSampler {
             guidance,
             inpainting,
             clamp,
+            sample,
         } = *constraints;
         let n = self.steps;
         let b = x0.dims()[0];
@@ -262,7 +281,19 @@ impl EulerSampler {
         let dt = (1.0 / n as f64) as f32;
         let mut x = x0;
         for (i, &t) in time_grid(n)?.iter().enumerate() {
-            let x1 = model.predict_x1(&x, &vec![t; b])?;
+            let mut x1 = model.predict_x1(&x, &vec![t; b])?;
+            if let Some(g) = sample
+                && let Some(step) = g.gradient(&x1, t)?
+            {
+                if step.dims() != x1.dims() {
+                    return Err(Error::TensorShape {
+                        what: "sample guidance step".into(),
+                        expected: x1.dims().to_vec(),
+                        got: step.dims().to_vec(),
+                    });
+                }
+                x1 = x1 + step.clamp(-1.0, 1.0);
+            }
             let denom = (1.0 - one_minus_sigma * t).max(DENOMINATOR_FLOOR);
             let mut v = (x1.clone() - x.clone().mul_scalar(one_minus_sigma)).div_scalar(denom);
             let mut grad = None;

@@ -100,6 +100,7 @@ impl Setup {
             grasp_text: (&self.g_text.0, &self.g_text.1),
             interaction_text: (&self.i_text.0, &self.i_text.1),
             bps: self.bps.clone(),
+            interaction_guidance: None,
         };
         let config = GenerationConfig {
             interaction_frames: T2,
@@ -130,6 +131,7 @@ fn run(config: &GenerationConfig, seed: u32) -> flowhoi_flow::pipeline::Generati
         grasp_text: (&s.g_text.0, &s.g_text.1),
         interaction_text: (&s.i_text.0, &s.i_text.1),
         bps: s.bps.clone(),
+        interaction_guidance: None,
     };
     generate(
         &s.grasp, &s.inter, &s.grasp_t, &s.inter_t, &config, &request, &noise,
@@ -309,6 +311,7 @@ fn the_host_path_generates_what_the_burn_path_does_and_says_so() {
         grasp_text: (&s.g_text.0, &s.g_text.1),
         interaction_text: (&s.i_text.0, &s.i_text.1),
         bps: s.bps.clone(),
+        interaction_guidance: None,
     };
     let (g, i) = (&s.grasp_t, &s.inter_t);
     let burn = generate(&s.grasp, &s.inter, g, i, &config, &request, &noise).unwrap();

@@ -120,6 +120,7 @@ fn five_step_chains_match_reference() {
                     guidance: guidance.as_ref(),
                     inpainting: inpainting.as_ref(),
                     clamp: None,
+                    sample: None,
                 },
                 |r| steps.push(r),
             )
@@ -169,4 +170,56 @@ fn five_step_chains_match_reference() {
 
 fn stats(c: &Cases, key: &str) -> Vec<f32> {
     c.raw_f64(key).into_iter().map(|v| v as f32).collect()
+}
+
+/// A [`SampleGuidance`] corrects `x̂₁` before the velocity is formed: with a predictor of
+/// zeros and a constant correction `δ`, every step aims at `δ`, so the sample ends at `δ`
+/// (up to `σ_min`); a correction that is off leaves the run bit for bit.
+#[test]
+fn sample_guidance_corrects_the_prediction_before_the_velocity() {
+    use burn::tensor::Tensor;
+    use flowhoi_flow::sampler::{Constraints, EulerSampler, SampleGuidance, XPredictor};
+    #[derive(Debug)]
+    struct Zeros;
+    impl XPredictor for Zeros {
+        fn predict_x1(&self, x: &Tensor<3>, _: &[f32]) -> flowhoi_flow::Result<Tensor<3>> {
+            Ok(x.zeros_like())
+        }
+    }
+    #[derive(Debug)]
+    struct Constant(f32, f64);
+    impl SampleGuidance for Constant {
+        fn gradient(&self, x1: &Tensor<3>, t: f32) -> flowhoi_flow::Result<Option<Tensor<3>>> {
+            Ok((f64::from(t) >= self.1).then(|| x1.ones_like().mul_scalar(self.0)))
+        }
+    }
+    let device = Default::default();
+    let x0 = Tensor::<3>::from_data(
+        burn::tensor::TensorData::new(vec![0.3f32, -1.2, 2.0, 0.7, 0.1, -0.4], [1, 2, 3]),
+        &device,
+    );
+    let sampler = EulerSampler::new(10, 1e-4).unwrap();
+    let run = |g: Option<&dyn SampleGuidance>| -> Vec<f32> {
+        let c = Constraints {
+            sample: g,
+            ..Constraints::default()
+        };
+        sampler
+            .sample(&Zeros, x0.clone(), &c)
+            .unwrap()
+            .into_data()
+            .try_into_vec::<f32>()
+            .unwrap()
+    };
+    let plain = run(None);
+    let guided = run(Some(&Constant(0.25, 0.0)));
+    for (p, g) in plain.iter().zip(&guided) {
+        assert!(p.abs() < 1e-3 && (g - 0.25).abs() < 1e-3, "{p} {g}");
+    }
+    // Clamped to [−1, 1].
+    for g in run(Some(&Constant(5.0, 0.0))) {
+        assert!((g - 1.0).abs() < 1e-3, "{g}");
+    }
+    // Off (its window starts after the last step): the unguided run, bit for bit.
+    assert_eq!(run(Some(&Constant(0.25, 2.0))), plain);
 }

@@ -833,6 +833,7 @@ fn a_hot3d_style_scene_model_generates_from_a_ply_scene() {
         grasp_text: (&gt.0, &gt.1),
         interaction_text: (&it.0, &it.1),
         bps: Tensor::from_data(randn(vec![b, 30], 0.05), &dev),
+        interaction_guidance: None,
     };
     let generation = GenerationConfig {
         steps: 4,

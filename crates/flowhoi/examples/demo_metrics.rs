@@ -18,6 +18,13 @@
 //! clean sequences only (the AR `docs/demo.md` reported before), which a few degrees of object offset
 //! fool.
 //! `FLOWHOI_CFG=<scale>` overrides the CFG scale of both stages (default: the paper's 2.5).
+//! `FLOWHOI_REFINE=1` adds the contact refinement (`flowhoi-contact`, default config): the
+//! demo's sequences refined, the ground truth refined, the ground truth with noise added
+//! (every frame but the keyframes 0 and 49: wrists and object σ = 5 mm, hand and object
+//! rotations σ = 2°, PCA coefficients σ = 0.1, seeded per sequence) and that refined.
+//! `FLOWHOI_GUIDANCE=1` (with `FLOWHOI_REFINE=1`) also samples the demo with contact
+//! guidance (`flowhoi::contact_guidance`, default settings, the same noise): that and that
+//! refined.
 //! `FLOWHOI_SIM=<trials>` also simulates every method's sequences on the Allegro hand
 //! (`flowhoi-sim`, default protocol, that many trials each): SR and HT per method.
 //!
@@ -161,6 +168,45 @@ impl Agg {
     }
 }
 
+/// The ground truth with seeded Gaussian noise on every frame but the keyframes (0 and 49).
+fn noisy(seq: &HoiSequence, seed: u64) -> HoiSequence {
+    let mut state = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15).wrapping_add(1);
+    let mut uniform = move || {
+        state = state
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        (((state >> 11) as f64) + 0.5) / ((1u64 << 53) as f64)
+    };
+    let mut gauss = move |s: f64| {
+        let (u, v) = (uniform(), uniform());
+        (s * (-2.0 * u.ln()).sqrt() * (std::f64::consts::TAU * v).cos()) as f32
+    };
+    let mut out = seq.clone();
+    let turn = |g: &mut dyn FnMut(f64) -> f32| {
+        let s = 2f64.to_radians();
+        flowhoi::hoi_repr::rotation::rotmat_from_axis_angle(&Vector3::new(g(s), g(s), g(s)))
+    };
+    for t in (0..seq.frames()).filter(|&t| t != 0 && t != 49) {
+        let v = seq.frame(t).expect("in range");
+        let mut f = out.frame_mut(t).expect("in range");
+        for h in Hand::BOTH {
+            let w = v.wrist_position(h) + Vector3::new(gauss(0.005), gauss(0.005), gauss(0.005));
+            f.set_wrist_position(h, w);
+            let r = turn(&mut gauss) * v.orientation(h);
+            f.set_orientation_6d(h, &flowhoi::hoi_repr::rotation::rot6d_from_rotmat(&r));
+            let pca: Vec<f32> = v.pose_pca(h).iter().map(|&c| c + gauss(0.1)).collect();
+            f.set_pose_pca(h, &pca).expect("24 values");
+        }
+        let p = v.object_pose().expect("117-D");
+        let moved = flowhoi::hoi_repr::object_pose::ObjectPose::from_column_rotation(
+            &(turn(&mut gauss) * p.world_r_obj()),
+            p.world_t_obj() + Vector3::new(gauss(0.005), gauss(0.005), gauss(0.005)),
+        );
+        f.set_object_pose(&moved).expect("117-D");
+    }
+    out
+}
+
 fn main() -> anyhow::Result<()> {
     let a: Vec<String> = std::env::args().skip(1).collect();
     let dir = PathBuf::from(a.first().map_or("target/synth", String::as_str));
@@ -218,6 +264,32 @@ fn main() -> anyhow::Result<()> {
         ..trained_config()
     };
     let train_keys: Vec<InitialState> = train.iter().map(keyframes).collect();
+    let refine_on = std::env::var("FLOWHOI_REFINE").is_ok_and(|v| v == "1");
+    let hand_models = flowhoi::mano::HandModels::embedded();
+    // `FLOWHOI_CONTACT=<file.toml>`: other contact-objective settings.
+    let contact: flowhoi::contact::ContactConfig = match std::env::var("FLOWHOI_CONTACT") {
+        Ok(p) => toml::from_str(&std::fs::read_to_string(p)?)?,
+        Err(_) => flowhoi::contact::ContactConfig::default(),
+    };
+    let mut refine_seconds = 0.0;
+    let mut refine_reports = Vec::new();
+    // flowhoi refined, ground truth refined, noisy ground truth, noisy ground truth refined.
+    let mut refined_aggs: [Agg; 4] = Default::default();
+    let guidance_on = std::env::var("FLOWHOI_GUIDANCE").is_ok_and(|v| v == "1");
+    let mut guidance = flowhoi::contact_guidance::ContactGuidanceConfig {
+        objective: contact.clone(),
+        ..Default::default()
+    };
+    // `FLOWHOI_GUIDANCE_SCALE=<λ>`, `FLOWHOI_GUIDANCE_FROM=<t>`: other guidance settings.
+    if let Ok(v) = std::env::var("FLOWHOI_GUIDANCE_SCALE") {
+        guidance.scale = v.parse()?;
+    }
+    if let Ok(v) = std::env::var("FLOWHOI_GUIDANCE_FROM") {
+        guidance.from = v.parse()?;
+    }
+    let mut guided_sampling = 0.0;
+    // guided, guided + refined.
+    let mut guided_aggs: [Agg; 2] = Default::default();
     let [mut gt, mut model, mut nn, mut nn_keys, mut free] = <[Agg; 5]>::default();
     let [mut grasp_gt, mut grasp_x1, mut grasp_ablation] = <[Agg; 3]>::default();
     let mut sampling = 0.0;
@@ -230,7 +302,7 @@ fn main() -> anyhow::Result<()> {
         flowhoi::sim::prepare::allegro_retargeters(&flowhoi::sim::prepare::sim_retarget_config())?;
     let sim_options = flowhoi::sim::prepare::PrepareOptions::default();
     // Per method (the order of the loop below), the sequences to simulate.
-    let mut to_simulate: [Vec<flowhoi::sim::SimSequence>; 5] = Default::default();
+    let mut to_simulate: [Vec<flowhoi::sim::SimSequence>; 11] = Default::default();
     for (k, s) in test.iter().enumerate() {
         let mesh = flowhoi::mesh::load_object_mesh(ds.object_mesh_path(&s.meta.object)?)?;
         let label = classifier.label_index(&s.meta.intent).unwrap_or(usize::MAX);
@@ -244,6 +316,7 @@ fn main() -> anyhow::Result<()> {
             batch: 1,
             seed: k as u32,
             scene: None,
+            contact_guidance: None,
         };
         let generated = generator
             .generate(&request, &config)?
@@ -306,17 +379,77 @@ fn main() -> anyhow::Result<()> {
             let o = |t: usize| &q.as_slice()[t * 117 + 108..t * 117 + 111];
             (0..3).map(|k| o(len - 1)[k] - o(49)[k]).collect()
         };
+        let mut guided: Vec<HoiSequence> = Vec::new();
+        if guidance_on {
+            let t = std::time::Instant::now();
+            let g = generator
+                .generate(
+                    &Request {
+                        contact_guidance: Some((&guidance, &hand_models)),
+                        ..request
+                    },
+                    &config,
+                )?
+                .remove(0)
+                .slice_frames(0..len)?;
+            guided_sampling += t.elapsed().as_secs_f64();
+            let (r, _) = flowhoi::contact::refine(&world(&g), &hand_models, &mesh, &contact)?;
+            let r = flowhoi::hoi_repr::canonical::canonicalize_with_anchor(&r, anchor)?.sequence;
+            guided.extend([g, r]);
+        }
+        let mut extra: Vec<HoiSequence> = Vec::new();
+        if refine_on {
+            let noisy_gt = noisy(&real, k as u64);
+            for (src, source) in [
+                (&generated, "flowhoi_demo"),
+                (&real, "ground_truth"),
+                (&noisy_gt, "ground_truth_noisy"),
+            ] {
+                let t = std::time::Instant::now();
+                // The objective needs hands and object in one frame: refine in world
+                // coordinates, then canonicalise again with the same anchor.
+                let (r, report) =
+                    flowhoi::contact::refine(&world(src), &hand_models, &mesh, &contact)?;
+                let r =
+                    flowhoi::hoi_repr::canonical::canonicalize_with_anchor(&r, anchor)?.sequence;
+                if source == "flowhoi_demo" {
+                    refine_seconds += t.elapsed().as_secs_f64();
+                }
+                {
+                    refine_reports.push(json!({
+                        "id": s.meta.id,
+                        "source": source,
+                        "fingers": report.plan.fingers,
+                        "iterations": report.iterations,
+                        "seconds": report.seconds,
+                        "hands": report.plan.hands.iter().map(|h| h.name()).collect::<Vec<_>>(),
+                        "held": [report.plan.held.start(), report.plan.held.end()],
+                        "before": report.before,
+                        "after": report.after,
+                    }));
+                }
+                extra.push(r);
+            }
+            extra.insert(2, noisy_gt);
+        }
         let mut names = Vec::with_capacity(5);
-        for (m, (agg, seq)) in [
+        let mut phy_by_method = Vec::with_capacity(9);
+        let [r_model, r_gt, r_noisy, r_noisy_refined] = &mut refined_aggs;
+        let mut methods: Vec<(&mut Agg, &HoiSequence)> = vec![
             (&mut gt, &real),
             (&mut model, &generated),
             (&mut nn, &retrieved),
             (&mut nn_keys, &retrieved_keys),
             (&mut free, &unconditional),
-        ]
-        .into_iter()
-        .enumerate()
-        {
+        ];
+        if let [a, b, c, d] = &extra[..] {
+            methods.extend([(r_model, a), (r_gt, b), (r_noisy, c), (r_noisy_refined, d)]);
+        }
+        let [g_only, g_refined] = &mut guided_aggs;
+        if let [a, b] = &guided[..] {
+            methods.extend([(g_only, a), (g_refined, b)]);
+        }
+        for (m, (agg, seq)) in methods.into_iter().enumerate() {
             if sim_trials.is_some() {
                 to_simulate[m].push(flowhoi::sim::prepare::from_hoi(
                     &s.meta.id,
@@ -330,6 +463,7 @@ fn main() -> anyhow::Result<()> {
             }
             let p = prepare(&s.meta.id, &world(seq), hands, &mesh, 49)?;
             let row = evaluate_prepared(&p, &mesh, Some((&reference, len - 1)))?;
+            phy_by_method.push(row.phy == Some(true));
             let plain = classifier.predict(seq, len).map_err(anyhow::Error::msg)?;
             let smooth = smoothed.predict(seq, len).map_err(anyhow::Error::msg)?;
             let old = unaugmented.predict(seq, len).map_err(anyhow::Error::msg)?;
@@ -354,6 +488,7 @@ fn main() -> anyhow::Result<()> {
                 "flowhoi": displacement(&generated),
                 "text_free": displacement(&unconditional),
             },
+            "phy_by_method": phy_by_method,
             "flowhoi_predicted": names[1],
             "text_free_predicted": names[4],
         }));
@@ -371,9 +506,18 @@ fn main() -> anyhow::Result<()> {
                 "nearest_neighbour_retrieval",
                 "nearest_neighbour_keyframes_only",
                 "text_free",
+                "flowhoi_demo_refined",
+                "ground_truth_refined",
+                "ground_truth_noisy",
+                "ground_truth_noisy_refined",
+                "flowhoi_demo_guided",
+                "flowhoi_demo_guided_refined",
             ];
             let mut out = serde_json::Map::new();
             for (name, seqs) in names.iter().zip(&to_simulate) {
+                if seqs.is_empty() {
+                    continue;
+                }
                 let results = flowhoi::sim::simulate_all(seqs, &c, 0)
                     .into_iter()
                     .collect::<Result<Vec<_>, _>>()?;
@@ -399,6 +543,21 @@ fn main() -> anyhow::Result<()> {
             "nearest_neighbour_retrieval": nn.json(),
             "nearest_neighbour_keyframes_only": nn_keys.json(),
             "text_free": free.json(),
+            "contact_refinement": refine_on.then(|| json!({
+                "config": contact,
+                "seconds_per_generated_sequence": refine_seconds / test.len().max(1) as f64,
+                "flowhoi_demo_refined": refined_aggs[0].json(),
+                "ground_truth_refined": refined_aggs[1].json(),
+                "ground_truth_noisy": refined_aggs[2].json(),
+                "ground_truth_noisy_refined": refined_aggs[3].json(),
+                "per_sequence": refine_reports,
+            })),
+            "contact_guidance": guidance_on.then(|| json!({
+                "config": guidance,
+                "seconds_per_generated_sequence": guided_sampling / test.len().max(1) as f64,
+                "flowhoi_demo_guided": guided_aggs[0].json(),
+                "flowhoi_demo_guided_refined": guided_aggs[1].json(),
+            })),
             "simulation": sim,
             "grasp_stage_ablation": ablation.as_ref().map(|g| json!({
                 "frames": "0..=49 (stage 1), same noise per sequence",

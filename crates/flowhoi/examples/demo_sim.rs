@@ -56,6 +56,7 @@ fn main() -> anyhow::Result<()> {
             batch: 1,
             seed: k as u32,
             scene: None,
+            contact_guidance: None,
         };
         let generated = generator
             .generate(&request, &config)?

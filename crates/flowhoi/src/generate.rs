@@ -638,11 +638,33 @@ impl Generator {
             ),
             dev,
         );
+        let contact = request.contact_guidance.map(|(config, hands)| {
+            crate::contact_guidance::ContactGuidance {
+                config,
+                normalizer: &self.interaction.normalizer,
+                anchor: request.state.anchor(),
+                hands,
+                mesh: request.object,
+            }
+        });
+        if let Some((c, _)) = request.contact_guidance {
+            c.validate().map_err(|e| input("contact guidance", e))?;
+            if !request.object.is_watertight() {
+                return Err(input(
+                    "object",
+                    "contact guidance needs a watertight mesh (penetration is undefined without \
+                     an inside)",
+                ));
+            }
+        }
         let req = GenerationRequest {
             keyframes,
             grasp_text: (&gt.0, &gt.1),
             interaction_text: (&it.0, &it.1),
             bps: bps_t,
+            interaction_guidance: contact
+                .as_ref()
+                .map(|g| g as &dyn flowhoi_flow::sampler::SampleGuidance),
         };
         let noise = GenerationNoise::from_seed(request.seed, b, config.interaction_frames, dev);
         let encoded_scene = match &self.interaction.model {
@@ -807,6 +829,12 @@ pub struct Request<'a> {
     /// The scene, for a scene-conditioned interaction model
     /// ([`load_scene`](crate::scene::load_scene)).
     pub scene: Option<&'a SceneInput>,
+    /// Contact guidance on stage 2 ([`crate::contact_guidance`]) with the hand models the
+    /// objective decodes with, or none (the released sampler).
+    pub contact_guidance: Option<(
+        &'a crate::contact_guidance::ContactGuidanceConfig,
+        &'a flowhoi_mano::HandModels,
+    )>,
 }
 
 /// The embedded demo's inputs: a held-out synthetic sequence's instruction, object and
@@ -914,6 +942,7 @@ mod tests {
             batch: 1,
             seed: 5,
             scene: None,
+            contact_guidance: None,
         };
         let config = GenerationConfig {
             steps: 4,
@@ -989,6 +1018,7 @@ mod tests {
             batch: 2,
             seed: 3,
             scene: None,
+            contact_guidance: None,
         };
         for base in [GenerationConfig::released(), GenerationConfig::paper()] {
             let config = GenerationConfig { steps: 3, ..base };
@@ -1087,6 +1117,7 @@ mod tests {
             batch: 2,
             seed: 3,
             scene: Some(&scene),
+            contact_guidance: None,
         };
         let config = GenerationConfig {
             steps: 3,
@@ -1219,6 +1250,7 @@ mod tests {
             batch: 1,
             seed: 0,
             scene: None,
+            contact_guidance: None,
         };
         let config = GenerationConfig {
             steps: 12,

@@ -74,6 +74,12 @@ pub struct JobOptions {
     pub batch: usize,
     /// Also retarget both hands.
     pub retarget: Option<RetargetTarget>,
+    /// Refine every generated sequence on the contact objective before writing it
+    /// ([`flowhoi_contact::refine`], in world coordinates): `None` writes the sampler's
+    /// output as it is.
+    pub refine: Option<flowhoi_contact::ContactConfig>,
+    /// Contact guidance during sampling ([`crate::contact_guidance`]), or none.
+    pub contact_guidance: Option<crate::contact_guidance::ContactGuidanceConfig>,
     /// Output directory.
     pub out: PathBuf,
 }
@@ -99,6 +105,8 @@ impl Default for JobOptions {
             seed: 0,
             batch: 1,
             retarget: None,
+            refine: None,
+            contact_guidance: None,
             out: PathBuf::from("target/generate"),
         }
     }
@@ -152,6 +160,9 @@ pub struct JobOutput {
     pub text: String,
     /// Seconds spent sampling.
     pub sampling_seconds: f64,
+    /// Per written sequence, what the contact refinement did (empty without
+    /// [`JobOptions::refine`]).
+    pub refined: Vec<(String, flowhoi_contact::RefineReport)>,
 }
 
 /// Runs the main job: loads the models and inputs (everything is checked before any file is
@@ -253,6 +264,26 @@ pub fn run_job_with_progress(
             warnings.push(w);
         }
     }
+    if let Some(c) = &opts.contact_guidance {
+        c.validate().map_err(|e| input("`contact_guidance`", e))?;
+        if let Some(item) = items.iter().find(|i| !i.object.is_watertight()) {
+            return Err(input(
+                item.object_name.clone(),
+                "contact guidance needs a watertight object mesh (penetration is undefined \
+                 without an inside); run without it, or close the mesh",
+            ));
+        }
+    }
+    if let Some(c) = &opts.refine {
+        c.validate().map_err(|e| input("`refine`", e))?;
+        if let Some(item) = items.iter().find(|i| !i.object.is_watertight()) {
+            return Err(input(
+                item.object_name.clone(),
+                "the contact refinement needs a watertight object mesh (penetration is \
+                 undefined without an inside); run without `refine`, or close the mesh",
+            ));
+        }
+    }
     if let Sampler::Settings(SamplerSettings { cfg: Some(c), .. }) = &opts.sampler
         && *c > crate::preset::CFG_WARN
     {
@@ -341,12 +372,14 @@ pub fn run_job_with_progress(
             retargeted: Vec::new(),
             text,
             sampling_seconds: 0.0,
+            refined: Vec::new(),
         });
     }
     let out_err = |e: &dyn std::fmt::Display| input(opts.out.display().to_string(), e);
     let mut files = Vec::new();
     let mut retargeted = Vec::new();
     let mut sampling_seconds = 0.0;
+    let mut refined = Vec::new();
     let mut steps = StepProgress {
         progress,
         done: 0,
@@ -373,6 +406,7 @@ pub fn run_job_with_progress(
                 batch: item.stems.len(),
                 seed,
                 scene: scene.as_ref(),
+                contact_guidance: opts.contact_guidance.as_ref().map(|c| (c, &opts.hands)),
             },
             &config,
             &mut steps,
@@ -382,7 +416,14 @@ pub fn run_job_with_progress(
             if let Some(w) = start_drift(stem, seq, &item.state) {
                 warnings.push(w);
             }
-            let seq = &item.state.to_world(seq);
+            let mut seq = item.state.to_world(seq);
+            if let Some(c) = &opts.refine {
+                let (r, report) = flowhoi_contact::refine(&seq, &opts.hands, &item.object, c)
+                    .map_err(|e| input(format!("`refine` of {stem}"), e))?;
+                seq = r;
+                refined.push((stem.clone(), report));
+            }
+            let seq = &seq;
             let o = flowhoi_export::write_all(
                 &opts.out,
                 stem,
@@ -423,6 +464,7 @@ pub fn run_job_with_progress(
         retargeted,
         text,
         sampling_seconds,
+        refined,
     })
 }
 

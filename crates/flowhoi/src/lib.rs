@@ -2,6 +2,7 @@
 #![doc = include_str!("../README.md")]
 
 pub mod checks;
+pub mod contact_guidance;
 pub mod eval;
 pub mod generate;
 pub mod hands;
@@ -13,6 +14,8 @@ pub mod preset;
 pub mod scene;
 pub mod simulate;
 
+#[doc(inline)]
+pub use flowhoi_contact as contact;
 #[doc(inline)]
 pub use flowhoi_data as data;
 #[doc(inline)]

@@ -367,6 +367,62 @@ fn generate_writes_the_three_outputs_and_retargets() {
     );
 }
 
+/// `--refine` and `--contact-guidance`: the outputs change, deterministically, the refinement
+/// is reported; a bad contact config names its file and key before anything is written.
+#[test]
+fn generate_refines_and_guides_on_the_contact_objective() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = |name: &str, extra: &[&str]| {
+        let out = dir.path().join(name);
+        let mut a = vec![
+            "generate",
+            "--steps",
+            "6",
+            "--seed",
+            "3",
+            "--out",
+            out.to_str().unwrap(),
+        ];
+        a.extend_from_slice(extra);
+        let o = flowhoi(&a);
+        (o, out)
+    };
+    let (o, plain) = run("plain", &[]);
+    assert!(o.status.success());
+    let (o, refined) = run("refined", &["--refine", "--contact-guidance"]);
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{e}");
+    assert!(e.contains("refined sequence_0:"), "{e}");
+    let bytes = |d: &std::path::Path| std::fs::read(d.join("sequence_0.npy")).unwrap();
+    assert_ne!(bytes(&plain), bytes(&refined));
+    let (o, again) = run("again", &["--refine", "--contact-guidance"]);
+    assert!(o.status.success());
+    assert_eq!(bytes(&refined), bytes(&again));
+    // Bad settings: named, nothing written.
+    let bad = dir.path().join("contact.toml");
+    std::fs::write(&bad, "[weights]\ncarry = -1.0\n").unwrap();
+    let (o, out) = run(
+        "bad",
+        &["--refine", "--contact-config", bad.to_str().unwrap()],
+    );
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && e.contains("weights.carry"), "{e}");
+    assert!(!out.exists());
+    std::fs::write(&bad, "[weights]\ncary = 1.0\n").unwrap();
+    let (o, out) = run(
+        "typo",
+        &["--refine", "--contact-config", bad.to_str().unwrap()],
+    );
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && e.contains("contact.toml") && e.contains("cary"),
+        "{e}"
+    );
+    assert!(!out.exists());
+    let (o, _) = run("alone", &["--contact-config", bad.to_str().unwrap()]);
+    assert!(!o.status.success());
+}
+
 #[test]
 fn generate_rejects_bad_inputs_before_writing_anything() {
     let dir = tempfile::tempdir().unwrap();

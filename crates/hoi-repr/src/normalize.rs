@@ -480,6 +480,51 @@ impl Normalizer {
         Ok(z)
     }
 
+    /// The vector–Jacobian product of [`Normalizer::inverse`]: for rows `g = ∂E/∂x` of a
+    /// function of the un-normalised frames, the rows `∂E/∂z = (g ⊙ σ') · (P⁻¹)ᵀ` (the stored
+    /// inverse's transpose, `ProjectionUse::Default` with a projection), in `f64`. What a
+    /// guidance term on the un-normalised sample needs in the model's space.
+    ///
+    /// # Errors
+    /// [`Error::ShapeMismatch`] if `rows` is not a whole number of rows.
+    ///
+    /// # Example
+    /// ```
+    /// use flowhoi_hoi_repr::normalize::{Normalizer, ProjectionUse};
+    /// let n = Normalizer::new(&[1.0, 0.0], &[0.5, 2.0], (1.0, 0.0))?;
+    /// assert_eq!(n.inverse_vjp(&[1.0, 1.0], ProjectionUse::Default)?, vec![0.5, 2.0]);
+    /// # Ok::<(), flowhoi_hoi_repr::Error>(())
+    /// ```
+    pub fn inverse_vjp(&self, rows: &[f64], projection: ProjectionUse) -> Result<Vec<f64>> {
+        let d = self.dim();
+        if rows.is_empty() || !rows.len().is_multiple_of(d) {
+            return Err(Error::shape(
+                "gradient rows",
+                format!("a non-zero multiple of {d}"),
+                rows.len(),
+            ));
+        }
+        let mut out: Vec<f64> = rows
+            .chunks_exact(d)
+            .flat_map(|row| row.iter().zip(&self.std).map(|(g, s)| g * f64::from(*s)))
+            .collect();
+        if let (Some(p), ProjectionUse::Default) = (&self.projection, projection) {
+            let mut tmp = vec![0.0f64; d];
+            for row in out.chunks_exact_mut(d) {
+                // (row · (P⁻¹)ᵀ)_i = Σ_j row_j P⁻¹_ij.
+                for (i, t) in tmp.iter_mut().enumerate() {
+                    *t = p.p_inv[i * d..(i + 1) * d]
+                        .iter()
+                        .zip(row.iter())
+                        .map(|(m, r)| f64::from(*m) * r)
+                        .sum();
+                }
+                row.copy_from_slice(&tmp);
+            }
+        }
+        Ok(out)
+    }
+
     /// `Inv(Tf(p))` for each row of `rows`, computed as the released loader and sampler do:
     /// `Tf` in float64 (NumPy normalises the dataset's frames with its float64 statistics,
     /// and projects them there), cast to float32, `Inv` in float32 (torch). This is what the
@@ -632,5 +677,31 @@ mod tests {
         assert!(e.to_string().contains("inv_rand_proj.npy"), "{e}");
         crate::npy::write_npy(dir.path().join("inv_rand_proj.npy"), &p).unwrap();
         assert!(Projection::from_dataset_dir(dir.path(), "rand_proj.npy").is_ok());
+    }
+
+    #[test]
+    fn inverse_vjp_is_the_transpose_of_the_inverse() {
+        let d = 3;
+        let p: Vec<f32> = (0..9).map(|k| ((k * 7 % 5) as f32) * 0.3 - 0.4).collect();
+        let p_inv: Vec<f32> = (0..9).map(|k| ((k * 3 % 7) as f32) * 0.2 - 0.5).collect();
+        let n = Normalizer::new(&[0.1, -0.2, 0.3], &[0.5, 2.0, 1.5], (1.0, 0.0))
+            .unwrap()
+            .with_projection(Projection::new(d, p, p_inv).unwrap())
+            .unwrap();
+        let z = [0.3f32, -1.2, 0.7, 1.0, 0.0, -0.5];
+        let dz = [0.25f32, 0.5, -0.75, 1.0, 0.125, -0.5];
+        let g = [0.7f64, -0.3, 1.1, 0.2, 0.9, -0.4];
+        let x0 = n.inverse(&z, ProjectionUse::Default).unwrap();
+        let zp: Vec<f32> = z.iter().zip(&dz).map(|(a, b)| a + b).collect();
+        let x1 = n.inverse(&zp, ProjectionUse::Default).unwrap();
+        let lhs: f64 = g
+            .iter()
+            .zip(x1.iter().zip(&x0))
+            .map(|(g, (a, b))| g * f64::from(a - b))
+            .sum();
+        let v = n.inverse_vjp(&g, ProjectionUse::Default).unwrap();
+        let rhs: f64 = v.iter().zip(&dz).map(|(a, b)| a * f64::from(*b)).sum();
+        assert!((lhs - rhs).abs() < 1e-5, "{lhs} vs {rhs}");
+        assert!(n.inverse_vjp(&g[..4], ProjectionUse::Default).is_err());
     }
 }

@@ -187,6 +187,22 @@ enum Command {
         /// Also write robot joint trajectories (allegro).
         #[arg(long)]
         retarget: Option<String>,
+        /// Refine each generated sequence on the contact objective before writing it
+        /// (penetration, fingerpad contact, rigid carry, the transition, jerk; about 1-3 s
+        /// per 200-frame sequence; docs/contact.md).
+        #[arg(long)]
+        refine: bool,
+        /// Guide stage 2's sampling with the contact objective (a guidance term on x̂₁ beside
+        /// the keyframe guidance, for flow times 0.7..0.98; docs/contact.md).
+        #[arg(long)]
+        contact_guidance: bool,
+        /// λ of --contact-guidance (default 10).
+        #[arg(long, requires = "contact_guidance")]
+        contact_guidance_scale: Option<f64>,
+        /// A TOML file of contact-objective settings for --refine and --contact-guidance
+        /// (`[weights]`, windows, `iterations`; the fields of flowhoi::contact::ContactConfig).
+        #[arg(long)]
+        contact_config: Option<PathBuf>,
         /// Output directory.
         #[arg(long, default_value = "target/generate")]
         out: PathBuf,
@@ -708,6 +724,10 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             seed,
             batch,
             retarget,
+            refine,
+            contact_guidance,
+            contact_guidance_scale,
+            contact_config,
             out,
         } => {
             use flowhoi::generate::{
@@ -740,6 +760,29 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                         .map_err(|e| anyhow::anyhow!("--execution: {e}"))?,
                 ),
             };
+            if contact_config.is_some() && !refine && !contact_guidance {
+                bail!("--contact-config needs --refine or --contact-guidance");
+            }
+            let objective = match &contact_config {
+                None => flowhoi::contact::ContactConfig::default(),
+                Some(p) => {
+                    let text = std::fs::read_to_string(p)
+                        .map_err(|e| anyhow::anyhow!("--contact-config {}: {e}", p.display()))?;
+                    toml::from_str::<flowhoi::contact::ContactConfig>(&text)
+                        .map_err(|e| anyhow::anyhow!("--contact-config {}: {e}", p.display()))?
+                }
+            };
+            let contact_guidance = contact_guidance.then(|| {
+                let mut g = flowhoi::contact_guidance::ContactGuidanceConfig {
+                    objective: objective.clone(),
+                    ..Default::default()
+                };
+                if let Some(s) = contact_guidance_scale {
+                    g.scale = s;
+                }
+                g
+            });
+            let refine = refine.then_some(objective);
             let bars = Bars::new();
             let o = run_job_with_progress(
                 &JobOptions {
@@ -761,6 +804,8 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                     seed,
                     batch,
                     retarget,
+                    refine,
+                    contact_guidance,
                     out,
                 },
                 &bars,
@@ -793,6 +838,27 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             }
             for [l, r] in &o.retargeted {
                 println!("{}\n{}", l.display(), r.display());
+            }
+            for (stem, r) in &o.refined {
+                let (b, a) = (&r.before, &r.after);
+                if r.refined {
+                    eprintln!(
+                        "refined {stem}: {} LM steps in {:.2} s; penetration {:.2e} -> {:.2e}, \
+                         contact {:.2e} -> {:.2e}, carry {:.2e} -> {:.2e}, transition {:.2e} -> {:.2e}",
+                        r.iterations,
+                        r.seconds,
+                        b.penetration,
+                        a.penetration,
+                        b.contact,
+                        a.contact,
+                        b.carry,
+                        a.carry,
+                        b.transition,
+                        a.transition
+                    );
+                } else {
+                    eprintln!("refine {stem}: unchanged ({})", r.stop);
+                }
             }
             Ok(ExitCode::SUCCESS)
         }
