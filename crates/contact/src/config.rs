@@ -29,7 +29,7 @@ pub struct Weights {
     /// the object's path more than the path to the hand).
     pub object_data: f64,
     /// Depth of the object's lowest point below where it rests at frame 0 (the table or
-    /// ground it stands on; [`crate::refine`] also lifts any frame still below it).
+    /// ground it stands on; [`crate::refine()`] also lifts any frame still below it).
     pub support: f64,
 }
 
@@ -39,8 +39,8 @@ impl Default for Weights {
             penetration: 2.0,
             contact: 1.0,
             carry: 1.0,
-            transition: 10.0,
-            smoothness: 5.0,
+            transition: 20.0,
+            smoothness: 2.0,
             data: 0.1,
             object_data: 1.0,
             support: 10.0,
@@ -48,7 +48,7 @@ impl Default for Weights {
     }
 }
 
-/// Settings of [`crate::objective`] and [`crate::refine`].
+/// Settings of [`crate::ContactObjective`] and [`crate::refine()`].
 ///
 /// # Example
 /// ```
@@ -73,8 +73,12 @@ pub struct ContactConfig {
     /// of the surface at `t_g` (metres; the thumb always is).
     pub finger_distance: f64,
     /// The object is held from `t_g` through the last frame in which it is this far above its
-    /// height at `t_g`, along [`ContactConfig::up`] (metres).
+    /// height at `t_g` along [`ContactConfig::up`], or this far (or [`ContactConfig::hold_turn`])
+    /// both from its pose at `t_g` and from its pose at the last frame (metres): lifted, or
+    /// tilted and turned on the table but not yet put down where it ends.
     pub hold_lift: f64,
+    /// The turn of [`ContactConfig::hold_lift`]'s rule (radians).
+    pub hold_turn: f64,
     /// The up axis (the 117-D frames and GRAB are z-up).
     pub up: [f64; 3],
     /// Target signed distance of a contact pad (metres; negative presses into the surface).
@@ -87,9 +91,9 @@ pub struct ContactConfig {
     pub hand_scale: f64,
     /// Metres per PCA coefficient.
     pub pca_scale: f64,
-    /// Levenberg–Marquardt iterations of [`crate::refine`] at most.
+    /// Levenberg–Marquardt iterations of [`crate::refine()`] at most.
     pub iterations: usize,
-    /// Frames held fixed by [`crate::refine`] (the sampler's keyframes: 0 and `t_g`).
+    /// Frames held fixed by [`crate::refine()`] (the sampler's keyframes: 0 and `t_g`).
     pub fix_keyframes: bool,
 }
 
@@ -102,8 +106,9 @@ impl Default for ContactConfig {
             contact_distance: 0.02,
             finger_distance: 0.02,
             hold_lift: 0.01,
+            hold_turn: 10f64.to_radians(),
             up: [0.0, 0.0, 1.0],
-            pad_target: -0.001,
+            pad_target: -0.0005,
             pad_probes: 12,
             probe_stride: 4,
             hand_scale: 0.1,
@@ -156,6 +161,7 @@ impl ContactConfig {
             ("contact_distance", self.contact_distance),
             ("finger_distance", self.finger_distance),
             ("hold_lift", self.hold_lift),
+            ("hold_turn", self.hold_turn),
             ("hand_scale", self.hand_scale),
             ("pca_scale", self.pca_scale),
         ] {

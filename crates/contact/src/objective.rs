@@ -395,9 +395,24 @@ impl<'a> ContactObjective<'a> {
         let up = obj.up;
         obj.floor = obj.lowest(&both[0]).0;
         let h_g = up.dot(&g.obj_p);
+        // Held while lifted, or while moved from where it was grasped and not yet where it
+        // ends (a tilt or a turn on the table; a placed object rests at its final pose).
+        let last = &both[frames - 1];
+        let turn = |a: &Matrix3<f64>, b: &Matrix3<f64>| {
+            (((a.transpose() * b).trace() - 1.0) / 2.0)
+                .clamp(-1.0, 1.0)
+                .acos()
+        };
+        let moved = |v: &FrameVars, from: &FrameVars| {
+            (v.obj_p - from.obj_p).norm() > cfg.hold_lift
+                || turn(&v.obj_r, &from.obj_r) > cfg.hold_turn
+        };
         let t_end = (t_g..frames)
             .rev()
-            .find(|&t| up.dot(&both[t].obj_p) - h_g > cfg.hold_lift)
+            .find(|&t| {
+                let v = &both[t];
+                up.dot(&v.obj_p) - h_g > cfg.hold_lift || (moved(v, g) && moved(v, last))
+            })
             .unwrap_or(t_g);
         obj.plan = Plan {
             fingers,

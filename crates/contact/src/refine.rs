@@ -32,6 +32,10 @@ pub struct RefineReport {
     pub after: TermCosts,
     /// Wall time, seconds.
     pub seconds: f64,
+    /// Of which: residuals with their Jacobians and the normal equations' assembly.
+    pub seconds_normal_equations: f64,
+    /// Of which: residuals of trial points (the costs of the steps tried).
+    pub seconds_trials: f64,
 }
 
 struct Lm<'o, 'a> {
@@ -42,6 +46,8 @@ struct Lm<'o, 'a> {
     trial_cost: f64,
     fixed_frames: Vec<bool>,
     error: Option<Error>,
+    normal_seconds: f64,
+    trial_seconds: f64,
 }
 
 fn half_sum_sq(r: &[f64]) -> f64 {
@@ -68,6 +74,38 @@ impl lm::Problem for Lm<'_, '_> {
     }
 
     fn normal_equations(&mut self, h: &mut BandedSpd, g: &mut [f64]) {
+        let start = Instant::now();
+        self.assemble(h, g);
+        self.normal_seconds += start.elapsed().as_secs_f64();
+    }
+
+    fn held(&self, i: usize, _gi: f64) -> bool {
+        self.fixed_frames[i / self.obj.nv]
+    }
+
+    fn satisfied(&self, free_gradient: f64) -> bool {
+        self.error.is_some() || free_gradient < 1e-12
+    }
+
+    fn try_step(&mut self, step: &[f64]) -> f64 {
+        let start = Instant::now();
+        self.obj.retract(&self.cur, step, &mut self.trial);
+        self.trial_cost = match self.obj.rows(&self.trial, false, &self.fixed_frames) {
+            Ok(r) => half_sum_sq(&r.r),
+            Err(_) => f64::INFINITY,
+        };
+        self.trial_seconds += start.elapsed().as_secs_f64();
+        self.trial_cost
+    }
+
+    fn accept(&mut self) {
+        std::mem::swap(&mut self.cur, &mut self.trial);
+        self.cur_cost = self.trial_cost;
+    }
+}
+
+impl Lm<'_, '_> {
+    fn assemble(&mut self, h: &mut BandedSpd, g: &mut [f64]) {
         h.clear();
         g.iter_mut().for_each(|x| *x = 0.0);
         let rows = match self.obj.rows(&self.cur, true, &self.fixed_frames) {
@@ -86,28 +124,6 @@ impl lm::Problem for Lm<'_, '_> {
                 }
             }
         }
-    }
-
-    fn held(&self, i: usize, _gi: f64) -> bool {
-        self.fixed_frames[i / self.obj.nv]
-    }
-
-    fn satisfied(&self, free_gradient: f64) -> bool {
-        self.error.is_some() || free_gradient < 1e-12
-    }
-
-    fn try_step(&mut self, step: &[f64]) -> f64 {
-        self.obj.retract(&self.cur, step, &mut self.trial);
-        self.trial_cost = match self.obj.rows(&self.trial, false, &self.fixed_frames) {
-            Ok(r) => half_sum_sq(&r.r),
-            Err(_) => f64::INFINITY,
-        };
-        self.trial_cost
-    }
-
-    fn accept(&mut self) {
-        std::mem::swap(&mut self.cur, &mut self.trial);
-        self.cur_cost = self.trial_cost;
     }
 }
 
@@ -146,6 +162,8 @@ pub fn refine(
             before,
             after: before,
             seconds: start.elapsed().as_secs_f64(),
+            seconds_normal_equations: 0.0,
+            seconds_trials: 0.0,
         };
         return Ok((seq.clone(), report));
     }
@@ -158,6 +176,8 @@ pub fn refine(
         trial_cost: cost,
         fixed_frames: fixed,
         error: None,
+        normal_seconds: 0.0,
+        trial_seconds: 0.0,
     };
     let options = Options {
         initial_damping: 1e-3,
@@ -196,6 +216,8 @@ pub fn refine(
         before,
         after,
         seconds: start.elapsed().as_secs_f64(),
+        seconds_normal_equations: problem.normal_seconds,
+        seconds_trials: problem.trial_seconds,
     };
     Ok((out, report))
 }

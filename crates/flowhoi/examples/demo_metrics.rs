@@ -75,6 +75,8 @@ struct Agg {
     fde: f64,
     ge: f64,
     iv: f64,
+    id: f64,
+    cr: f64,
     phy: usize,
     jerk: f64,
     ang_jerk: f64,
@@ -139,6 +141,8 @@ impl Agg {
         self.fde += row.fde_m.unwrap_or(0.0);
         self.ge += row.ge_m.unwrap_or(0.0);
         self.iv += row.physical.as_ref().map_or(0.0, |p| p.iv_cm3);
+        self.id += row.physical.as_ref().map_or(0.0, |p| p.id_cm);
+        self.cr += row.physical.as_ref().map_or(0.0, |p| p.cr);
         self.phy += usize::from(row.phy == Some(true));
         self.jerk += row.jerk_m_s3.unwrap_or(0.0);
         self.ang_jerk += row.angular_jerk_rad_s3.unwrap_or(0.0);
@@ -155,6 +159,8 @@ impl Agg {
             "fde_cm": 100.0 * self.fde / n,
             "ge_cm": 100.0 * self.ge / n,
             "iv_cm3": self.iv / n,
+            "id_cm": self.id / n,
+            "cr": self.cr / n,
             "phy": self.phy as f64 / n,
             "jerk_m_s3": self.jerk / n,
             "angular_jerk_rad_s3": self.ang_jerk / n,

@@ -75,7 +75,7 @@ pub struct JobOptions {
     /// Also retarget both hands.
     pub retarget: Option<RetargetTarget>,
     /// Refine every generated sequence on the contact objective before writing it
-    /// ([`flowhoi_contact::refine`], in world coordinates): `None` writes the sampler's
+    /// ([`flowhoi_contact::refine()`], in world coordinates): `None` writes the sampler's
     /// output as it is.
     pub refine: Option<flowhoi_contact::ContactConfig>,
     /// Contact guidance during sampling ([`crate::contact_guidance`]), or none.
