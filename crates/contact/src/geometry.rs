@@ -4,23 +4,7 @@
 use flowhoi_hoi_repr::mesh::ObjectMesh;
 use nalgebra::{Matrix3, Point3, Vector3};
 
-/// `[v]×`.
-pub(crate) fn skew(v: &Vector3<f64>) -> Matrix3<f64> {
-    Matrix3::new(0.0, -v.z, v.y, v.z, 0.0, -v.x, -v.y, v.x, 0.0)
-}
-
-/// `exp([w]×)` (Rodrigues, with its Taylor series near zero).
-pub(crate) fn expm(w: &Vector3<f64>) -> Matrix3<f64> {
-    let theta2 = w.norm_squared();
-    let theta = theta2.sqrt();
-    let (a, b) = if theta < 1e-6 {
-        (1.0 - theta2 / 6.0, 0.5 - theta2 / 24.0)
-    } else {
-        (theta.sin() / theta, (1.0 - theta.cos()) / theta2)
-    };
-    let k = skew(w);
-    Matrix3::identity() + k * a + k * k * b
-}
+pub(crate) use flowhoi_hoi_repr::rotation::{rotmat_from_axis_angle_f64 as expm, skew};
 
 /// The axis vector of a skew-symmetric matrix.
 pub(crate) fn vee(s: &Matrix3<f64>) -> Vector3<f64> {

@@ -133,8 +133,42 @@ pub fn rot6d_from_rotmat(m: &Matrix3<Real>) -> Rot6d {
     ])
 }
 
-fn skew(w: &Vector3<f64>) -> Matrix3<f64> {
+/// The cross-product matrix `[w]×` (`[w]× v = w × v`).
+///
+/// # Example
+/// ```
+/// use flowhoi_hoi_repr::rotation::skew;
+/// use nalgebra::Vector3;
+/// let (w, v) = (Vector3::new(1.0, 2.0, 3.0), Vector3::new(-0.5, 0.25, 2.0));
+/// assert_eq!(skew(&w) * v, w.cross(&v));
+/// ```
+pub fn skew(w: &Vector3<f64>) -> Matrix3<f64> {
     Matrix3::new(0.0, -w.z, w.y, w.z, 0.0, -w.x, -w.y, w.x, 0.0)
+}
+
+/// [`rotmat_from_axis_angle`] in `f64` throughout: `exp([w]×)` (Rodrigues' formula, Taylor
+/// series for `θ < 1e-6`). The MANO forward pass and the solvers that step on rotations use it.
+///
+/// # Example
+/// ```
+/// use flowhoi_hoi_repr::rotation::rotmat_from_axis_angle_f64;
+/// use nalgebra::Vector3;
+/// let w = Vector3::new(0.3, -0.2, 0.9);
+/// let r = rotmat_from_axis_angle_f64(&w);
+/// assert!((r * w - w).norm() < 1e-15);
+/// assert!((r * r.transpose() - nalgebra::Matrix3::identity()).norm() < 1e-15);
+/// ```
+pub fn rotmat_from_axis_angle_f64(w: &Vector3<f64>) -> Matrix3<f64> {
+    let theta2 = w.norm_squared();
+    let theta = theta2.sqrt();
+    // R = I + a K + b K², a = sin θ / θ, b = (1 − cos θ) / θ².
+    let (a, b) = if theta < SMALL_ANGLE {
+        (1.0 - theta2 / 6.0, 0.5 - theta2 / 24.0)
+    } else {
+        (theta.sin() / theta, (1.0 - theta.cos()) / theta2)
+    };
+    let k = skew(w);
+    Matrix3::identity() + k * a + k * k * b
 }
 
 /// Rotation matrix of an axis-angle vector `θ · axis` (Rodrigues' formula).
@@ -150,17 +184,7 @@ fn skew(w: &Vector3<f64>) -> Matrix3<f64> {
 /// approx::assert_relative_eq!(r * Vector3::x(), Vector3::y(), epsilon = 1e-6);
 /// ```
 pub fn rotmat_from_axis_angle(axis_angle: &Vector3<Real>) -> Matrix3<Real> {
-    let w = axis_angle.cast::<f64>();
-    let theta2 = w.norm_squared();
-    let theta = theta2.sqrt();
-    // R = I + a K + b K², a = sin θ / θ, b = (1 − cos θ) / θ².
-    let (a, b) = if theta < SMALL_ANGLE {
-        (1.0 - theta2 / 6.0, 0.5 - theta2 / 24.0)
-    } else {
-        (theta.sin() / theta, (1.0 - theta.cos()) / theta2)
-    };
-    let k = skew(&w);
-    (Matrix3::identity() + k * a + k * k * b).cast::<Real>()
+    rotmat_from_axis_angle_f64(&axis_angle.cast::<f64>()).cast::<Real>()
 }
 
 /// Axis-angle vector `θ · axis` of a rotation matrix, with `θ ∈ [0, π]`.

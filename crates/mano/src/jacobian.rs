@@ -15,6 +15,7 @@
 //! has. Everything is evaluated in `f64`, so central differences of [`HandModel::vertex_jacobian`]'s
 //! own positions check it to 1e-7 (`tests`).
 
+use flowhoi_hoi_repr::rotation::{rotmat_from_axis_angle_f64 as rodrigues, skew};
 use nalgebra::{Matrix3, Point3, Vector3};
 
 use crate::error::{Error, Result};
@@ -93,23 +94,6 @@ impl VertexJacobian {
     pub fn get(&self, k: usize, r: usize, c: usize) -> f64 {
         self.d[k][r * self.columns + c]
     }
-}
-
-/// `[v]×`.
-fn skew(v: &Vector3<f64>) -> Matrix3<f64> {
-    Matrix3::new(0.0, -v.z, v.y, v.z, 0.0, -v.x, -v.y, v.x, 0.0)
-}
-
-fn rodrigues(w: &Vector3<f64>) -> Matrix3<f64> {
-    let theta2 = w.norm_squared();
-    let theta = theta2.sqrt();
-    let (a, b) = if theta < 1e-6 {
-        (1.0 - theta2 / 6.0, 0.5 - theta2 / 24.0)
-    } else {
-        (theta.sin() / theta, (1.0 - theta.cos()) / theta2)
-    };
-    let k = skew(w);
-    Matrix3::identity() + k * a + k * k * b
 }
 
 /// `∂R/∂wᵢ` of `R = exp([w]×)` (Gallego & Yezzi 2015, Eq. 9):

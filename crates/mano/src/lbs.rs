@@ -11,6 +11,7 @@
 //! Rotations and the kinematic chain are evaluated in `f64`; the large per-vertex products in
 //! `f32`, which keeps results within 1e-6 m of a float64 reference.
 
+use flowhoi_hoi_repr::rotation::rotmat_from_axis_angle_f64 as rodrigues;
 use nalgebra::{Matrix3, Point3, Vector3};
 
 use crate::error::{Error, Result, check_finite};
@@ -164,18 +165,6 @@ impl HandOutput {
         f.extend_from_slice(&model.cap_faces);
         (v, f)
     }
-}
-
-fn rodrigues(w: &Vector3<f64>) -> Matrix3<f64> {
-    let theta2 = w.norm_squared();
-    let theta = theta2.sqrt();
-    let (a, b) = if theta < 1e-6 {
-        (1.0 - theta2 / 6.0, 0.5 - theta2 / 24.0)
-    } else {
-        (theta.sin() / theta, (1.0 - theta.cos()) / theta2)
-    };
-    let k = Matrix3::new(0.0, -w.z, w.y, w.z, 0.0, -w.x, -w.y, w.x, 0.0);
-    Matrix3::identity() + k * a + k * k * b
 }
 
 /// Per-frame rotations and pose features.
