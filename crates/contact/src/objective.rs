@@ -283,15 +283,16 @@ impl<'a> ContactObjective<'a> {
             .iter()
             .map(|v| f64::from(v.coords.norm()))
             .fold(0.0, f64::max);
-        let extent = {
+        let aabb = {
             let (mut lo, mut hi) = (Vector3::repeat(f64::MAX), Vector3::repeat(f64::MIN));
             for v in mesh.vertices() {
                 let v = v.coords.cast::<f64>();
                 lo = lo.inf(&v);
                 hi = hi.sup(&v);
             }
-            (hi - lo).min()
+            (lo, hi)
         };
+        let extent = (aabb.1 - aabb.0).min();
         if extent.is_nan() || extent <= 1e-3 {
             return Err(Error::Mesh(format!(
                 "is degenerate: its smallest extent is {extent:.2e} m (at least 1 mm needed)"
@@ -338,15 +339,7 @@ impl<'a> ContactObjective<'a> {
                 Vector3::z() * radius,
             ],
             radius,
-            aabb: {
-                let (mut lo, mut hi) = (Vector3::repeat(f64::MAX), Vector3::repeat(f64::MIN));
-                for v in mesh.vertices() {
-                    let v = v.coords.cast::<f64>();
-                    lo = lo.inf(&v);
-                    hi = hi.sup(&v);
-                }
-                (lo, hi)
-            },
+            aabb,
             vertices: mesh
                 .vertices()
                 .iter()
