@@ -226,20 +226,7 @@ impl HandModel {
             }
         }
         // The chain and its derivative along each coefficient.
-        let mut g_rot = [Matrix3::<f64>::identity(); SKELETON_JOINTS];
-        let mut g_t = [Vector3::<f64>::zeros(); SKELETON_JOINTS];
-        for j in 0..SKELETON_JOINTS {
-            match self.parents[j] {
-                None => {
-                    g_rot[j] = rots[j];
-                    g_t[j] = jr[j];
-                }
-                Some(p) => {
-                    g_rot[j] = g_rot[p] * rots[j];
-                    g_t[j] = g_rot[p] * (jr[j] - jr[p]) + g_t[p];
-                }
-            }
-        }
+        let (g_rot, g_t) = self.chain(&rots, jr);
         let transl = state.wrist - g_t[0];
         // Per direction: skinning transform derivatives (rotation, translation) and features.
         let mut da =

@@ -335,6 +335,33 @@ impl HandModel {
         Ok(self.skin(shaped, &posed, &v_posed, params))
     }
 
+    /// Rigid transforms down the tree: each joint's world rotation `G_j` and position `t_j`
+    /// from the joint rotations and the rest joints.
+    pub(crate) fn chain(
+        &self,
+        rots: &[Matrix3<f64>; SKELETON_JOINTS],
+        joints: &[Vector3<f64>; SKELETON_JOINTS],
+    ) -> (
+        [Matrix3<f64>; SKELETON_JOINTS],
+        [Vector3<f64>; SKELETON_JOINTS],
+    ) {
+        let mut g_rot = [Matrix3::<f64>::identity(); SKELETON_JOINTS];
+        let mut g_t = [Vector3::<f64>::zeros(); SKELETON_JOINTS];
+        for j in 0..SKELETON_JOINTS {
+            match self.parents[j] {
+                None => {
+                    g_rot[j] = rots[j];
+                    g_t[j] = joints[j];
+                }
+                Some(p) => {
+                    g_rot[j] = g_rot[p] * rots[j];
+                    g_t[j] = g_rot[p] * (joints[j] - joints[p]) + g_t[p];
+                }
+            }
+        }
+        (g_rot, g_t)
+    }
+
     fn skin(
         &self,
         shaped: &Shaped,
@@ -343,21 +370,7 @@ impl HandModel {
         params: &HandParams,
     ) -> HandOutput {
         let rots = &posed.rots;
-        // Rigid transforms down the tree: world rotation G_j and translation t_j.
-        let mut g_rot = [Matrix3::<f64>::identity(); SKELETON_JOINTS];
-        let mut g_t = [Vector3::<f64>::zeros(); SKELETON_JOINTS];
-        for j in 0..SKELETON_JOINTS {
-            match self.parents[j] {
-                None => {
-                    g_rot[j] = rots[j];
-                    g_t[j] = shaped.joints[j];
-                }
-                Some(p) => {
-                    g_rot[j] = g_rot[p] * rots[j];
-                    g_t[j] = g_rot[p] * (shaped.joints[j] - shaped.joints[p]) + g_t[p];
-                }
-            }
-        }
+        let (g_rot, g_t) = self.chain(rots, &shaped.joints);
         // Skinning transforms A_j = [G_j | t_j − G_j J_j], in f32.
         let mut a = [[0.0f32; 12]; SKELETON_JOINTS];
         for j in 0..SKELETON_JOINTS {
