@@ -93,6 +93,9 @@ pub struct ContactConfig {
     pub pca_scale: f64,
     /// Levenberg–Marquardt iterations of [`crate::refine()`] at most.
     pub iterations: usize,
+    /// [`crate::refine()`] also stops after an accepted step that lowers the cost by less
+    /// than this fraction of the cost it started from (0: run every iteration).
+    pub tolerance: f64,
     /// Frames held fixed by [`crate::refine()`] (the sampler's keyframes: 0 and `t_g`).
     pub fix_keyframes: bool,
 }
@@ -114,6 +117,7 @@ impl Default for ContactConfig {
             hand_scale: 0.1,
             pca_scale: 0.02,
             iterations: 10,
+            tolerance: 1e-3,
             fix_keyframes: true,
         }
     }
@@ -167,6 +171,12 @@ impl ContactConfig {
         ] {
             check(f, v, v > 0.0, "must be finite and positive")?;
         }
+        check(
+            "tolerance",
+            self.tolerance,
+            (0.0..1.0).contains(&self.tolerance),
+            "must be finite, at least 0 and below 1",
+        )?;
         check(
             "pad_target",
             self.pad_target,

@@ -12,7 +12,7 @@ use serde::Serialize;
 
 use crate::config::ContactConfig;
 use crate::error::{Error, Result};
-use crate::objective::{ContactObjective, FrameVars, Plan, TermCosts};
+use crate::objective::{ContactObjective, FrameVars, Plan, Rows, TermCosts};
 
 /// What [`refine`] did.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -32,10 +32,14 @@ pub struct RefineReport {
     pub after: TermCosts,
     /// Wall time, seconds.
     pub seconds: f64,
-    /// Of which: residuals with their Jacobians and the normal equations' assembly.
+    /// Of which: the normal equations' assembly (and the starting point's residuals with
+    /// their Jacobians).
     pub seconds_normal_equations: f64,
-    /// Of which: residuals of trial points (the costs of the steps tried).
+    /// Of which: residuals with their Jacobians at the trial points (the costs of the steps
+    /// tried; an accepted step's rows are reused for the next normal equations).
     pub seconds_trials: f64,
+    /// `½‖r‖²` of the frames that move, at the start and after each accepted step.
+    pub cost_history: Vec<f64>,
 }
 
 struct Lm<'o, 'a> {
@@ -44,10 +48,15 @@ struct Lm<'o, 'a> {
     trial: Vec<FrameVars>,
     cur_cost: f64,
     trial_cost: f64,
+    /// The trial point's rows with their Jacobians: an accepted step's normal equations reuse
+    /// them instead of evaluating the same point twice.
+    trial_rows: Option<Rows>,
+    cur_rows: Option<Rows>,
     fixed_frames: Vec<bool>,
     error: Option<Error>,
     normal_seconds: f64,
     trial_seconds: f64,
+    history: Vec<f64>,
 }
 
 fn half_sum_sq(r: &[f64]) -> f64 {
@@ -90,10 +99,11 @@ impl lm::Problem for Lm<'_, '_> {
     fn try_step(&mut self, step: &[f64]) -> f64 {
         let start = Instant::now();
         self.obj.retract(&self.cur, step, &mut self.trial);
-        self.trial_cost = match self.obj.rows(&self.trial, false, &self.fixed_frames) {
-            Ok(r) => half_sum_sq(&r.r),
-            Err(_) => f64::INFINITY,
-        };
+        (self.trial_cost, self.trial_rows) =
+            match self.obj.rows(&self.trial, true, &self.fixed_frames) {
+                Ok(r) => (half_sum_sq(&r.r), Some(r)),
+                Err(_) => (f64::INFINITY, None),
+            };
         self.trial_seconds += start.elapsed().as_secs_f64();
         self.trial_cost
     }
@@ -101,6 +111,8 @@ impl lm::Problem for Lm<'_, '_> {
     fn accept(&mut self) {
         std::mem::swap(&mut self.cur, &mut self.trial);
         self.cur_cost = self.trial_cost;
+        self.cur_rows = self.trial_rows.take();
+        self.history.push(self.cur_cost);
     }
 }
 
@@ -108,12 +120,15 @@ impl Lm<'_, '_> {
     fn assemble(&mut self, h: &mut BandedSpd, g: &mut [f64]) {
         h.clear();
         g.iter_mut().for_each(|x| *x = 0.0);
-        let rows = match self.obj.rows(&self.cur, true, &self.fixed_frames) {
-            Ok(r) => r,
-            Err(e) => {
-                self.error = Some(e);
-                return;
-            }
+        let rows = match self.cur_rows.take() {
+            Some(r) => r,
+            None => match self.obj.rows(&self.cur, true, &self.fixed_frames) {
+                Ok(r) => r,
+                Err(e) => {
+                    self.error = Some(e);
+                    return;
+                }
+            },
         };
         for (i, &r) in rows.r.iter().enumerate() {
             let e = rows.row(i);
@@ -164,6 +179,7 @@ pub fn refine(
             seconds: start.elapsed().as_secs_f64(),
             seconds_normal_equations: 0.0,
             seconds_trials: 0.0,
+            cost_history: Vec::new(),
         };
         return Ok((seq.clone(), report));
     }
@@ -174,18 +190,21 @@ pub fn refine(
         cur: vars,
         cur_cost: cost,
         trial_cost: cost,
+        trial_rows: None,
+        cur_rows: None,
         fixed_frames: fixed,
         error: None,
         normal_seconds: 0.0,
         trial_seconds: 0.0,
+        history: vec![cost],
     };
     let options = Options {
         initial_damping: 1e-3,
         max_iterations: cfg.iterations,
         damping: Damping::GainRatio,
         held: HeldStep::Zero,
-        relative_tolerance: 1e-4,
-        absolute_tolerance: 1e-14,
+        relative_tolerance: 0.0,
+        absolute_tolerance: (cfg.tolerance * cost).max(1e-14),
     };
     let outcome = lm::minimize(&mut problem, &options);
     if let Some(e) = problem.error {
@@ -210,7 +229,7 @@ pub fn refine(
         stop: match outcome.stop {
             Stop::Satisfied => "gradient below tolerance",
             Stop::NoDecrease => "no damping lowered the cost",
-            Stop::SmallDecrease => "relative decrease below 1e-4",
+            Stop::SmallDecrease => "decrease below the tolerance",
             Stop::MaxIterations => "iteration limit",
         },
         before,
@@ -218,6 +237,7 @@ pub fn refine(
         seconds: start.elapsed().as_secs_f64(),
         seconds_normal_equations: problem.normal_seconds,
         seconds_trials: problem.trial_seconds,
+        cost_history: problem.history,
     };
     Ok((out, report))
 }

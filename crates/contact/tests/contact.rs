@@ -291,6 +291,36 @@ fn refinement_lowers_every_contact_term_and_keeps_the_keyframes() {
     assert!(a.total() < 0.5 * b.total(), "{b:?} → {a:?}");
     assert!(a.penetration < b.penetration && a.carry < b.carry && a.contact < b.contact);
     eprintln!("{report:?}");
+    // One cost per accepted step, each lower than the one before.
+    let h = &report.cost_history;
+    assert_eq!(h.len(), report.iterations + 1);
+    assert!(h.windows(2).all(|w| w[1] < w[0]), "{h:?}");
+    // A coarse tolerance stops it early, after the first step that gains less than that
+    // share of the starting cost; the path up to there is the same.
+    let coarse = ContactConfig {
+        tolerance: 0.01,
+        ..cfg()
+    };
+    let (_, early) = refine(&seq, &hands, &mesh, &coarse).unwrap();
+    let e = &early.cost_history;
+    assert!(early.iterations < report.iterations, "{e:?}");
+    assert_eq!(early.stop, "decrease below the tolerance");
+    assert_eq!(e[..], h[..e.len()]);
+    assert!(e[e.len() - 2] - e[e.len() - 1] <= 0.01 * e[0]);
+    assert!(
+        e.windows(2)
+            .rev()
+            .skip(1)
+            .all(|w| w[0] - w[1] > 0.01 * e[0])
+    );
+    // With no tolerance it runs at least as long, and ends no higher.
+    let full = ContactConfig {
+        tolerance: 0.0,
+        ..cfg()
+    };
+    let (_, all) = refine(&seq, &hands, &mesh, &full).unwrap();
+    assert!(all.iterations >= report.iterations);
+    assert!(all.after.total() <= report.after.total() + 1e-12);
     for t in [0, TG] {
         assert_eq!(
             seq.frame(t).unwrap().as_slice(),
@@ -334,6 +364,17 @@ fn bad_input_is_a_typed_error_or_the_documented_fallback() {
             Err(Error::Config { field, .. }) => assert_eq!(field, "weights.carry"),
             other => panic!("{other:?}"),
         }
+    }
+    for bad in [f64::NAN, -1e-3, 1.0] {
+        let mut c = cfg();
+        c.tolerance = bad;
+        assert!(matches!(
+            ContactObjective::new(&seq, &hands, &mesh, &c),
+            Err(Error::Config {
+                field: "tolerance",
+                ..
+            })
+        ));
     }
     let mut c = cfg();
     c.up = [0.0; 3];

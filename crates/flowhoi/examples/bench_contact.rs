@@ -67,6 +67,8 @@ fn main() -> anyhow::Result<()> {
             "held": [r.plan.held.start(), r.plan.held.end()],
             "hands": r.plan.hands.len(),
             "iterations": r.iterations,
+            "stop": r.stop,
+            "cost_history": r.cost_history,
             "seconds": r.seconds,
             "normal_equations_s": r.seconds_normal_equations,
             "trials_s": r.seconds_trials,

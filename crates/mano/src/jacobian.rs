@@ -228,10 +228,9 @@ impl HandModel {
         // The chain and its derivative along each coefficient.
         let (g_rot, g_t) = self.chain(&rots, jr);
         let transl = state.wrist - g_t[0];
-        // Per direction: skinning transform derivatives (rotation, translation) and features.
+        // Per direction: skinning transform derivatives (rotation, translation).
         let mut da =
             vec![[(Matrix3::<f64>::zeros(), Vector3::<f64>::zeros()); SKELETON_JOINTS]; nd];
-        let mut dfeat = vec![[0.0f64; POSE_FEATURES]; nd];
         for k in 0..nd {
             let mut dg = [Matrix3::<f64>::zeros(); SKELETON_JOINTS];
             let mut dt = [Vector3::<f64>::zeros(); SKELETON_JOINTS];
@@ -242,13 +241,6 @@ impl HandModel {
                     let d = &dtheta[k][3 * j - 3..3 * j];
                     drot[j][0] * d[0] + drot[j][1] * d[1] + drot[j][2] * d[2]
                 };
-                if j > 0 {
-                    for r in 0..3 {
-                        for c in 0..3 {
-                            dfeat[k][(j - 1) * 9 + r * 3 + c] = dr[(r, c)];
-                        }
-                    }
-                }
                 match self.parents[j] {
                     None => {}
                     Some(p) => {
@@ -259,7 +251,6 @@ impl HandModel {
                 da[k][j] = (dg[j], dt[j] - dg[j] * jr[j]);
             }
         }
-        let n3 = self.v_template.len();
         let columns = 6 + n;
         let mut points = Vec::with_capacity(vertices.len());
         let mut d = Vec::with_capacity(if derivatives { vertices.len() } else { 0 });
@@ -270,17 +261,39 @@ impl HandModel {
                 f64::from(shaped.v_shaped[3 * v + 1]),
                 f64::from(shaped.v_shaped[3 * v + 2]),
             );
+            let mut dir = [Vector3::<f64>::zeros(); POSE_FEATURES];
+            let rows = &self.posedirs[3 * v * POSE_FEATURES..3 * (v + 1) * POSE_FEATURES];
+            let (px, rest) = rows.split_at(POSE_FEATURES);
+            let (py, pz) = rest.split_at(POSE_FEATURES);
+            for (f, d) in dir.iter_mut().enumerate() {
+                *d = Vector3::new(f64::from(px[f]), f64::from(py[f]), f64::from(pz[f]));
+                vp += *d * features[f];
+            }
+            // The blend shapes' derivative along each axis-angle value, through the 9 features
+            // of its joint, then along each coefficient: 45 · 9 + 45 · n products instead of
+            // 135 · n.
             let mut dvp = vec![Vector3::<f64>::zeros(); nd];
-            for f in 0..POSE_FEATURES {
-                let base = f * n3 + 3 * v;
-                let dir = Vector3::new(
-                    f64::from(self.posedirs_t[base]),
-                    f64::from(self.posedirs_t[base + 1]),
-                    f64::from(self.posedirs_t[base + 2]),
-                );
-                vp += dir * features[f];
-                for (dv, df) in dvp.iter_mut().zip(&dfeat) {
-                    *dv += dir * df[f];
+            if derivatives {
+                let mut q = [Vector3::<f64>::zeros(); POSE_DIM];
+                for j in 1..SKELETON_JOINTS {
+                    let dirs = &dir[(j - 1) * 9..j * 9];
+                    for a in 0..3 {
+                        let dr = &drot[j][a];
+                        let mut acc = Vector3::zeros();
+                        for r in 0..3 {
+                            for c in 0..3 {
+                                acc += dirs[r * 3 + c] * dr[(r, c)];
+                            }
+                        }
+                        q[3 * (j - 1) + a] = acc;
+                    }
+                }
+                for (dv, dt) in dvp.iter_mut().zip(&dtheta) {
+                    for (qi, &ti) in q.iter().zip(dt) {
+                        if ti != 0.0 {
+                            *dv += qi * ti;
+                        }
+                    }
                 }
             }
             let mut m_rot = Matrix3::<f64>::zeros();

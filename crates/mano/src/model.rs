@@ -71,6 +71,9 @@ pub struct HandModel {
     pub(crate) shapedirs: Vec<f32>,
     /// Transposed to `10 × V·3`.
     pub(crate) shapedirs_t: Vec<f32>,
+    /// `V·3 × 135`, as in the file: one vertex's blend shapes contiguous (the Jacobian's
+    /// per-vertex loop).
+    pub(crate) posedirs: Vec<f32>,
     /// Transposed to `135 × V·3` so that blend shapes are contiguous per feature.
     pub(crate) posedirs_t: Vec<f32>,
     /// Sparse rows of the joint regressor: `(vertex, weight)`.
@@ -228,6 +231,7 @@ impl HandModel {
             v_template: parts.v_template,
             shapedirs: parts.shapedirs,
             shapedirs_t,
+            posedirs: parts.posedirs,
             posedirs_t,
             j_regressor,
             weights: parts.weights,
@@ -307,18 +311,11 @@ impl HandModel {
     /// # Ok::<(), flowhoi_mano::Error>(())
     /// ```
     pub fn to_parts(&self) -> HandModelParts {
-        let v = self.num_vertices();
-        let mut posedirs = vec![0.0; v * 3 * POSE_FEATURES];
-        for k in 0..POSE_FEATURES {
-            for row in 0..v * 3 {
-                posedirs[row * POSE_FEATURES + k] = self.posedirs_t[k * v * 3 + row];
-            }
-        }
         HandModelParts {
             side: self.side,
             v_template: self.v_template.clone(),
             shapedirs: self.shapedirs.clone(),
-            posedirs,
+            posedirs: self.posedirs.clone(),
             j_regressor: self.j_regressor_dense(),
             weights: self.weights.clone(),
             parents: self
