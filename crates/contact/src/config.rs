@@ -31,6 +31,10 @@ pub struct Weights {
     /// Depth of the object's lowest point below where it rests at frame 0 (the table or
     /// ground it stands on; [`crate::refine()`] also lifts any frame still below it).
     pub support: f64,
+    /// In the contact frames, the distance beyond [`ContactConfig::tip_distance`] of the
+    /// holding hand's nearest fingertip (MANO joints 16–20) to the surface: the joint that
+    /// Phy's 5 mm test finds, where a pad on the surface can leave every tip further off.
+    pub tip: f64,
 }
 
 impl Default for Weights {
@@ -44,6 +48,7 @@ impl Default for Weights {
             data: 0.1,
             object_data: 1.0,
             support: 10.0,
+            tip: 1.0,
         }
     }
 }
@@ -83,6 +88,8 @@ pub struct ContactConfig {
     pub up: [f64; 3],
     /// Target signed distance of a contact pad (metres; negative presses into the surface).
     pub pad_target: f64,
+    /// The fingertip term's distance (metres): 4 mm, inside Phy's 5 mm.
+    pub tip_distance: f64,
     /// Fingerpad vertices per finger used as contact probes (those nearest the fingertip).
     pub pad_probes: usize,
     /// Every `probe_stride`-th other hand vertex is a penetration probe.
@@ -112,6 +119,7 @@ impl Default for ContactConfig {
             hold_turn: 10f64.to_radians(),
             up: [0.0, 0.0, 1.0],
             pad_target: -0.0005,
+            tip_distance: 0.004,
             pad_probes: 12,
             probe_stride: 4,
             hand_scale: 0.1,
@@ -152,6 +160,7 @@ impl ContactConfig {
             ("weights.data", w.data),
             ("weights.object_data", w.object_data),
             ("weights.support", w.support),
+            ("weights.tip", w.tip),
         ] {
             check(f, v, v >= 0.0, "must be finite and at least 0")?;
         }
@@ -168,6 +177,7 @@ impl ContactConfig {
             ("hold_turn", self.hold_turn),
             ("hand_scale", self.hand_scale),
             ("pca_scale", self.pca_scale),
+            ("tip_distance", self.tip_distance),
         ] {
             check(f, v, v > 0.0, "must be finite and positive")?;
         }

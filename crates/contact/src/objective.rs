@@ -27,6 +27,7 @@ pub(crate) enum Term {
     Smoothness = 4,
     Data = 5,
     Support = 6,
+    Tip = 7,
 }
 
 /// The cost of each term (`weight² · Σ residual²`, metres²).
@@ -46,6 +47,8 @@ pub struct TermCosts {
     pub data: f64,
     /// The object's lowest point below where it rests at frame 0.
     pub support: f64,
+    /// The nearest fingertip further than `tip_distance` from the surface.
+    pub tip: f64,
 }
 
 impl TermCosts {
@@ -58,6 +61,7 @@ impl TermCosts {
             + self.smoothness
             + self.data
             + self.support
+            + self.tip
     }
 
     fn add(&mut self, term: u8, v: f64) {
@@ -68,7 +72,8 @@ impl TermCosts {
             3 => self.transition += v,
             4 => self.smoothness += v,
             5 => self.data += v,
-            _ => self.support += v,
+            6 => self.support += v,
+            _ => self.tip += v,
         }
     }
 }
@@ -103,6 +108,8 @@ fn hand_names<S: serde::Serializer>(hands: &[Hand], s: S) -> std::result::Result
 struct Probes {
     vertices: Vec<usize>,
     finger: Vec<Option<usize>>,
+    /// The probe index of each fingertip vertex (MANO's joints 16–20, which Phy measures).
+    tips: [usize; 5],
 }
 
 fn probes(model: &HandModel, side: Hand, cfg: &ContactConfig) -> Probes {
@@ -129,12 +136,17 @@ fn probes(model: &HandModel, side: Hand, cfg: &ContactConfig) -> Probes {
         }
     }
     for (v, &was) in taken.iter().enumerate() {
-        if !was && v % cfg.probe_stride == 0 {
+        if !was && (v % cfg.probe_stride == 0 || tips.contains(&v)) {
             vertices.push(v);
             finger.push(None);
         }
     }
-    Probes { vertices, finger }
+    let tips = tips.map(|tip| vertices.iter().position(|&v| v == tip).unwrap_or(0));
+    Probes {
+        vertices,
+        finger,
+        tips,
+    }
 }
 
 /// The variables of one frame.
@@ -581,7 +593,8 @@ impl<'a> ContactObjective<'a> {
             for (k, q) in pos.iter().enumerate() {
                 let pad = probes.finger[k]
                     .is_some_and(|f| contact_frame && self.plan.fingers[i].contains(&f));
-                if pad || inside_box(q) {
+                let tip = contact_frame && w.tip > 0.0 && probes.tips.contains(&k);
+                if pad || tip || inside_box(q) {
                     sd[k] = Some(signed_distance(self.mesh, &v.obj_r, &v.obj_p, q));
                 }
             }
@@ -610,6 +623,18 @@ impl<'a> ContactObjective<'a> {
                             w.contact,
                         ));
                     }
+                }
+            }
+            if contact_frame && w.tip > 0.0 {
+                let nearest = probes
+                    .tips
+                    .iter()
+                    .filter_map(|&k| sd[k].map(|(d, _)| (k, d)))
+                    .min_by(|a, b| a.1.total_cmp(&b.1).then(a.0.cmp(&b.0)));
+                if let Some((k, d)) = nearest
+                    && d > self.cfg.tip_distance
+                {
+                    wanted.push((k, Term::Tip, w.tip * (d - self.cfg.tip_distance), w.tip));
                 }
             }
             if !wanted.is_empty() {

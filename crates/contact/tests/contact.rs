@@ -40,12 +40,13 @@ fn cfg() -> ContactConfig {
 /// frame; the cube then rises 4 mm per frame while the hand follows it with a 2 mm/frame
 /// drift; noise on every channel. The left hand is half a metre away.
 fn scene(seed: u64) -> HoiSequence {
-    scene_with(seed, 0.0, 0.0)
+    scene_with(seed, 0.0, 0.0, 0.0)
 }
 
 /// [`scene`], the object tilted by `tilt` rad about x (so that its lowest point is one vertex),
-/// and sunk by `sink` metres below where it rests at frame 0 in frames 5..11.
-fn scene_with(seed: u64, tilt: f32, sink: f32) -> HoiSequence {
+/// and sunk by `sink` metres below where it rests at frame 0 in frames 5..11; the hand raised
+/// by `hover` metres.
+fn scene_with(seed: u64, tilt: f32, sink: f32, hover: f32) -> HoiSequence {
     let hands = HandModels::embedded();
     let right = hands.get(Hand::Right);
     let pca: Vec<f32> = (0..24).map(|k| 0.3 * ((k as f32) * 0.7).sin()).collect();
@@ -57,7 +58,7 @@ fn scene_with(seed: u64, tilt: f32, sink: f32) -> HoiSequence {
     let out = right.forward(&params).unwrap();
     // Wrist at the origin: move it so the middle tip (OpenPose 12) is at (0, 0, 0.035).
     let tip = out.joints21[12].coords - out.joints[0].coords;
-    let w0 = Vector3::new(0.0, 0.0, 0.035) - tip;
+    let w0 = Vector3::new(0.0, 0.0, 0.035 + hover) - tip;
     let mut rng = Lcg(seed);
     let mut seq = HoiSequence::zeros(&FrameLayout::GRAB_117, T).unwrap();
     for t in 0..T {
@@ -124,16 +125,22 @@ fn the_plan_finds_the_holding_hand_its_fingers_and_the_held_frames() {
 fn the_gradient_matches_central_differences() {
     let hands = HandModels::embedded();
     let mesh = cube(0.08);
-    for seed in [1, 2, 3] {
-        let seq = scene(seed);
+    // Seed 4: the hand 1.2 cm up, every fingertip more than 4 mm off (the tip term).
+    for seed in [1, 2, 3, 4] {
+        let hover = if seed == 4 { 0.012 } else { 0.0 };
+        let seq = scene_with(seed, 0.0, 0.0, hover);
         let obj = ContactObjective::new(&seq, &hands, &mesh, &cfg()).unwrap();
         let x = channels(&seq);
         let e = obj.evaluate_channels(&x).unwrap();
         let t = e.terms;
-        assert!(
-            t.penetration > 0.0 && t.contact > 0.0 && t.carry > 0.0,
-            "{t:?}"
-        );
+        if seed == 4 {
+            assert!(t.tip > 0.0 && t.contact > 0.0, "{t:?}");
+        } else {
+            assert!(
+                t.penetration > 0.0 && t.contact > 0.0 && t.carry > 0.0,
+                "{t:?}"
+            );
+        }
         assert!(
             t.transition > 0.0 && t.smoothness > 0.0 && t.data == 0.0,
             "{t:?}"
@@ -189,7 +196,7 @@ fn the_gradient_matches_central_differences() {
 fn the_support_term_has_the_right_gradient_and_refinement_keeps_the_floor() {
     let hands = HandModels::embedded();
     let mesh = cube(0.08);
-    let seq = scene_with(9, 0.3, 0.004);
+    let seq = scene_with(9, 0.3, 0.004, 0.0);
     let obj = ContactObjective::new(&seq, &hands, &mesh, &cfg()).unwrap();
     let x = channels(&seq);
     let e = obj.evaluate_channels(&x).unwrap();
