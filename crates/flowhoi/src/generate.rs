@@ -976,6 +976,66 @@ mod tests {
         }
     }
 
+    /// Contact guidance acts on either path: on each, the guided sample differs from the
+    /// unguided one and repeats itself, and the two paths' guided samples agree far more
+    /// closely than guidance moves them.
+    #[test]
+    fn contact_guidance_runs_on_both_paths() {
+        let mut g = Generator::demo().unwrap();
+        let inputs = DemoInputs::embedded().unwrap();
+        let mesh = inputs.object().unwrap();
+        let hands = flowhoi_mano::HandModels::embedded();
+        let guidance = crate::contact_guidance::ContactGuidanceConfig::default();
+        // Ten steps: t = 0.7, 0.8 and 0.9 fall in the guidance window [0.7, 0.98].
+        let config = GenerationConfig {
+            steps: 10,
+            ..trained_config()
+        };
+        let mut paths = vec![Execution::Burn];
+        if Execution::host_available() {
+            paths.push(Execution::Host);
+        }
+        let max_diff = |a: &HoiSequence, b: &HoiSequence| {
+            a.as_slice()
+                .iter()
+                .zip(b.as_slice())
+                .map(|(x, y)| (x - y).abs())
+                .fold(0.0f32, f32::max)
+        };
+        let mut guided_by_path = Vec::new();
+        for path in paths {
+            g.set_execution(path).unwrap();
+            let run = |guided: bool| {
+                let request = Request {
+                    text: "lift the mug",
+                    object: &mesh,
+                    state: &inputs.state,
+                    batch: 1,
+                    seed: 3,
+                    scene: None,
+                    contact_guidance: guided.then_some((&guidance, &hands)),
+                };
+                g.generate(&request, &config).unwrap().remove(0)
+            };
+            let plain = run(false);
+            let guided = run(true);
+            assert_eq!(guided, run(true), "{path:?}: deterministic");
+            let moved = max_diff(&guided, &plain);
+            assert!(
+                moved > 1e-2,
+                "{path:?}: guidance moved the sample by {moved}"
+            );
+            guided_by_path.push((guided, moved));
+        }
+        if let [(burn, moved), (host, _)] = &guided_by_path[..] {
+            let apart = max_diff(burn, host);
+            assert!(
+                apart < 0.01 * moved,
+                "host vs burn {apart}, guidance {moved}"
+            );
+        }
+    }
+
     /// The released layout (args.json, `model*.pt`, Mean/Std, a flan-t5 directory) end to end:
     /// the weights arrive unchanged, both configurations generate, and the same seed repeats.
     #[test]
