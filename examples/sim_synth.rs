@@ -19,7 +19,8 @@
 //! `SIM_NOREFINE` (off), `SIM_SQUEEZE`, `SIM_JW` / `SIM_BW` (joint and wrist weights),
 //! `SIM_BAL` (balance weight; torque 10x), `SIM_NOTHUMB`, `SIM_PEN` (penetration weight),
 //! `SIM_TCLEAR` (table clearance); `SIM_HOLD` (the static hold test of each grasp instead of
-//! the protocol), `SIM_NOCONTROLS` (skip the controls).
+//! the protocol), `SIM_NOCONTROLS` (skip the controls); `SIM_HELD` (the lift-held success
+//! rule).
 use std::path::PathBuf;
 
 use flowhoi::data::dataset::{Dataset, Part};
@@ -222,6 +223,9 @@ fn main() -> anyhow::Result<()> {
     }
     if env("SIM_APPROACH").is_some() {
         config.protocol.fix_object_until_grasp = false;
+    }
+    if env("SIM_HELD").is_some() {
+        config.protocol.rule = flowhoi::sim::SuccessRule::LiftHeld;
     }
     if let Some(v) = env("SIM_GRIP") {
         config.robot.grip_offset = v.parse()?;

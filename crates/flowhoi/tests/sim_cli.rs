@@ -55,6 +55,12 @@ fn sim_writes_its_three_files_refuses_to_overwrite_them_and_eval_gets_sr_and_ht(
     let o = run(&["--force"]);
     assert!(o.status.success(), "{}", stderr(&o));
     assert_eq!(std::fs::read(&listed[0]).unwrap(), before);
+    // The lift-held rule judges the same trials (same seed) more strictly.
+    let o = run(&["--force", "--sim-rule", "lift-held"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let held: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(&listed[0]).unwrap()).unwrap();
+    assert!(held["success_rate"].as_f64().unwrap() <= sr, "{held}");
     // Bad values name their flag.
     let o = run(&["--force", "--sim-trials", "0"]);
     assert!(stderr(&o).contains("--sim-trials"), "{}", stderr(&o));

@@ -147,6 +147,11 @@ pub enum SuccessRule {
     /// The paper's SR (supplementary, "Evaluation Metrics"): at some frame the object is more
     /// than [`ProtocolConfig::lift_height`] above its resting height while touching the hand.
     Lift,
+    /// [`SuccessRule::Lift`] in a frame where the object is also *held* (HT's condition:
+    /// touching the hand, off the table and the ground, moving in the holding wrist's frame
+    /// slower than [`ProtocolConfig::slip_speed`]). The paper's rule also counts an object
+    /// that a squeezing hand flings upward while a link still grazes it; this one does not.
+    LiftHeld,
     /// The supplementary's episode rule: through the reference's carry window (the frames
     /// after the transition where the reference object is off its support) the simulated
     /// object stays within [`ProtocolConfig::target_tolerance`] of the reference position and

@@ -26,6 +26,10 @@ pub enum FailureCause {
     Dropped,
     /// Held, but further than the tolerance from the reference ([`SuccessRule::Track`]).
     OffTarget,
+    /// Lifted high enough while touching the hand, but never held there
+    /// ([`SuccessRule::LiftHeld`]): slipping faster than the slip rate, or still touching a
+    /// support.
+    NotHeld,
     /// The simulation exploded: the object moved faster than the blow-up speed, left the
     /// scene, or its pose stopped being finite (deep penetrations do this).
     Blowup,
@@ -642,6 +646,20 @@ struct FrameState {
     position: Vector3<f64>,
 }
 
+/// The lift rule's test: some frame more than `lift_height` up while touching the hand (and
+/// held, with `require_held`).
+fn lifted(states: &[FrameState], lift_height: f64, require_held: bool) -> bool {
+    states
+        .iter()
+        .any(|st| st.lift > lift_height && st.contact && (st.held || !require_held))
+}
+
+fn first_lifted_in_contact(states: &[FrameState], lift_height: f64) -> Option<usize> {
+    states
+        .iter()
+        .position(|st| st.lift > lift_height && st.contact)
+}
+
 struct Meter {
     z0: f64,
     start: Vector3<f64>,
@@ -737,7 +755,8 @@ impl Meter {
                 }),
             ),
             None => match p.rule {
-                SuccessRule::Lift => self.lift_rule(s),
+                SuccessRule::Lift => self.lift_rule(s, false),
+                SuccessRule::LiftHeld => self.lift_rule(s, true),
                 SuccessRule::Track => self.track_rule(s),
             },
         };
@@ -757,10 +776,19 @@ impl Meter {
         }
     }
 
-    fn lift_rule(&self, s: &Scenario) -> (bool, Option<Failure>) {
+    fn lift_rule(&self, s: &Scenario, require_held: bool) -> (bool, Option<Failure>) {
         let lh = s.config.protocol.lift_height;
-        if self.states.iter().any(|st| st.lift > lh && st.contact) {
+        if lifted(&self.states, lh, require_held) {
             return (true, None);
+        }
+        if require_held && let Some(f) = first_lifted_in_contact(&self.states, lh) {
+            return (
+                false,
+                Some(Failure {
+                    frame: f,
+                    cause: FailureCause::NotHeld,
+                }),
+            );
         }
         // Where it went wrong.
         if let Some(f) = self.states.iter().position(|st| st.lift > lh) {
@@ -834,5 +862,38 @@ impl Meter {
             return (false, Some(Failure { frame: f, cause }));
         }
         (true, None)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn state(lift: f64, contact: bool, held: bool) -> FrameState {
+        FrameState {
+            lift,
+            contact,
+            support: false,
+            held,
+            position: Vector3::zeros(),
+        }
+    }
+
+    /// The paper's rule counts a lift while touching; the held variant also asks for the
+    /// held condition, so an object flung upward past a grazing link is not a success.
+    #[test]
+    fn the_lift_rules_tell_a_held_lift_from_a_fling() {
+        let rest = state(0.0, true, false);
+        let fling = [rest, state(0.06, true, false), state(0.09, false, false)];
+        assert!(lifted(&fling, 0.05, false));
+        assert!(!lifted(&fling, 0.05, true));
+        assert_eq!(first_lifted_in_contact(&fling, 0.05), Some(1));
+        let carried = [rest, state(0.03, true, true), state(0.06, true, true)];
+        assert!(lifted(&carried, 0.05, false) && lifted(&carried, 0.05, true));
+        let low = [rest, state(0.04, true, true)];
+        assert!(!lifted(&low, 0.05, false) && !lifted(&low, 0.05, true));
+        assert_eq!(first_lifted_in_contact(&low, 0.05), None);
+        let untouched = [rest, state(0.2, false, false)];
+        assert!(!lifted(&untouched, 0.05, false));
     }
 }

@@ -24,8 +24,9 @@ pub(crate) struct SimArgs {
     /// optionally a [grasp] table of flowhoi_sim::GraspRefinement values.
     #[arg(long)]
     sim_config: Option<PathBuf>,
-    /// The success rule: lift (the paper's SR) or track (within 5 cm of the reference).
-    #[arg(long, default_value = "lift", value_name = "lift|track")]
+    /// The success rule: lift (the paper's SR), lift-held (lifted while held: touching,
+    /// off the supports, not slipping) or track (within 5 cm of the reference).
+    #[arg(long, default_value = "lift", value_name = "lift|lift-held|track")]
     sim_rule: String,
     /// Scale of the scene for the Allegro hand (1.6: its size over a human hand's; 1: none).
     #[arg(long, default_value_t = 1.6)]
@@ -68,8 +69,9 @@ impl SimArgs {
         c.protocol.seed = self.sim_seed;
         c.protocol.rule = match self.sim_rule.as_str() {
             "lift" => flowhoi::sim::SuccessRule::Lift,
+            "lift-held" => flowhoi::sim::SuccessRule::LiftHeld,
             "track" => flowhoi::sim::SuccessRule::Track,
-            other => bail!("--sim-rule {other:?}: use lift or track"),
+            other => bail!("--sim-rule {other:?}: use lift, lift-held or track"),
         };
         c.validate().map_err(|e| match e {
             flowhoi::sim::Error::Config {
