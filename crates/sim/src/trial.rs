@@ -646,18 +646,12 @@ struct FrameState {
     position: Vector3<f64>,
 }
 
-/// The lift rule's test: some frame more than `lift_height` up while touching the hand (and
-/// held, with `require_held`).
-fn lifted(states: &[FrameState], lift_height: f64, require_held: bool) -> bool {
+/// The lift rule's test: the first frame more than `lift_height` up while touching the hand
+/// (and held, with `require_held`; a held frame touches the hand by definition).
+fn first_lift(states: &[FrameState], lift_height: f64, require_held: bool) -> Option<usize> {
     states
         .iter()
-        .any(|st| st.lift > lift_height && st.contact && (st.held || !require_held))
-}
-
-fn first_lifted_in_contact(states: &[FrameState], lift_height: f64) -> Option<usize> {
-    states
-        .iter()
-        .position(|st| st.lift > lift_height && st.contact)
+        .position(|st| st.lift > lift_height && st.contact && (st.held || !require_held))
 }
 
 struct Meter {
@@ -778,10 +772,10 @@ impl Meter {
 
     fn lift_rule(&self, s: &Scenario, require_held: bool) -> (bool, Option<Failure>) {
         let lh = s.config.protocol.lift_height;
-        if lifted(&self.states, lh, require_held) {
+        if first_lift(&self.states, lh, require_held).is_some() {
             return (true, None);
         }
-        if require_held && let Some(f) = first_lifted_in_contact(&self.states, lh) {
+        if require_held && let Some(f) = first_lift(&self.states, lh, false) {
             return (
                 false,
                 Some(Failure {
@@ -885,15 +879,15 @@ mod tests {
     fn the_lift_rules_tell_a_held_lift_from_a_fling() {
         let rest = state(0.0, true, false);
         let fling = [rest, state(0.06, true, false), state(0.09, false, false)];
-        assert!(lifted(&fling, 0.05, false));
-        assert!(!lifted(&fling, 0.05, true));
-        assert_eq!(first_lifted_in_contact(&fling, 0.05), Some(1));
+        assert!(first_lift(&fling, 0.05, false).is_some());
+        assert!(first_lift(&fling, 0.05, true).is_none());
+        assert_eq!(first_lift(&fling, 0.05, false), Some(1));
         let carried = [rest, state(0.03, true, true), state(0.06, true, true)];
-        assert!(lifted(&carried, 0.05, false) && lifted(&carried, 0.05, true));
+        assert_eq!(first_lift(&carried, 0.05, false), Some(2));
+        assert_eq!(first_lift(&carried, 0.05, true), Some(2));
         let low = [rest, state(0.04, true, true)];
-        assert!(!lifted(&low, 0.05, false) && !lifted(&low, 0.05, true));
-        assert_eq!(first_lifted_in_contact(&low, 0.05), None);
+        assert!(first_lift(&low, 0.05, false).is_none() && first_lift(&low, 0.05, true).is_none());
         let untouched = [rest, state(0.2, false, false)];
-        assert!(!lifted(&untouched, 0.05, false));
+        assert!(first_lift(&untouched, 0.05, false).is_none());
     }
 }
