@@ -20,7 +20,8 @@
 //! `SIM_BAL` (balance weight; torque 10x), `SIM_NOTHUMB`, `SIM_PEN` (penetration weight),
 //! `SIM_TCLEAR` (table clearance); `SIM_HOLD` (the static hold test of each grasp instead of
 //! the protocol), `SIM_NOCONTROLS` (skip the controls); `SIM_HELD` (the lift-held success
-//! rule).
+//! rule); `SIM_FREEZE` (the grasp's joint angles kept while the reference hand touches);
+//! `SIM_DEPTH` (how deep the reference grasp's links sit in the object at `t_g`).
 use std::path::PathBuf;
 
 use flowhoi::data::dataset::{Dataset, Part};
@@ -202,6 +203,20 @@ fn main() -> anyhow::Result<()> {
             }
         }
     }
+    if env("SIM_FREEZE").is_some() {
+        // Experiment: the grasp's joint angles kept while the reference hand touches.
+        for s in &mut seqs {
+            let g = s.grasp_frame;
+            for h in &mut s.hands {
+                let grasp = h.joints[g].clone();
+                for f in g + 1..h.joints.len() {
+                    if h.contact.get(f).copied().unwrap_or(false) {
+                        h.joints[f] = grasp.clone();
+                    }
+                }
+            }
+        }
+    }
     let prep = t0.elapsed().as_secs_f64();
     let mut config = SimConfig::default();
     config.protocol.trials = trials;
@@ -239,6 +254,29 @@ fn main() -> anyhow::Result<()> {
     if let Some(v) = env("SIM_HZ") {
         config.world.physics_hz = v.parse()?;
     }
+    if env("SIM_DEPTH").is_some() {
+        // How deep the reference grasp at t_g sits in the object: root and deepest link.
+        let (mut root, mut deepest, mut inside) = (Vec::new(), Vec::new(), 0usize);
+        for s in &seqs {
+            let sc = flowhoi::sim::Scenario::new(s, &config)?;
+            for d in sc.reference_penetration(s.grasp_frame)? {
+                root.push(d[0] / s.scale);
+                deepest.push(d.iter().copied().fold(0.0, f64::max) / s.scale);
+                inside += d.iter().filter(|&&x| x > 0.0).count();
+            }
+        }
+        let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
+        let rooted = root.iter().filter(|&&d| d > 0.0).count();
+        println!(
+            "{{\"hands\":{},\"root_inside\":{rooted},\"root_mean_mm\":{:.2},\"deepest_mean_mm\":{:.2},\"deepest_max_mm\":{:.2},\"links_inside_per_hand\":{:.2}}}",
+            root.len(),
+            mean(&root) * 1e3,
+            mean(&deepest) * 1e3,
+            deepest.iter().copied().fold(0.0, f64::max) * 1e3,
+            inside as f64 / root.len().max(1) as f64
+        );
+        return Ok(());
+    }
     if env("SIM_HOLD").is_some() {
         let mut held = 0;
         for s in &seqs {
@@ -255,6 +293,13 @@ fn main() -> anyhow::Result<()> {
         let s = &seqs[k];
         let sc = flowhoi::sim::Scenario::new(s, &config)?;
         let (o, frames) = sc.run_trial_recorded(0);
+        for (h, depths) in sc.reference_penetration(s.grasp_frame)?.iter().enumerate() {
+            let mm: Vec<String> = depths.iter().map(|d| format!("{:.1}", d * 1e3)).collect();
+            println!(
+                "hand {h}: link depth in the object at t_g, mm: {}",
+                mm.join(" ")
+            );
+        }
         println!(
             "{} support {:.3} outcome {:?}",
             s.name,

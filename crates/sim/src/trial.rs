@@ -384,6 +384,33 @@ impl Scenario {
         self.simulate(trial, true)
     }
 
+    /// How deep each robot link sits inside the object in the reference pose of `frame`
+    /// (the retargeted wrist and joint angles, the object at its reference pose), m, per
+    /// hand and link in the model's body order (the root first). The root is kinematic
+    /// and, while the protocol holds the object still, so is the object: nothing resolves
+    /// their overlap until the release.
+    ///
+    /// # Errors
+    /// [`Error::Sequence`] for a frame past the end.
+    pub fn reference_penetration(&self, frame: usize) -> Result<Vec<Vec<f64>>> {
+        if frame >= self.frames() {
+            return Err(Error::Sequence {
+                sequence: self.name.clone(),
+                reason: format!("frame {frame}: the sequence has {} frames", self.frames()),
+            });
+        }
+        let mut world = World::new(&self.config.world)?;
+        let object = self.add_object(&mut world, self.object_poses[frame], &Drawn::NOMINAL);
+        world.set_dynamic(object, false);
+        let setup = self.robot_setup(&Drawn::NOMINAL);
+        let mut out = Vec::with_capacity(self.hands.len());
+        for SimHand(_, model, base, q) in &self.hands {
+            let r = world.add_robot(model, base[frame], &q[frame], &setup)?;
+            out.push(world.robot_penetration(r, object));
+        }
+        Ok(out)
+    }
+
     /// The static hold test of the grasp at `frame`: in a world with gravity and no table
     /// or ground, the object is held still in the hands' pose of that frame (targets with
     /// the grip bias where the reference touches) for 0.25 s so the fingers settle on it,

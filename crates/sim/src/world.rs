@@ -483,6 +483,53 @@ impl World {
             .map_or_else(Isometry3::identity, |b| b.position().cast::<f64>())
     }
 
+    /// How deep each of a robot's bodies is inside `body`, m (0 where they are apart), in
+    /// the model's body order: the deepest contact over their colliders' pairs, computed
+    /// from the shapes whatever the bodies' types (the physics skips a kinematic pair, such
+    /// as the robot's root and an object held still).
+    pub fn robot_penetration(&self, robot: RobotId, body: BodyId) -> Vec<f64> {
+        let Some(r) = self.robots.get(robot.0) else {
+            return Vec::new();
+        };
+        let targets: Vec<_> = self
+            .bodies
+            .get(body.0)
+            .map(|b| {
+                b.colliders()
+                    .iter()
+                    .filter_map(|c| self.colliders.get(*c))
+                    .collect()
+            })
+            .unwrap_or_default();
+        r.bodies
+            .iter()
+            .map(|h| {
+                let Some(link) = self.bodies.get(*h) else {
+                    return 0.0;
+                };
+                let mut deepest = 0.0f64;
+                for lc in link
+                    .colliders()
+                    .iter()
+                    .filter_map(|c| self.colliders.get(*c))
+                {
+                    for oc in &targets {
+                        if let Ok(Some(c)) = rapier3d::parry::query::contact(
+                            lc.position(),
+                            lc.shape(),
+                            oc.position(),
+                            oc.shape(),
+                            0.0,
+                        ) {
+                            deepest = deepest.max(f64::from(-c.dist));
+                        }
+                    }
+                }
+                deepest
+            })
+            .collect()
+    }
+
     /// Poses of a robot's bodies, in the model's body order.
     pub fn robot_bodies(&self, robot: RobotId) -> Vec<Isometry3<f64>> {
         self.robots.get(robot.0).map_or_else(Vec::new, |r| {

@@ -229,3 +229,36 @@ fn the_hold_test_drops_an_object_the_hand_does_not_touch_and_refuses_bad_input()
         );
     }
 }
+
+#[test]
+fn the_reference_penetration_finds_a_link_inside_the_object_and_nothing_apart() {
+    let mut seq = free_space(free_space_motion(40));
+    let g = seq.grasp_frame;
+    let s = Scenario::new(&seq, &nominal()).unwrap();
+    // The cube 2 m away: no link inside it.
+    let apart = s.reference_penetration(g).unwrap();
+    assert_eq!(apart.len(), 1);
+    assert_eq!(apart[0].len(), 17, "the root and 16 links");
+    assert!(apart[0].iter().all(|&d| d == 0.0), "{apart:?}");
+    // The cube centred on the wrist: the root is inside it, no deeper than the cube is
+    // wide plus the palm, and the links far from the palm are not.
+    seq.object_poses[g] =
+        Isometry3::from_parts(seq.hands[0].base[g].translation, Default::default());
+    let s = Scenario::new(&seq, &nominal()).unwrap();
+    let d = &s.reference_penetration(g).unwrap()[0];
+    eprintln!(
+        "depths with the cube on the wrist, mm: {:?}",
+        d.iter().map(|x| x * 1e3).collect::<Vec<_>>()
+    );
+    assert!(d[0] > 0.0 && d[0] < 0.06 + 0.1, "root depth {} m", d[0]);
+    assert!(d.iter().all(|x| x.is_finite() && *x >= 0.0));
+    assert!(
+        d.contains(&0.0),
+        "a fingertip 10 cm out is not inside a 6 cm cube: {d:?}"
+    );
+    let e = s.reference_penetration(40).unwrap_err();
+    assert!(
+        matches!(&e, Error::Sequence { sequence, .. } if sequence == "free space"),
+        "{e}"
+    );
+}
