@@ -34,6 +34,7 @@ pub struct Weights {
     /// In the contact frames, the distance beyond [`ContactConfig::tip_distance`] of the
     /// holding hand's nearest fingertip (MANO joints 16–20) to the surface: the joint that
     /// Phy's 5 mm test finds, where a pad on the surface can leave every tip further off.
+    /// Default 3.
     pub tip: f64,
 }
 
@@ -48,7 +49,7 @@ impl Default for Weights {
             data: 0.1,
             object_data: 1.0,
             support: 10.0,
-            tip: 1.0,
+            tip: 3.0,
         }
     }
 }
@@ -88,7 +89,9 @@ pub struct ContactConfig {
     pub up: [f64; 3],
     /// Target signed distance of a contact pad (metres; negative presses into the surface).
     pub pad_target: f64,
-    /// The fingertip term's distance (metres): 4 mm, inside Phy's 5 mm.
+    /// The fingertip term's distance (metres): 2.5 mm, well inside Phy's 5 mm. The term is a
+    /// penalty, so the tip settles beyond its target: at 4 mm (and weight 1) the demo's
+    /// refined tips stopped 5.1–6 mm off in whole held windows (`docs/contact.md`).
     pub tip_distance: f64,
     /// Fingerpad vertices per finger used as contact probes (those nearest the fingertip).
     pub pad_probes: usize,
@@ -119,7 +122,7 @@ impl Default for ContactConfig {
             hold_turn: 10f64.to_radians(),
             up: [0.0, 0.0, 1.0],
             pad_target: -0.0005,
-            tip_distance: 0.004,
+            tip_distance: 0.0025,
             pad_probes: 12,
             probe_stride: 4,
             hand_scale: 0.1,

@@ -125,7 +125,7 @@ fn the_plan_finds_the_holding_hand_its_fingers_and_the_held_frames() {
 fn the_gradient_matches_central_differences() {
     let hands = HandModels::embedded();
     let mesh = cube(0.08);
-    // Seed 4: the hand 1.2 cm up, every fingertip more than 4 mm off (the tip term).
+    // Seed 4: the hand 1.2 cm up, every fingertip more than the tip term's 2.5 mm off.
     for seed in [1, 2, 3, 4] {
         let hover = if seed == 4 { 0.012 } else { 0.0 };
         let seq = scene_with(seed, 0.0, 0.0, hover);
@@ -304,22 +304,18 @@ fn refinement_lowers_every_contact_term_and_keeps_the_keyframes() {
     assert!(h.windows(2).all(|w| w[1] < w[0]), "{h:?}");
     // A coarse tolerance stops it early, after the first step that gains less than that
     // share of the starting cost; the path up to there is the same.
+    let tol = 0.05;
     let coarse = ContactConfig {
-        tolerance: 0.01,
+        tolerance: tol,
         ..cfg()
     };
     let (_, early) = refine(&seq, &hands, &mesh, &coarse).unwrap();
     let e = &early.cost_history;
-    assert!(early.iterations < report.iterations, "{e:?}");
+    assert!(early.iterations < report.iterations, "{e:?} vs {h:?}");
     assert_eq!(early.stop, "decrease below the tolerance");
     assert_eq!(e[..], h[..e.len()]);
-    assert!(e[e.len() - 2] - e[e.len() - 1] <= 0.01 * e[0]);
-    assert!(
-        e.windows(2)
-            .rev()
-            .skip(1)
-            .all(|w| w[0] - w[1] > 0.01 * e[0])
-    );
+    assert!(e[e.len() - 2] - e[e.len() - 1] <= tol * e[0]);
+    assert!(e.windows(2).rev().skip(1).all(|w| w[0] - w[1] > tol * e[0]));
     // With no tolerance it runs at least as long, and ends no higher.
     let full = ContactConfig {
         tolerance: 0.0,
