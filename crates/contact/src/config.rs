@@ -93,6 +93,11 @@ pub struct ContactConfig {
     /// penalty, so the tip settles beyond its target: at 4 mm (and weight 1) the demo's
     /// refined tips stopped 5.1–6 mm off in whole held windows (`docs/contact.md`).
     pub tip_distance: f64,
+    /// A holding hand whose nearest fingertip, in the sampled motion, stays within this
+    /// distance of the surface (metres) in every frame after the held ones has not let go:
+    /// its fingertip term runs to the last frame. A release (a `pass` or a `place`, whose
+    /// hand moves off by 10 cm and more) leaves it. 0 (the default) turns it off.
+    pub hold_reach: f64,
     /// Fingerpad vertices per finger used as contact probes (those nearest the fingertip).
     pub pad_probes: usize,
     /// Every `probe_stride`-th other hand vertex is a penetration probe.
@@ -123,6 +128,7 @@ impl Default for ContactConfig {
             up: [0.0, 0.0, 1.0],
             pad_target: -0.0005,
             tip_distance: 0.0025,
+            hold_reach: 0.0,
             pad_probes: 12,
             probe_stride: 4,
             hand_scale: 0.1,
@@ -184,6 +190,12 @@ impl ContactConfig {
         ] {
             check(f, v, v > 0.0, "must be finite and positive")?;
         }
+        check(
+            "hold_reach",
+            self.hold_reach,
+            (0.0..=1.0).contains(&self.hold_reach),
+            "must be finite, at least 0 and at most 1 m",
+        )?;
         check(
             "tolerance",
             self.tolerance,

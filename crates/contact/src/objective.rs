@@ -96,6 +96,10 @@ pub struct Plan {
     pub held: RangeInclusive<usize>,
     /// The frames of the contact term: the grasp window and the held frames.
     pub contact: RangeInclusive<usize>,
+    /// Per holding hand, the last frame of its fingertip term: the last held frame, or the
+    /// last frame of the sequence for a hand that has not let go
+    /// ([`crate::ContactConfig::hold_reach`]).
+    pub tip_until: Vec<usize>,
 }
 
 fn hand_names<S: serde::Serializer>(hands: &[Hand], s: S) -> std::result::Result<S::Ok, S::Error> {
@@ -340,6 +344,7 @@ impl<'a> ContactObjective<'a> {
                 grasp_frame: t_g,
                 held: t_g..=t_g,
                 contact: t_g..=t_g,
+                tip_until: vec![],
             },
             probes: vec![],
             sampled: vec![],
@@ -424,6 +429,7 @@ impl<'a> ContactObjective<'a> {
             grasp_frame: t_g,
             held: t_g..=t_end,
             contact: t_g.saturating_sub(cfg.grasp_window)..=t_end,
+            tip_until: vec![t_end; hands.len()],
             hands: hands.clone(),
         };
         obj.probes = hands
@@ -433,6 +439,27 @@ impl<'a> ContactObjective<'a> {
         obj.nv = hands.len() * (6 + n_pca) + 6;
         let hs = obj.plan.hands.clone();
         obj.sampled = obj.decode_hands(&channels(reference), &hs)?;
+        if cfg.hold_reach > 0.0 && t_end + 1 < frames {
+            for (i, &side) in hs.iter().enumerate() {
+                let p = &obj.probes[i];
+                let ids: Vec<usize> = p.tips.iter().map(|&k| p.vertices[k]).collect();
+                let mut stays = true;
+                for v in &obj.sampled[t_end + 1..] {
+                    let pos = models.get(side).vertex_positions(&v.hands[i], &ids)?;
+                    let nearest = pos
+                        .iter()
+                        .map(|q| signed_distance(mesh, &v.obj_r, &v.obj_p, q).0)
+                        .fold(f64::INFINITY, f64::min);
+                    if nearest > cfg.hold_reach {
+                        stays = false;
+                        break;
+                    }
+                }
+                if stays {
+                    obj.plan.tip_until[i] = frames - 1;
+                }
+            }
+        }
         let anchors = obj.anchors;
         let gs = &obj.sampled[t_g];
         obj.carry_ref = gs
@@ -587,13 +614,14 @@ impl<'a> ContactObjective<'a> {
             let model = self.models.get(side);
             let probes = &self.probes[i];
             let state = &v.hands[i];
+            let tip_frame = contact_frame || self.plan.tip_until.get(i).is_some_and(|&u| t <= u);
             let pos = model.vertex_positions(state, &probes.vertices)?;
             // Signed distances of the probes that matter at this frame.
             let mut sd: Vec<Option<(f64, Vector3<f64>)>> = vec![None; pos.len()];
             for (k, q) in pos.iter().enumerate() {
                 let pad = probes.finger[k]
                     .is_some_and(|f| contact_frame && self.plan.fingers[i].contains(&f));
-                let tip = contact_frame && w.tip > 0.0 && probes.tips.contains(&k);
+                let tip = tip_frame && w.tip > 0.0 && probes.tips.contains(&k);
                 if pad || tip || inside_box(q) {
                     sd[k] = Some(signed_distance(self.mesh, &v.obj_r, &v.obj_p, q));
                 }
@@ -625,7 +653,7 @@ impl<'a> ContactObjective<'a> {
                     }
                 }
             }
-            if contact_frame && w.tip > 0.0 {
+            if tip_frame && w.tip > 0.0 {
                 let nearest = probes
                     .tips
                     .iter()

@@ -420,3 +420,76 @@ fn bad_input_is_a_typed_error_or_the_documented_fallback() {
     assert!(!report.refined);
     assert_eq!(out.as_slice(), far.as_slice());
 }
+
+/// [`scene`] with a release: from frame `R` on, the cube is back where it was grasped and the
+/// hand waits `hover` metres above its grasp pose.
+fn released(hover: f32) -> HoiSequence {
+    const R: usize = 34;
+    let mut seq = scene(1);
+    let grasp_object = seq.frame(TG).unwrap().object_pose().unwrap();
+    let grasp_wrist = seq.frame(TG).unwrap().wrist_position(Hand::Right);
+    for t in R..T {
+        let mut f = seq.frame_mut(t).unwrap();
+        f.set_object_pose(&grasp_object).unwrap();
+        f.set_wrist_position(Hand::Right, grasp_wrist + Vector3::new(0.0, 0.0, hover));
+    }
+    seq
+}
+
+/// A hand that stays near the object after the held frames keeps the fingertip term to the
+/// end (`hold_reach`); one that moves away, or any hand by default, does not; the gradient
+/// stays exact.
+#[test]
+fn the_fingertip_term_holds_a_hand_that_never_lets_go() {
+    let hands = HandModels::embedded();
+    let mesh = cube(0.08);
+    let reach = ContactConfig {
+        hold_reach: 0.02,
+        ..cfg()
+    };
+    let waiting = released(0.012);
+    let off = ContactObjective::new(&waiting, &hands, &mesh, &cfg()).unwrap();
+    assert_eq!(off.plan().held, TG..=33, "the release ends the held frames");
+    assert_eq!(off.plan().tip_until, vec![33]);
+    let on = ContactObjective::new(&waiting, &hands, &mesh, &reach).unwrap();
+    assert_eq!(on.plan().tip_until, vec![T - 1]);
+    let x = channels(&waiting);
+    let (a, b) = (
+        off.evaluate_channels(&x).unwrap(),
+        on.evaluate_channels(&x).unwrap(),
+    );
+    assert!(b.terms.tip > a.terms.tip, "{:?} vs {:?}", a.terms, b.terms);
+    // Central differences along the waiting frames' right-hand channels.
+    let layout = waiting.layout();
+    let mut rng = Lcg(5);
+    let mut d = vec![0.0; x.len()];
+    for field in [
+        Field::WristPosition(Hand::Right),
+        Field::PosePca(Hand::Right),
+    ] {
+        for f in 34..T {
+            for k in layout.range(field).unwrap() {
+                d[f * 117 + k] = rng.next();
+            }
+        }
+    }
+    let h = 1e-7;
+    let at = |s: f64| {
+        let y: Vec<f64> = x.iter().zip(&d).map(|(a, b)| a + s * h * b).collect();
+        on.evaluate_channels(&y).unwrap().terms.total()
+    };
+    let fd = (at(1.0) - at(-1.0)) / (2.0 * h);
+    let an: f64 = b.gradient.iter().zip(&d).map(|(g, v)| g * v).sum();
+    assert!(
+        (fd - an).abs() / an.abs().max(1e-12) < 1e-4,
+        "fd {fd} analytic {an}"
+    );
+    // Five centimetres up, the hand has let go.
+    let gone = ContactObjective::new(&released(0.05), &hands, &mesh, &reach).unwrap();
+    assert_eq!(gone.plan().tip_until, vec![33]);
+    let bad = ContactConfig {
+        hold_reach: f64::NAN,
+        ..cfg()
+    };
+    assert!(matches!(bad.validate(), Err(Error::Config { .. })));
+}

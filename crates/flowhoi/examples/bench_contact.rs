@@ -8,6 +8,7 @@
 //! split into the normal equations (residuals with their Jacobians, assembly), the trial
 //! points' residuals and the rest (the banded Cholesky solves, the write-back); the best of
 //! `rounds` runs (default 3). Also the sampling time of the same sequence, for scale.
+//! `FLOWHOI_CONTACT=<file.toml>` times other contact-objective settings.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use std::path::PathBuf;
@@ -28,7 +29,11 @@ fn main() -> anyhow::Result<()> {
     test.truncate(limit);
     let generator = Generator::demo()?;
     let hands = flowhoi::mano::HandModels::embedded();
-    let cfg = ContactConfig::default();
+    // `FLOWHOI_CONTACT=<file.toml>`: other contact-objective settings (as demo_metrics).
+    let cfg: ContactConfig = match std::env::var("FLOWHOI_CONTACT") {
+        Ok(p) => toml::from_str(&std::fs::read_to_string(p)?)?,
+        Err(_) => ContactConfig::default(),
+    };
     let config = trained_config();
     let mut rows = Vec::new();
     let (mut total, mut sampling) = (0.0, 0.0);
