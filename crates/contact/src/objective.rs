@@ -614,7 +614,9 @@ impl<'a> ContactObjective<'a> {
             let model = self.models.get(side);
             let probes = &self.probes[i];
             let state = &v.hands[i];
-            let tip_frame = contact_frame || self.plan.tip_until.get(i).is_some_and(|&u| t <= u);
+            let after_held = t > *self.plan.held.end();
+            let tip_frame = contact_frame
+                || (after_held && self.plan.tip_until.get(i).is_some_and(|&u| t <= u));
             let pos = model.vertex_positions(state, &probes.vertices)?;
             // Signed distances of the probes that matter at this frame.
             let mut sd: Vec<Option<(f64, Vector3<f64>)>> = vec![None; pos.len()];

@@ -484,6 +484,17 @@ fn the_fingertip_term_holds_a_hand_that_never_lets_go() {
         (fd - an).abs() / an.abs().max(1e-12) < 1e-4,
         "fd {fd} analytic {an}"
     );
+    // Before the contact window the fingertip term does not act, with or without the reach:
+    // the hand raised 3 cm in frame 2 changes other terms, not this one.
+    let mut early = waiting.clone();
+    let w2 = early.frame(2).unwrap().wrist_position(Hand::Right);
+    early
+        .frame_mut(2)
+        .unwrap()
+        .set_wrist_position(Hand::Right, w2 + Vector3::new(0.0, 0.0, 0.03));
+    let y = channels(&early);
+    assert_eq!(off.evaluate_channels(&y).unwrap().terms.tip, a.terms.tip);
+    assert_eq!(on.evaluate_channels(&y).unwrap().terms.tip, b.terms.tip);
     // Five centimetres up, the hand has let go.
     let gone = ContactObjective::new(&released(0.05), &hands, &mesh, &reach).unwrap();
     assert_eq!(gone.plan().tip_until, vec![33]);
