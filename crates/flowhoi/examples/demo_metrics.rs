@@ -440,6 +440,7 @@ fn main() -> anyhow::Result<()> {
         }
         let mut names = Vec::with_capacity(5);
         let mut phy_by_method = Vec::with_capacity(9);
+        let mut phy_misses_by_method = Vec::with_capacity(9);
         let [r_model, r_gt, r_noisy, r_noisy_refined] = &mut refined_aggs;
         let mut methods: Vec<(&mut Agg, &HoiSequence)> = vec![
             (&mut gt, &real),
@@ -470,6 +471,7 @@ fn main() -> anyhow::Result<()> {
             let p = prepare(&s.meta.id, &world(seq), hands, &mesh, 49)?;
             let row = evaluate_prepared(&p, &mesh, Some((&reference, len - 1)))?;
             phy_by_method.push(row.phy == Some(true));
+            phy_misses_by_method.push(row.phy_misses.clone());
             let plain = classifier.predict(seq, len).map_err(anyhow::Error::msg)?;
             let smooth = smoothed.predict(seq, len).map_err(anyhow::Error::msg)?;
             let old = unaugmented.predict(seq, len).map_err(anyhow::Error::msg)?;
@@ -495,6 +497,8 @@ fn main() -> anyhow::Result<()> {
                 "text_free": displacement(&unconditional),
             },
             "phy_by_method": phy_by_method,
+            // Per method, the frames that failed Phy and their nearest joint's distance.
+            "phy_misses_by_method": phy_misses_by_method,
             "flowhoi_predicted": names[1],
             "text_free_predicted": names[4],
         }));

@@ -18,7 +18,7 @@ use crate::physical::{
     FramePhysical, PhysicalConfig, PreparedObject, average_hands, frame_physical_unchecked,
     sequence_physical,
 };
-use crate::report::{EvalReport, SequenceRow};
+use crate::report::{EvalReport, PhyMisses, SequenceRow};
 
 /// One hand over a sequence.
 #[derive(Debug, Clone, Copy)]
@@ -327,6 +327,15 @@ pub fn evaluate_sequence(input: &SequenceInput<'_>, config: &EvalConfig) -> Resu
     let mut row = SequenceRow::new(input.name);
     row.physical = Some(physical);
     row.phy = Some(phy.feasible);
+    row.phy_misses = Some(PhyMisses {
+        frames: phy.frames_without_contact.clone(),
+        nearest_m: phy
+            .nearest_without_contact
+            .iter()
+            .map(|&d| f64::from(d))
+            .collect(),
+        frames_below_ground: phy.frames_below_ground.len(),
+    });
     row.jerk_m_s3 = Some(jerks.iter().sum::<f64>() / jerks.len().max(1) as f64);
     row.angular_jerk_rad_s3 = avg(&angular);
     row.acc_global_m_s2 = avg(&acc_global);
@@ -436,6 +445,35 @@ mod tests {
         let p = row.physical.unwrap();
         assert!((p.iv_cm3 - want).abs() < 1e-6, "{} vs {want}", p.iv_cm3);
         assert_eq!(row.phy, Some(true));
+    }
+
+    #[test]
+    fn a_box_rising_off_the_top_face_fails_phy_at_the_frames_it_leaves() {
+        // The 2 cm box's lowest joints are at z = 0.095 + 0.001 t, 0.001 t − 5 mm above the
+        // object's top: more than 5 mm from frame 11 on.
+        let fx = fixture(14);
+        let row = evaluate_sequence(&input(&fx, &fx.faces), &EvalConfig::default()).unwrap();
+        assert_eq!(row.phy, Some(false));
+        let m = row.phy_misses.clone().unwrap();
+        assert_eq!(m.frames, vec![11, 12, 13]);
+        assert_eq!(m.first_frame(), Some(11));
+        assert_eq!(m.frames_below_ground, 0);
+        for (d, t) in m.nearest_m.iter().zip(11..) {
+            assert!(
+                (d - (0.001 * t as f64 - 0.005)).abs() < 1e-6,
+                "frame {t}: {d}"
+            );
+        }
+        assert!((m.worst_gap_m().unwrap() - 0.008).abs() < 1e-6);
+        let report = EvalReport::new(vec![row]);
+        let csv = report.to_csv();
+        let header: Vec<&str> = csv.lines().next().unwrap().split(',').collect();
+        let cells: Vec<&str> = csv.lines().nth(1).unwrap().split(',').collect();
+        let col = |name: &str| cells[header.iter().position(|h| *h == name).unwrap()];
+        assert_eq!(col("phy"), "0");
+        assert_eq!(col("phy_missed_frames"), "3");
+        assert_eq!(col("phy_first_miss"), "11");
+        assert!((col("phy_worst_gap_m").parse::<f64>().unwrap() - 0.008).abs() < 1e-6);
     }
 
     #[test]

@@ -17,7 +17,7 @@ pub struct FeasibilityFrame<'a> {
 }
 
 /// The verdict and where it failed.
-#[derive(Debug, Clone, PartialEq, Eq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct Feasibility {
     /// Phy: every interaction frame in contact and no frame below ground.
     pub feasible: bool,
@@ -25,6 +25,9 @@ pub struct Feasibility {
     pub frames_without_contact: Vec<usize>,
     /// Frames with the object below the ground plane.
     pub frames_below_ground: Vec<usize>,
+    /// For each of [`Feasibility::frames_without_contact`], the signed distance of its
+    /// nearest joint (metres): how far the frame was from counting.
+    pub nearest_without_contact: Vec<f32>,
 }
 
 /// Evaluates Phy over a sequence.
@@ -52,6 +55,7 @@ pub fn feasibility(
     ground_height: f32,
 ) -> Result<Feasibility> {
     let mut without = Vec::new();
+    let mut nearest = Vec::new();
     let mut below = Vec::new();
     for (t, f) in frames.iter().enumerate() {
         if f.joint_distances.is_empty() {
@@ -67,8 +71,14 @@ pub fn feasibility(
                 index: t,
             });
         }
-        if f.interacting && !f.joint_distances.iter().any(|&d| d <= contact_threshold) {
+        let closest = f
+            .joint_distances
+            .iter()
+            .copied()
+            .fold(f32::INFINITY, f32::min);
+        if f.interacting && closest > contact_threshold {
             without.push(t);
+            nearest.push(closest);
         }
         if f.object_min_height < ground_height {
             below.push(t);
@@ -78,6 +88,7 @@ pub fn feasibility(
         feasible: without.is_empty() && below.is_empty(),
         frames_without_contact: without,
         frames_below_ground: below,
+        nearest_without_contact: nearest,
     })
 }
 
@@ -109,6 +120,7 @@ mod tests {
             "signed: penetration counts, 6 mm away does not"
         );
         assert_eq!(r.frames_below_ground, vec![1]);
+        assert_eq!(r.nearest_without_contact, vec![0.006]);
         // Outside the interaction phase contact is not required.
         assert!(
             feasibility(&[frame(&off, false, 0.0)], 0.005, 0.0)

@@ -18,6 +18,10 @@ pub struct SequenceRow {
     pub physical: Option<SequencePhysical>,
     /// Phy verdict.
     pub phy: Option<bool>,
+    /// Where Phy failed, when it was computed: which frames had no joint within its
+    /// threshold and how far their nearest joint was.
+    #[serde(default)]
+    pub phy_misses: Option<PhyMisses>,
     /// Grasp error at the transition frame, metres.
     pub ge_m: Option<f64>,
     /// Final displacement error of the object, metres.
@@ -40,6 +44,31 @@ pub struct SequenceRow {
     /// Whether the action classifier behind AR recognised the sequence's action, when run.
     #[serde(default)]
     pub action_correct: Option<bool>,
+}
+
+/// The frames that failed a sequence's Phy test (none when it passed on contact; the object
+/// below the ground fails it too, which [`PhyMisses::frames_below_ground`] counts).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct PhyMisses {
+    /// Interaction frames without a joint within the contact threshold, in order.
+    pub frames: Vec<usize>,
+    /// The signed distance of each such frame's nearest joint, metres.
+    pub nearest_m: Vec<f64>,
+    /// Frames with the object below the ground plane.
+    pub frames_below_ground: usize,
+}
+
+impl PhyMisses {
+    /// The first frame without contact.
+    pub fn first_frame(&self) -> Option<usize> {
+        self.frames.first().copied()
+    }
+
+    /// The largest gap of a frame without contact (metres): the distance its nearest joint
+    /// would have to close.
+    pub fn worst_gap_m(&self) -> Option<f64> {
+        self.nearest_m.iter().copied().reduce(f64::max)
+    }
 }
 
 /// The physics-simulation result of one sequence: SR and HT over its trials.
@@ -67,6 +96,7 @@ impl SequenceRow {
             name: name.into(),
             physical: None,
             phy: None,
+            phy_misses: None,
             ge_m: None,
             fde_m: None,
             jerk_m_s3: None,
@@ -157,7 +187,8 @@ fn mean(values: impl Iterator<Item = f64>) -> Option<f64> {
     (n > 0).then(|| s / n as f64)
 }
 
-const CSV_HEADER: &str = "name,iv_cm3,id_cm,cr,ivu_cm,phy,ge_m,fde_m,jerk_m_s3,angular_jerk_rad_s3,\
+const CSV_HEADER: &str = "name,iv_cm3,id_cm,cr,ivu_cm,phy,phy_missed_frames,phy_first_miss,\
+phy_worst_gap_m,ge_m,fde_m,jerk_m_s3,angular_jerk_rad_s3,\
 acc_global_m_s2,acc_local_m_s2,acc_global_rad_s2,acc_local_rad_s2,sr,ht_s";
 
 /// Pooled SR and HT of the rows that were simulated (the paper's equations: SR over all
@@ -337,6 +368,14 @@ impl EvalReport {
                 cell(p.map(|p| p.cr)),
                 cell(p.map(|p| p.ivu_cm)),
                 r.phy.map_or(String::new(), |b| u8::from(b).to_string()),
+                r.phy_misses
+                    .as_ref()
+                    .map_or(String::new(), |m| m.frames.len().to_string()),
+                r.phy_misses
+                    .as_ref()
+                    .and_then(PhyMisses::first_frame)
+                    .map_or(String::new(), |t| t.to_string()),
+                cell(r.phy_misses.as_ref().and_then(PhyMisses::worst_gap_m)),
                 cell(r.ge_m),
                 cell(r.fde_m),
                 cell(r.jerk_m_s3),
