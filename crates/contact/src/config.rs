@@ -96,7 +96,9 @@ pub struct ContactConfig {
     /// A holding hand whose nearest fingertip, in the sampled motion, stays within this
     /// distance of the surface (metres) in every frame after the held ones has not let go:
     /// its fingertip term runs to the last frame. A release (a `pass` or a `place`, whose
-    /// hand moves off by 10 cm and more) leaves it. 0 (the default) turns it off.
+    /// hand moves off by 10 cm and more) leaves it. Default 5 cm: the demo's generated hands
+    /// that drift 1–5 cm off a resting object in the last frames are pulled back (its
+    /// refined Phy 0.450 → 0.525 alone). 0 turns it off.
     pub hold_reach: f64,
     /// Fingerpad vertices per finger used as contact probes (those nearest the fingertip).
     pub pad_probes: usize,
@@ -109,10 +111,21 @@ pub struct ContactConfig {
     /// Levenberg–Marquardt iterations of [`crate::refine()`] at most.
     pub iterations: usize,
     /// [`crate::refine()`] also stops after an accepted step that lowers the cost by less
-    /// than this fraction of the cost it started from (0: run every iteration).
+    /// than this fraction of the cost it started from (0: run every iteration). Default
+    /// 1e-4: at 1e-3 a sequence whose starting cost is large stopped with its last frames'
+    /// fingertips still a few millimetres short (demo Phy 0.600 → 0.675 at 1e-4, for 0.67
+    /// → 0.91 s per sequence).
     pub tolerance: f64,
     /// Frames held fixed by [`crate::refine()`] (the sampler's keyframes: 0 and `t_g`).
     pub fix_keyframes: bool,
+    /// With [`ContactConfig::fix_keyframes`], let the refinement move the holding hands of the
+    /// grasp keyframe `t_g` (the object's pose there and all of frame 0 stay fixed): the
+    /// given grasp is corrected too, which Phy tests like every frame after it. On by
+    /// default: the synthetic data's own grasp keyframe has no joint within 5 mm in 6 of the
+    /// demo's 40 sequences, and freeing its hands raised the refined demo's Phy from 0.525
+    /// to 0.600 (its GE rises 3.23 → 3.57 cm: the hand leaves the reference grasp to touch
+    /// the object). Freeing the object there too raised the start jump to 1.1 cm.
+    pub free_grasp_frame: bool,
 }
 
 impl Default for ContactConfig {
@@ -128,14 +141,15 @@ impl Default for ContactConfig {
             up: [0.0, 0.0, 1.0],
             pad_target: -0.0005,
             tip_distance: 0.0025,
-            hold_reach: 0.0,
+            hold_reach: 0.05,
             pad_probes: 12,
             probe_stride: 4,
             hand_scale: 0.1,
             pca_scale: 0.02,
             iterations: 10,
-            tolerance: 1e-3,
+            tolerance: 1e-4,
             fix_keyframes: true,
+            free_grasp_frame: true,
         }
     }
 }

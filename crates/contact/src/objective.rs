@@ -541,7 +541,7 @@ impl<'a> ContactObjective<'a> {
         i * (6 + self.n_pca)
     }
 
-    fn obj_offset(&self) -> usize {
+    pub(crate) fn obj_offset(&self) -> usize {
         self.plan.hands.len() * (6 + self.n_pca)
     }
 
@@ -949,12 +949,14 @@ impl<'a> ContactObjective<'a> {
 
     /// Writes `vars` into a copy of `seq`: the holding hands' wrists, orientations and PCA
     /// coefficients, the object pose, and both hands' joint distances recomputed. Frames that
-    /// are `fixed` keep their channels bit for bit.
+    /// are `fixed` keep their channels bit for bit, and so does the object pose of frame
+    /// `object_kept`.
     pub(crate) fn write(
         &self,
         seq: &HoiSequence,
         vars: &[FrameVars],
         fixed: &[bool],
+        object_kept: Option<usize>,
     ) -> Result<HoiSequence> {
         use flowhoi_hoi_repr::object_pose::ObjectPose;
         use flowhoi_hoi_repr::rotation::rot6d_from_rotmat;
@@ -976,9 +978,14 @@ impl<'a> ContactObjective<'a> {
                 }
                 f.set_pose_pca(side, &pca)?;
             }
-            let pose =
-                ObjectPose::from_column_rotation(&v.obj_r.cast::<f32>(), v.obj_p.cast::<f32>());
-            f.set_object_pose(&pose)?;
+            let pose = if object_kept == Some(t) {
+                f.as_view().object_pose()?
+            } else {
+                let pose =
+                    ObjectPose::from_column_rotation(&v.obj_r.cast::<f32>(), v.obj_p.cast::<f32>());
+                f.set_object_pose(&pose)?;
+                pose
+            };
             if f.as_view()
                 .layout()
                 .range(Field::JointDistances(Hand::Left))

@@ -53,6 +53,8 @@ struct Lm<'o, 'a> {
     trial_rows: Option<Rows>,
     cur_rows: Option<Rows>,
     fixed_frames: Vec<bool>,
+    /// A frame whose object pose is held while its hands move (the freed grasp keyframe).
+    object_kept: Option<usize>,
     error: Option<Error>,
     normal_seconds: f64,
     trial_seconds: f64,
@@ -89,7 +91,9 @@ impl lm::Problem for Lm<'_, '_> {
     }
 
     fn held(&self, i: usize, _gi: f64) -> bool {
-        self.fixed_frames[i / self.obj.nv]
+        let t = i / self.obj.nv;
+        self.fixed_frames[t]
+            || (self.object_kept == Some(t) && i % self.obj.nv >= self.obj.obj_offset())
     }
 
     fn satisfied(&self, free_gradient: f64) -> bool {
@@ -142,9 +146,11 @@ impl Lm<'_, '_> {
     }
 }
 
-/// Refines `seq` on the contact objective built from it ([`ContactObjective::new`]): every
-/// frame but the keyframes (0 and `t_g`, unless `fix_keyframes` is off) moves; the holding
-/// hands' wrists, orientations and PCA coefficients and the object pose are the variables.
+/// Refines `seq` on the contact objective built from it ([`ContactObjective::new`]): the
+/// holding hands' wrists, orientations and PCA coefficients and the object pose of every frame
+/// are the variables, except frame 0 and the object's pose at `t_g`, which stay bit for bit
+/// (with [`ContactConfig::free_grasp_frame`] off, all of `t_g` does; with
+/// [`ContactConfig::fix_keyframes`] off, nothing is held).
 ///
 /// # Errors
 /// As [`ContactObjective::new`]; [`Error::NonFinite`] if a refined channel is not finite (it
@@ -165,8 +171,9 @@ pub fn refine(
     let mut fixed = vec![false; frames];
     if cfg.fix_keyframes {
         fixed[0] = true;
-        fixed[cfg.grasp_frame] = true;
+        fixed[cfg.grasp_frame] = !cfg.free_grasp_frame;
     }
+    let object_kept = (cfg.fix_keyframes && cfg.free_grasp_frame).then_some(cfg.grasp_frame);
     let before = obj.rows(&vars, false, &vec![false; frames])?.costs();
     if obj.plan().hands.is_empty() || cfg.iterations == 0 {
         let report = RefineReport {
@@ -193,6 +200,7 @@ pub fn refine(
         trial_rows: None,
         cur_rows: None,
         fixed_frames: fixed,
+        object_kept,
         error: None,
         normal_seconds: 0.0,
         trial_seconds: 0.0,
@@ -213,14 +221,19 @@ pub fn refine(
     // The support term is a penalty: lift any frame still below the floor onto it (1 µm
     // above, so that rounding to f32 keeps it there).
     if cfg.weights.support > 0.0 {
-        for (v, &fixed) in problem.cur.iter_mut().zip(&problem.fixed_frames) {
+        for (t, (v, &fixed)) in problem
+            .cur
+            .iter_mut()
+            .zip(&problem.fixed_frames)
+            .enumerate()
+        {
             let (h, _) = obj.lowest(v);
-            if !fixed && h < obj.floor {
+            if !fixed && object_kept != Some(t) && h < obj.floor {
                 v.obj_p += obj.up * (obj.floor - h + 1e-6);
             }
         }
     }
-    let out = obj.write(seq, &problem.cur, &problem.fixed_frames)?;
+    let out = obj.write(seq, &problem.cur, &problem.fixed_frames, object_kept)?;
     let after = obj.rows(&problem.cur, false, &vec![false; frames])?.costs();
     let report = RefineReport {
         plan: obj.plan().clone(),

@@ -324,16 +324,50 @@ fn refinement_lowers_every_contact_term_and_keeps_the_keyframes() {
     let (_, all) = refine(&seq, &hands, &mesh, &full).unwrap();
     assert!(all.iterations >= report.iterations);
     assert!(all.after.total() <= report.after.total() + 1e-12);
-    for t in [0, TG] {
-        assert_eq!(
-            seq.frame(t).unwrap().as_slice(),
-            out.frame(t).unwrap().as_slice()
-        );
-    }
+    // By default frame 0 stays bit for bit; so does the grasp keyframe's object (its
+    // hands move, below).
+    assert_eq!(
+        seq.frame(0).unwrap().as_slice(),
+        out.frame(0).unwrap().as_slice()
+    );
     assert!(out.as_slice().iter().all(|x| x.is_finite()));
     // Deterministic.
     let (again, _) = refine(&seq, &hands, &mesh, &cfg()).unwrap();
     assert_eq!(again.as_slice(), out.as_slice());
+    // The freed grasp keyframe moves (its tip is 5 mm inside); fixed, it stays bit for bit.
+    let kept = ContactConfig {
+        free_grasp_frame: false,
+        ..cfg()
+    };
+    let (fixed, held) = refine(&seq, &hands, &mesh, &kept).unwrap();
+    for t in [0, TG] {
+        assert_eq!(
+            seq.frame(t).unwrap().as_slice(),
+            fixed.frame(t).unwrap().as_slice()
+        );
+    }
+    let (moved, freed) = (&out, &report);
+    assert_eq!(
+        seq.frame(0).unwrap().as_slice(),
+        moved.frame(0).unwrap().as_slice()
+    );
+    assert_ne!(
+        seq.frame(TG).unwrap().as_slice(),
+        moved.frame(TG).unwrap().as_slice()
+    );
+    // Its hands move; the given object pose stays bit for bit.
+    let o = seq.layout().range(Field::ObjectTranslation).unwrap().start;
+    assert_eq!(
+        seq.frame(TG).unwrap().as_slice()[o..o + 9],
+        moved.frame(TG).unwrap().as_slice()[o..o + 9]
+    );
+    // The grasp keyframe's tip 5 mm inside is what only the freed refinement can remove.
+    assert!(
+        freed.after.penetration < 0.8 * held.after.penetration,
+        "{:?} vs {:?}",
+        freed.after,
+        held.after
+    );
     // The left hand, which holds nothing, is untouched.
     let l = seq
         .layout()
@@ -437,7 +471,7 @@ fn released(hover: f32) -> HoiSequence {
 }
 
 /// A hand that stays near the object after the held frames keeps the fingertip term to the
-/// end (`hold_reach`); one that moves away, or any hand by default, does not; the gradient
+/// end (`hold_reach`); one that moves away, or any hand with the reach off, does not; the gradient
 /// stays exact.
 #[test]
 fn the_fingertip_term_holds_a_hand_that_never_lets_go() {
@@ -448,7 +482,11 @@ fn the_fingertip_term_holds_a_hand_that_never_lets_go() {
         ..cfg()
     };
     let waiting = released(0.012);
-    let off = ContactObjective::new(&waiting, &hands, &mesh, &cfg()).unwrap();
+    let no_reach = ContactConfig {
+        hold_reach: 0.0,
+        ..cfg()
+    };
+    let off = ContactObjective::new(&waiting, &hands, &mesh, &no_reach).unwrap();
     assert_eq!(off.plan().held, TG..=33, "the release ends the held frames");
     assert_eq!(off.plan().tip_until, vec![33]);
     let on = ContactObjective::new(&waiting, &hands, &mesh, &reach).unwrap();

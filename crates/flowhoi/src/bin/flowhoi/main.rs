@@ -188,8 +188,9 @@ enum Command {
         #[arg(long)]
         retarget: Option<String>,
         /// Refine each generated sequence on the contact objective before writing it
-        /// (penetration, fingerpad contact, rigid carry, the transition, jerk; about 1-3 s
-        /// per 200-frame sequence; docs/contact.md).
+        /// (penetration, fingerpad contact, rigid carry, the transition, jerk; about 0.9 s
+        /// per 200-frame sequence on 2 cores, up to 3 s when both hands hold;
+        /// docs/contact.md).
         #[arg(long)]
         refine: bool,
         /// Guide stage 2's sampling with the contact objective (a guidance term on x̂₁ beside
