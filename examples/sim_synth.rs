@@ -356,9 +356,18 @@ fn main() -> anyhow::Result<()> {
         ok.push(r);
     }
     let s = Summary::of(&ok);
+    let split = |hands: usize| -> Vec<_> {
+        ok.iter()
+            .zip(&seqs)
+            .filter(|(_, s)| s.hands.len() == hands)
+            .map(|(r, _)| r.clone())
+            .collect()
+    };
     println!(
-        "{{\"summary\":{},\"prepare_s\":{prep:.1},\"simulate_s\":{sim:.1}}}",
-        serde_json::to_string(&s)?
+        "{{\"summary\":{},\"prepare_s\":{prep:.1},\"simulate_s\":{sim:.1},\"one_handed\":{},\"two_handed\":{}}}",
+        serde_json::to_string(&s)?,
+        serde_json::to_string(&Summary::of(&split(1)))?,
+        serde_json::to_string(&Summary::of(&split(2)))?
     );
     if env("SIM_NOCONTROLS").is_some() {
         return Ok(());
@@ -381,9 +390,21 @@ fn main() -> anyhow::Result<()> {
             .flat_map(|r| &r.trials)
             .filter(|t| t.success && t.failure.is_none() && t.holding_time > 60.0 / 20.0)
             .count();
+        // One-handed and two-handed sequences apart: an open hand under a bowl still
+        // carries it, and moving the object away from one hand moves it toward the other.
+        let split = |hands: usize| -> Vec<_> {
+            results
+                .iter()
+                .zip(&seqs)
+                .filter(|(_, s)| s.hands.len() == hands)
+                .map(|(r, _)| r.clone())
+                .collect()
+        };
         println!(
-            "{{\"control\":\"{name}\",\"summary\":{},\"trials_holding_past_3s\":{held_late}}}",
-            serde_json::to_string(&Summary::of(&results))?
+            "{{\"control\":\"{name}\",\"summary\":{},\"trials_holding_past_3s\":{held_late},\"one_handed\":{},\"two_handed\":{}}}",
+            serde_json::to_string(&Summary::of(&results))?,
+            serde_json::to_string(&Summary::of(&split(1)))?,
+            serde_json::to_string(&Summary::of(&split(2)))?
         );
     }
     Ok(())
