@@ -328,7 +328,7 @@ pub fn evaluate_sequence(input: &SequenceInput<'_>, config: &EvalConfig) -> Resu
     row.physical = Some(physical);
     row.phy = Some(phy.feasible);
     row.phy_misses = Some(PhyMisses {
-        frames: phy.frames_without_contact.clone(),
+        frames: phy.frames_without_contact,
         nearest_m: phy
             .nearest_without_contact
             .iter()
