@@ -27,6 +27,14 @@
 //! refined.
 //! `FLOWHOI_SIM=<trials>` also simulates every method's sequences on the Allegro hand
 //! (`flowhoi-sim`, default protocol, that many trials each): SR and HT per method.
+//! `FLOWHOI_CONTACT=<file.toml>` sets the contact refinement and guidance
+//! (`flowhoi::contact::ContactConfig`).
+//!
+//! `per_sequence[k].phy_by_method` and `phy_misses_by_method` follow the order ground truth,
+//! demo, retrieval, keyframe-only retrieval, text-free, then (with `FLOWHOI_REFINE`) demo
+//! refined, ground truth refined, ground truth noisy, noisy refined, and (with
+//! `FLOWHOI_GUIDANCE`) guided, guided and refined; a miss lists the frames without a joint
+//! within 5 mm and each one's nearest joint distance (`flowhoi::metrics::report::PhyMisses`).
 //!
 //! `start_jump_cm` / `start_turn_deg`: how far the object moves and turns from the
 //! transition frame (49, the given state) to the next, the start-pose error of a generator
