@@ -96,10 +96,10 @@ pub struct Plan {
     pub held: RangeInclusive<usize>,
     /// The frames of the contact term: the grasp window and the held frames.
     pub contact: RangeInclusive<usize>,
-    /// Per holding hand, the last frame of its fingertip term: the last held frame, or the
-    /// last frame of the sequence for a hand that has not let go
-    /// ([`crate::ContactConfig::hold_reach`]).
-    pub tip_until: Vec<usize>,
+    /// Per holding hand, whether its fingertip term runs past the held frames to the last
+    /// frame: a hand that has not let go ([`crate::ContactConfig::hold_reach`]). Otherwise the
+    /// term ends with the contact frames.
+    pub holds_to_end: Vec<bool>,
 }
 
 fn hand_names<S: serde::Serializer>(hands: &[Hand], s: S) -> std::result::Result<S::Ok, S::Error> {
@@ -344,7 +344,7 @@ impl<'a> ContactObjective<'a> {
                 grasp_frame: t_g,
                 held: t_g..=t_g,
                 contact: t_g..=t_g,
-                tip_until: vec![],
+                holds_to_end: vec![],
             },
             probes: vec![],
             sampled: vec![],
@@ -429,7 +429,7 @@ impl<'a> ContactObjective<'a> {
             grasp_frame: t_g,
             held: t_g..=t_end,
             contact: t_g.saturating_sub(cfg.grasp_window)..=t_end,
-            tip_until: vec![t_end; hands.len()],
+            holds_to_end: vec![false; hands.len()],
             hands: hands.clone(),
         };
         obj.probes = hands
@@ -456,7 +456,7 @@ impl<'a> ContactObjective<'a> {
                     }
                 }
                 if stays {
-                    obj.plan.tip_until[i] = frames - 1;
+                    obj.plan.holds_to_end[i] = true;
                 }
             }
         }
@@ -614,9 +614,8 @@ impl<'a> ContactObjective<'a> {
             let model = self.models.get(side);
             let probes = &self.probes[i];
             let state = &v.hands[i];
-            let after_held = t > *self.plan.held.end();
             let tip_frame = contact_frame
-                || (after_held && self.plan.tip_until.get(i).is_some_and(|&u| t <= u));
+                || (t > *self.plan.held.end() && self.plan.holds_to_end.get(i) == Some(&true));
             let pos = model.vertex_positions(state, &probes.vertices)?;
             // Signed distances of the probes that matter at this frame.
             let mut sd: Vec<Option<(f64, Vector3<f64>)>> = vec![None; pos.len()];

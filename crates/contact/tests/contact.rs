@@ -483,9 +483,9 @@ fn the_fingertip_term_holds_a_hand_that_never_lets_go() {
     };
     let off = ContactObjective::new(&waiting, &hands, &mesh, &no_reach).unwrap();
     assert_eq!(off.plan().held, TG..=33, "the release ends the held frames");
-    assert_eq!(off.plan().tip_until, vec![33]);
+    assert_eq!(off.plan().holds_to_end, vec![false]);
     let on = ContactObjective::new(&waiting, &hands, &mesh, &reach).unwrap();
-    assert_eq!(on.plan().tip_until, vec![T - 1]);
+    assert_eq!(on.plan().holds_to_end, vec![true]);
     let x = channels(&waiting);
     let (a, b) = (
         off.evaluate_channels(&x).unwrap(),
@@ -530,7 +530,7 @@ fn the_fingertip_term_holds_a_hand_that_never_lets_go() {
     assert_eq!(on.evaluate_channels(&y).unwrap().terms.tip, b.terms.tip);
     // Five centimetres up, the hand has let go.
     let gone = ContactObjective::new(&released(0.05), &hands, &mesh, &reach).unwrap();
-    assert_eq!(gone.plan().tip_until, vec![33]);
+    assert_eq!(gone.plan().holds_to_end, vec![false]);
     let bad = ContactConfig {
         hold_reach: f64::NAN,
         ..cfg()
