@@ -32,7 +32,7 @@ use flowhoi::scene_tokens::ply::read_ply_mesh;
 use flowhoi::sim::prepare::{
     PrepareOptions, allegro_retargeters, from_hoi_reported, sim_retarget_config,
 };
-use flowhoi::sim::{SimConfig, SimSequence, Summary, simulate_all};
+use flowhoi::sim::{SequenceResult, SimConfig, SimSequence, Summary, simulate_all};
 
 fn main() -> anyhow::Result<()> {
     let args: Vec<String> = std::env::args().skip(1).collect();
@@ -356,18 +356,11 @@ fn main() -> anyhow::Result<()> {
         ok.push(r);
     }
     let s = Summary::of(&ok);
-    let split = |hands: usize| -> Vec<_> {
-        ok.iter()
-            .zip(&seqs)
-            .filter(|(_, s)| s.hands.len() == hands)
-            .map(|(r, _)| r.clone())
-            .collect()
-    };
     println!(
         "{{\"summary\":{},\"prepare_s\":{prep:.1},\"simulate_s\":{sim:.1},\"one_handed\":{},\"two_handed\":{}}}",
         serde_json::to_string(&s)?,
-        serde_json::to_string(&Summary::of(&split(1)))?,
-        serde_json::to_string(&Summary::of(&split(2)))?
+        serde_json::to_string(&with_hands(&ok, &seqs, 1))?,
+        serde_json::to_string(&with_hands(&ok, &seqs, 2))?
     );
     if env("SIM_NOCONTROLS").is_some() {
         return Ok(());
@@ -392,22 +385,25 @@ fn main() -> anyhow::Result<()> {
             .count();
         // One-handed and two-handed sequences apart: an open hand under a bowl still
         // carries it, and moving the object away from one hand moves it toward the other.
-        let split = |hands: usize| -> Vec<_> {
-            results
-                .iter()
-                .zip(&seqs)
-                .filter(|(_, s)| s.hands.len() == hands)
-                .map(|(r, _)| r.clone())
-                .collect()
-        };
         println!(
             "{{\"control\":\"{name}\",\"summary\":{},\"trials_holding_past_3s\":{held_late},\"one_handed\":{},\"two_handed\":{}}}",
             serde_json::to_string(&Summary::of(&results))?,
-            serde_json::to_string(&Summary::of(&split(1)))?,
-            serde_json::to_string(&Summary::of(&split(2)))?
+            serde_json::to_string(&with_hands(&results, &seqs, 1))?,
+            serde_json::to_string(&with_hands(&results, &seqs, 2))?
         );
     }
     Ok(())
+}
+
+/// SR and HT of the results whose sequence (same order) simulates `hands` hands.
+fn with_hands(results: &[SequenceResult], seqs: &[SimSequence], hands: usize) -> Summary {
+    let picked: Vec<SequenceResult> = results
+        .iter()
+        .zip(seqs)
+        .filter(|(_, s)| s.hands.len() == hands)
+        .map(|(r, _)| r.clone())
+        .collect();
+    Summary::of(&picked)
 }
 
 /// The hands open (their frame-0 joint angles, no grip) from frame 60 on.
